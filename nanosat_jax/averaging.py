@@ -1,0 +1,588 @@
+"""Closed-form angle-of-attack oscillation, period averages and the action invariant (eqs. 4–8).
+
+Conventions (see PHYSICS.md). With u = cos α the energy integral (eq. 4) reads
+
+    u̇² = f(u) = 2(E − a u)(1 − u²) − (R² + G² − 2 R G u) = 2|a| (u − x1)(x2 − u)(u − x0),
+
+x0 ≤ −1 ≤ x1 ≤ x2 ≤ 1 for a restoring torque (a < 0). x1 = cos α_max, x2 = cos α_min.
+Parameter m = k² = (x2 − x1)/(x2 − x0) (scipy's convention), m1 = 1 − m = (x1 − x0)/(x2 − x0),
+η = (x2 − x0)/2, γ = √(−a η), period of α T = 2K(m)/γ, and (eq. 5)
+
+    cos α(t) = x1 + A cn²(γ(t − t0) + K; m) = x1 + A m1 sn²(τ)/dn²(τ),  τ = γ(t − t0), A = x2 − x1.
+
+Everything is built on :class:`Oscillation`, which stores the roots *and their exact differences*
+(A = x2 − x1, 1 − x2, 1 + x1, x1 − x0, 1 + x0): the difference formulas keep full relative precision
+at small amplitude, near α = 0 (G ≈ R) and near α = 180° (k → 1), where x1, x2, x0 themselves do
+not. The public functions of the motion constants (R, G, a, E) are thin wrappers around
+``Oscillation.from_constants``. Given only E, the amplitude is ill-conditioned below ~1e-3 rad
+(E carries it as a difference of order a α²): use ``Oscillation.from_initial_state`` or
+``Oscillation.from_alpha_max`` there, which never form E.
+
+Domain (no NaN anywhere, finite gradients):
+- ``stabilized`` is False where a ≥ 0 (no restoring torque) or where α reaches 180° (1 + x1 = 0:
+  planar rotation over the top, or G = −R with the axis passing through the anti-flow direction).
+  Then α_max = π. For a ≥ 0 the other outputs are placeholders: period = inf, ⟨cos^i α⟩ the
+  isotropic-tumbling values 1/(i + 1) (i even) / 0 (i odd), J = 0. For a < 0 with α reaching π the
+  u-motion formulas stay exact (period, averages, J).
+- Gradients are discontinuous where the set {G = R} is crossed (J has a kink −(π/2)|G − R|).
+
+Roots: safeguarded Newton/bisection with a fixed trip count on the cubic expanded about an interior
+point of the libration (the initial state or the maximum of f), then Newton steps in the expansions
+about u = +1 and u = −1 whose constant terms are exactly −(R − G)² and −(R + G)². Gradients of
+roots are implicit (dx = −∂f/∂θ / f′(x)): the last Newton step is taken with a stop-gradient
+derivative, so autodiff never goes through the iterations.
+"""
+
+from __future__ import annotations
+
+from typing import Callable, Literal
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jaxtyping import Array, ArrayLike, Bool, Float
+
+from .elliptic import ellipj_m1, elliprd, elliprf, elliprj
+
+Scalar = Float[ArrayLike, "..."]
+
+_SG = jax.lax.stop_gradient
+_N_ROOT_ITER = 40
+"""Fixed trip count of the bracketed Newton/bisection root search (bisection alone needs ~55)."""
+N_GAUSS = 32
+"""Gauss–Legendre nodes on θ ∈ [0, π/2] for averages and the small-amplitude action (m < ½)."""
+N_TIME = 64
+"""Midpoint nodes in time on a half-period for averages of arbitrary β(α) at m ≥ ½."""
+_A_QUAD = 0.1
+"""Below this amplitude A = x2 − x1 (and m < ½) the action uses quadrature (eq. 7 cancels)."""
+
+_GL_X, _GL_W = np.polynomial.legendre.leggauss(N_GAUSS)
+_THETA = (np.pi / 4) * (_GL_X + 1.0)
+_THETA_W = (np.pi / 4) * _GL_W
+_SIN2 = np.sin(_THETA) ** 2
+_COS2 = np.cos(_THETA) ** 2
+
+
+def _safe_div(num, den):
+    """num/den where den ≠ 0, else 0 — with finite gradients on the untaken branch."""
+    ok = den != 0
+    return jnp.where(ok, num / jnp.where(ok, den, 1.0), 0.0)
+
+
+def _safe_sqrt(x):
+    """√max(x, 0) with a zero (not infinite) gradient at 0."""
+    ok = x > 0
+    return jnp.where(ok, jnp.sqrt(jnp.where(ok, x, 1.0)), 0.0)
+
+
+def _horner(c, x):
+    """c[0] + c[1] x + c[2] x² + c[3] x³ and its derivative."""
+    p = ((c[3] * x + c[2]) * x + c[1]) * x + c[0]
+    dp = (3.0 * c[3] * x + 2.0 * c[2]) * x + c[1]
+    return p, dp
+
+
+def _implicit_newton(c, x):
+    """One Newton step x − p(x)/p′(x) with p′ held constant.
+
+    Polishes a converged root and gives it the implicit-function derivative −(∂p/∂θ)/p′(x)
+    with respect to the coefficients c (x itself enters stopped).
+    """
+    x = _SG(x)
+    p, dp = _horner(c, x)
+    return x - _safe_div(p, _SG(dp))
+
+
+def _bracketed_root(c, lo, hi, guess, increasing):
+    """Root of the cubic c in [lo, hi] by Newton with bisection fallback, fixed trip count.
+
+    ``increasing``: p(lo) ≤ 0 ≤ p(hi) (else the reverse). No gradient flows through the loop.
+    """
+    c = [_SG(ci) for ci in c]
+    sgn = jnp.where(increasing, 1.0, -1.0)
+    lo, hi = _SG(lo), _SG(hi)
+
+    def body(_, state):
+        x, lo, hi = state
+        p, dp = _horner(c, x)
+        below = sgn * p < 0
+        lo = jnp.where(below, x, lo)
+        hi = jnp.where(below, hi, x)
+        xn = x - _safe_div(p, dp)
+        inside = (xn > lo) & (xn < hi) & (dp != 0)
+        return jnp.where(inside, xn, 0.5 * (lo + hi)), lo, hi
+
+    x0 = jnp.clip(_SG(guess), lo, hi)
+    x, _, _ = jax.lax.fori_loop(0, _N_ROOT_ITER, body, (x0, lo, hi))
+    return x
+
+
+class Oscillation(eqx.Module):
+    """One libration of u = cos α between x1 = cos α_max and x2 = cos α_min (eqs. 4, 5).
+
+    Fields (SI units, s⁻¹ and s⁻²): the constants ``R``, ``G``, ``a``; the roots ``x1``, ``x2``,
+    ``x0`` and their exact differences ``amp`` = x2 − x1, ``v2`` = 1 − x2, ``w1`` = 1 + x1,
+    ``d10`` = x1 − x0, ``w0`` = 1 + x0 (≤ 0); the parameter ``m`` = k², ``m1`` = 1 − m, ``eta``,
+    ``gamma`` = √(−a η), ``restoring`` (a < 0) and ``stabilized`` (a < 0 and α_max < π). Where
+    a ≥ 0 the other fields describe a placeholder oscillation computed with a = −1.
+    """
+
+    R: Float[Array, "..."]
+    G: Float[Array, "..."]
+    a: Float[Array, "..."]
+    x1: Float[Array, "..."]
+    x2: Float[Array, "..."]
+    x0: Float[Array, "..."]
+    amp: Float[Array, "..."]
+    v2: Float[Array, "..."]
+    w1: Float[Array, "..."]
+    d10: Float[Array, "..."]
+    w0: Float[Array, "..."]
+    m: Float[Array, "..."]
+    m1: Float[Array, "..."]
+    eta: Float[Array, "..."]
+    gamma: Float[Array, "..."]
+    restoring: Bool[Array, "..."]
+    stabilized: Bool[Array, "..."]
+
+    # ----------------------------------------------------------------- constructors
+    @classmethod
+    def _from_cubic(cls, R, G, a, a_ok, Ep, Em, cdn, onemc, onepc):
+        """Roots from the cubic expanded about an interior point c (coefficients ``cdn``).
+
+        ``Ep`` = E − a, ``Em`` = E + a, ``onemc`` = 1 − c, ``onepc`` = 1 + c, all exact.
+        """
+        # Expansions about u = +1 (v = 1 − u) and u = −1 (w = 1 + u): exact constant terms.
+        cv = [-((R - G) ** 2), 4.0 * Ep - 2.0 * R * G, 4.0 * a - 2.0 * Ep, -2.0 * a]
+        cw = [-((R + G) ** 2), 4.0 * Em + 2.0 * R * G, -4.0 * a - 2.0 * Em, 2.0 * a]
+        # Quadratic model about c for the initial guesses (the cubic term is small near c).
+        F0, F1, F2 = cdn[0], cdn[1], cdn[2]
+        disc = _safe_sqrt(F1 * F1 - 4.0 * F2 * F0)
+        concave = F2 < 0
+        g1 = jnp.where(concave, _safe_div(-F1 + disc, 2.0 * F2), -0.5 * onepc)
+        g2 = jnp.where(concave, _safe_div(-F1 - disc, 2.0 * F2), 0.5 * onemc)
+        d1 = _bracketed_root(cdn, -onepc, jnp.zeros_like(onepc), g1, True)
+        d2 = _bracketed_root(cdn, jnp.zeros_like(onemc), onemc, g2, False)
+        d1 = jnp.minimum(_implicit_newton(cdn, d1), 0.0)
+        d2 = jnp.maximum(_implicit_newton(cdn, d2), 0.0)
+        amp = d2 - d1
+        # Relative precision of 1 − x2 and 1 + x1 near the poles: Newton in the local expansions.
+        v2 = jnp.clip(onemc - d2, 0.0, onemc)
+        w1 = jnp.clip(onepc + d1, 0.0, onepc)
+        v2 = jnp.clip(_implicit_newton(cv, jnp.clip(_implicit_newton(cv, v2), 0.0, onemc)), 0.0, onemc)
+        w1 = jnp.clip(_implicit_newton(cw, jnp.clip(_implicit_newton(cw, w1), 0.0, onepc)), 0.0, onepc)
+        # Third root from the sum of roots in w (w0 + w1 + w2 = 2 + Em/a), then polished in w.
+        w0 = jnp.minimum(_safe_div(Em, a) - w1 + v2, 0.0)
+        for _ in range(2):
+            w0 = jnp.minimum(_implicit_newton(cw, w0), 0.0)
+        return cls._assemble(R, G, a, a_ok, amp, v2, w1, w1 - w0, w0)
+
+    @classmethod
+    def _assemble(cls, R, G, a, a_ok, amp, v2, w1, d10, w0):
+        v1 = amp + v2
+        x1 = jnp.where(w1 < v1, w1 - 1.0, 1.0 - v1)
+        x2 = jnp.where(v2 < amp + w1, 1.0 - v2, amp + w1 - 1.0)
+        two_eta = amp + d10
+        m = _safe_div(amp, two_eta)
+        m1 = jnp.where(two_eta > 0, _safe_div(d10, two_eta), 1.0)
+        eta = 0.5 * two_eta
+        gamma = _safe_sqrt(-a * eta)
+        stabilized = a_ok & (w1 > 0)
+        return cls(R, G, a, x1, x2, w0 - 1.0, amp, v2, w1, d10, w0, m, m1, eta, gamma, a_ok, stabilized)
+
+    @classmethod
+    def from_constants(cls, R: Scalar, G: Scalar, a: Scalar, E: Scalar) -> "Oscillation":
+        """From the motion constants R, G (s⁻¹), a (s⁻², < 0 restoring) and E (s⁻², eq. 4).
+
+        The libration is searched around the maximum of f on [−1, 1]. Constants admitting no
+        motion (f < 0 on [−1, 1]) give a zero-amplitude oscillation at that maximum.
+        """
+        R, G, a, E = jnp.broadcast_arrays(*(jnp.asarray(v, jnp.float64) for v in (R, G, a, E)))
+        a_ok = a < 0
+        a = jnp.where(a_ok, a, -1.0)
+        # Larger root of f′(u) = 6a u² − 4E u + 2(RG − a) (the maximum of f), stable formula.
+        qa, qb, qc = 6.0 * a, -4.0 * E, 2.0 * (R * G - a)
+        sq = _safe_sqrt(qb * qb - 4.0 * qa * qc)
+        q = -0.5 * (qb + jnp.where(qb >= 0, sq, -sq))
+        c = jnp.clip(jnp.maximum(_safe_div(q, qa), _safe_div(qc, q)), -1.0, 1.0)
+        c = _SG(c)  # any interior point will do; the roots carry their own (implicit) gradients
+        F0 = jnp.maximum(2.0 * (E - a * c) * (1.0 - c * c) - (R * R + G * G - 2.0 * R * G * c), 0.0)
+        F1 = 2.0 * R * G - 2.0 * a * (1.0 - c * c) - 4.0 * c * (E - a * c)
+        F2 = 6.0 * a * c - 2.0 * E
+        cdn = [F0, F1, F2, 2.0 * a]
+        return cls._from_cubic(R, G, a, a_ok, E - a, E + a, cdn, 1.0 - c, 1.0 + c)
+
+    @classmethod
+    def from_initial_state(
+        cls, alpha0: Scalar, alpha_dot0: Scalar, omega_perp0: Scalar, R: Scalar, a: Scalar
+    ) -> "Oscillation":
+        """From α0 (rad), α̇0 (rad/s), ω⊥0 = −ωy sin φ + ωz cos φ (rad/s), R = Jx ωx/Jn, a (s⁻²).
+
+        G = R cos α0 + ω⊥0 sin α0 (PHYSICS.md corrected form). The cubic is expanded about
+        u0 = cos α0, which lies in [x1, x2]; its coefficients come from the state directly, so
+        the amplitude keeps full relative precision however small it is (E is never formed).
+        """
+        al, ad, wp, R, a = jnp.broadcast_arrays(
+            *(jnp.asarray(v, jnp.float64) for v in (alpha0, alpha_dot0, omega_perp0, R, a))
+        )
+        a_ok = a < 0
+        a = jnp.where(a_ok, a, -1.0)
+        s0, u0 = jnp.sin(al), jnp.cos(al)
+        onemc = 2.0 * jnp.sin(0.5 * al) ** 2
+        onepc = 2.0 * jnp.cos(0.5 * al) ** 2
+        G = R * u0 + wp * s0
+        kin = 0.5 * (ad * ad + wp * wp + R * R)  # = E − a cos α0
+        tw = ad * ad + wp * wp
+        # f(u0 + d) = F0 + F1 d + F2 d² + 2a d³ with f(u0) = α̇0² sin²α0 (no cancellation).
+        F0 = (ad * s0) ** 2
+        F1 = -2.0 * a * s0 * s0 - 2.0 * u0 * tw + 2.0 * R * wp * s0
+        F2 = 4.0 * a * u0 - 2.0 * kin
+        cdn = [F0, F1, F2, 2.0 * a]
+        return cls._from_cubic(R, G, a, a_ok, kin - a * onemc, kin + a * onepc, cdn, onemc, onepc)
+
+    @classmethod
+    def from_alpha_max(cls, alpha_max: Scalar, R: Scalar, G: Scalar, a: Scalar) -> "Oscillation":
+        """From α_max (rad) with R, G, a fixed: E = a x1 + (R² + G² − 2RG x1)/(2 sin²α_max).
+
+        f(u)/(u − x1) is an exact quadratic in d = u − x1, whose roots A and −(x1 − x0) are taken
+        in the cancellation-free form. An α_max below the steady-coning angle (f′(x1) < 0: the
+        angle would be an α_min) gives zero amplitude there.
+        """
+        al, R, G, a = jnp.broadcast_arrays(*(jnp.asarray(v, jnp.float64) for v in (alpha_max, R, G, a)))
+        a_ok = a < 0
+        a = jnp.where(a_ok, a, -1.0)
+        v1 = 2.0 * jnp.sin(0.5 * al) ** 2
+        w1 = 2.0 * jnp.cos(0.5 * al) ** 2
+        near0 = v1 <= w1
+        s2 = jnp.maximum(v1 * w1, 1e-300)
+        RG = R * G
+        P = jnp.where(RG >= 0, (R - G) ** 2 + 2.0 * RG * v1, (R + G) ** 2 - 2.0 * RG * w1)
+        # (R − G x1)(G − R x1), expanded about the nearer pole.
+        rg = jnp.where(near0, ((R - G) + G * v1) * ((G - R) + R * v1), ((R + G) - G * w1) * ((G + R) - R * w1))
+        q0 = jnp.maximum(-a * s2 + rg / s2, 0.0)  # f′(x1)/2
+        half_p = P / (2.0 * s2)
+        q1 = 2.0 * a * jnp.where(near0, 1.0 - v1, w1 - 1.0) - half_p  # 3a x1 − E
+        # a d² + q1 d + q0 = 0: roots A ≥ 0 and −(x1 − x0) ≤ 0.
+        sq = jnp.sqrt(q1 * q1 - 4.0 * a * q0)
+        t = -0.5 * (q1 + jnp.where(q1 >= 0, sq, -sq))
+        r1, r2 = _safe_div(t, a), _safe_div(q0, t)
+        amp = jnp.maximum(jnp.maximum(r1, r2), 0.0)
+        d10 = jnp.maximum(-jnp.minimum(r1, r2), 0.0)
+        Ep = -a * v1 + half_p
+        cv = [-((R - G) ** 2), 4.0 * Ep - 2.0 * RG, 4.0 * a - 2.0 * Ep, -2.0 * a]
+        v2 = jnp.clip(v1 - amp, 0.0, v1)
+        v2 = jnp.clip(_implicit_newton(cv, v2), 0.0, v1)
+        return cls._assemble(R, G, a, a_ok, amp, v2, w1, d10, w1 - d10)
+
+    # ------------------------------------------------------------------- properties
+    @property
+    def alpha_max(self) -> Float[Array, "..."]:
+        """α_max (rad); π where not stabilized."""
+        v1 = self.amp + self.v2
+        al = 2.0 * jnp.arctan2(_safe_sqrt(v1), _safe_sqrt(self.w1))
+        return jnp.where(self.stabilized, al, jnp.pi)
+
+    @property
+    def alpha_min(self) -> Float[Array, "..."]:
+        """α_min (rad)."""
+        return 2.0 * jnp.arctan2(_safe_sqrt(self.v2), _safe_sqrt(self.amp + self.w1))
+
+    @property
+    def K(self) -> Float[Array, "..."]:
+        """K(m) = R_F(0, m1, 1)."""
+        return elliprf(0.0, self.m1, 1.0)
+
+    @property
+    def period(self) -> Float[Array, "..."]:
+        """Period of α (and of cos α), T = 2K(m)/γ (s); inf where a ≥ 0."""
+        T = _safe_div(2.0 * self.K, self.gamma)
+        return jnp.where(self.restoring & (self.gamma > 0), T, jnp.inf)
+
+    def _jacobi(self, t, t0):
+        tau = self.gamma * (jnp.asarray(t, jnp.float64) - t0)
+        return ellipj_m1(tau, self.m1)
+
+    def cos_alpha(self, t: Scalar, t0: Scalar = 0.0) -> Float[Array, "..."]:
+        """cos α(t) of eq. (5) (α = α_max at t = t0), as x1 + A m1 sn²τ/dn²τ = x1 + A cn²(τ + K)."""
+        sn, _, dn = self._jacobi(t, t0)
+        return self.x1 + self.amp * self.m1 * (sn / dn) ** 2
+
+    def alpha(self, t: Scalar, t0: Scalar = 0.0) -> Float[Array, "..."]:
+        """α(t) (rad) from eq. (5), with 1 ∓ cos α formed from root differences (exact near 0, π)."""
+        sn, cn, dn = self._jacobi(t, t0)
+        one_minus = self.v2 + self.amp * (cn / dn) ** 2
+        one_plus = self.w1 + self.amp * self.m1 * (sn / dn) ** 2
+        return 2.0 * jnp.arctan2(_safe_sqrt(one_minus), _safe_sqrt(one_plus))
+
+    # --------------------------------------------------------------------- averages
+    def _theta_nodes(self):
+        """Nodes of (1/K)∫₀^{π/2} g(x1 + A cos²θ) dθ/√(1 − m sin²θ): (1 − u, 1 + u, weights)."""
+        ex = lambda v: jnp.asarray(v)[..., None]
+        one_minus = ex(self.v2) + ex(self.amp) * _SIN2
+        one_plus = ex(self.w1) + ex(self.amp) * _COS2
+        wt = _THETA_W / jnp.sqrt(ex(self.m1) + ex(self.m) * _COS2)
+        return one_minus, one_plus, wt / jnp.sum(wt, axis=-1, keepdims=True)
+
+    def _time_nodes(self):
+        """Midpoint nodes in τ on [0, K] (one half-period): (1 − u, 1 + u), equal weights."""
+        ex = lambda v: jnp.asarray(v)[..., None]
+        tau = ex(self.K) * ((np.arange(N_TIME) + 0.5) / N_TIME)
+        sn, cn, dn = ellipj_m1(tau, ex(self.m1))
+        one_minus = ex(self.v2) + ex(self.amp) * (cn / dn) ** 2
+        one_plus = ex(self.w1) + ex(self.amp) * ex(self.m1) * (sn / dn) ** 2
+        return one_minus, one_plus
+
+    def mean_cos_powers(self, n: int) -> Float[Array, "... n+1"]:
+        """N_i = ⟨cos^i α⟩ over a period, i = 0…n, stacked on a trailing axis (eq. 6).
+
+        m ≥ ½: the printed h_{2j} recurrence, written as h_{2j} = [(2j−2)(A − (x1 − x0)) h_{2j−2}
+        + (2j−3)(x1 − x0) A h_{2j−4}]/(2j−1), h2 = A(1 − R_D/(3R_F)), and the binomial sum of eq. 6.
+        m < ½ (recurrence unstable): Gauss–Legendre in θ with N_GAUSS nodes.
+        """
+        A, d10 = self.amp, self.d10
+        h = [jnp.ones_like(A), A * (1.0 - elliprd(0.0, self.m1, 1.0) / (3.0 * self.K))]
+        for j in range(2, n + 1):
+            h.append(((2 * j - 2) * (A - d10) * h[j - 1] + (2 * j - 3) * d10 * A * h[j - 2]) / (2 * j - 1))
+        from math import comb
+
+        rec = [sum(comb(i, r) * self.x1**r * h[i - r] for r in range(i + 1)) for i in range(n + 1)]
+        rec = jnp.stack(rec, axis=-1)
+        one_minus, _, wt = self._theta_nodes()
+        u = 1.0 - one_minus
+        gl = jnp.stack([jnp.sum(wt * u**i, axis=-1) for i in range(n + 1)], axis=-1)
+        iso = jnp.asarray([1.0 / (i + 1) if i % 2 == 0 else 0.0 for i in range(n + 1)])
+        ex = lambda v: jnp.asarray(v)[..., None]
+        out = jnp.where(ex(self.m) >= 0.5, rec, gl)
+        return jnp.where(ex(self.restoring), out, iso)
+
+    def mean_ballistic_coefficient(self, coeffs: Float[ArrayLike, "n+1"]) -> Float[Array, "..."]:
+        """β̄ = Σ a_σi N_i (eq. 6) for β(α) = Σ a_σi cos^i α (eq. 3); coeffs = (a_σ0, …, a_σn)."""
+        coeffs = jnp.asarray(coeffs, jnp.float64)
+        return jnp.sum(self.mean_cos_powers(coeffs.shape[-1] - 1) * coeffs, axis=-1)
+
+    def mean_value(self, fn: Callable[[Array], Array]) -> Float[Array, "..."]:
+        """Exact period average ⟨fn(α)⟩ of any elementwise function of α (rad), by quadrature.
+
+        m < ½: Gauss–Legendre in θ (N_GAUSS nodes) of (1/K)∫ fn dθ/√(1 − m sin²θ); m ≥ ½: that
+        weight peaks, so the midpoint rule in time on a half-period (N_TIME nodes; exponentially
+        convergent for this periodic analytic integrand). a ≥ 0: the isotropic (tumbling) average
+        ½∫₀^π fn(α) sin α dα.
+        """
+        angle = lambda om, op: 2.0 * jnp.arctan2(_safe_sqrt(om), _safe_sqrt(op))
+        om, op, wt = self._theta_nodes()
+        gl = jnp.sum(wt * fn(angle(om, op)), axis=-1)
+        om, op = self._time_nodes()
+        tm = jnp.mean(fn(angle(om, op)), axis=-1)
+        al_iso = jnp.pi * (_GL_X + 1.0) / 2.0
+        iso = jnp.sum((jnp.pi / 4) * _GL_W * jnp.sin(al_iso) * fn(al_iso))
+        return jnp.where(self.restoring, jnp.where(self.m >= 0.5, tm, gl), iso)
+
+    def fit_error(self, fn: Callable[[Array], Array], coeffs: Float[ArrayLike, "n+1"]) -> Float[Array, "..."]:
+        """Error of eq. (6) on the cos-power fit (eq. 3) of fn: β̄_series − ⟨fn(α)⟩ (same units as fn)."""
+        return self.mean_ballistic_coefficient(coeffs) - self.mean_value(fn)
+
+    # ---------------------------------------------------------------------- action
+    def _carlson(self):
+        rf = elliprf(0.0, self.m1, 1.0)
+        return rf, rf - (self.m / 3.0) * elliprd(0.0, self.m1, 1.0)
+
+    def _pi1(self, rf):
+        """Π_article(n1, k), n1 = A/(1 − x2) (possibly ∞): "+n" convention, n → m/n for n1 > 1."""
+        A, v2, m, m1 = self.amp, self.v2, self.m, self.m1
+        big = A > v2
+        n1 = _safe_div(A, jnp.where(big, 1.0, v2))
+        small = rf - (n1 / 3.0) * elliprj(0.0, m1, 1.0, 1.0 + n1)
+        r = _safe_div(v2, jnp.where(big, A, 1.0))  # 1/n1
+        large = 0.5 * jnp.pi * _safe_sqrt(_safe_div(r, (1.0 + r) * (1.0 + m * r))) + (m * r / 3.0) * elliprj(
+            0.0, m1, 1.0, 1.0 + m * r
+        )
+        return jnp.where(big, large, small)
+
+    def _lam_pi2(self, rf):
+        """λ Π_article(n2, k), n2 = −A/(1 + x2), λ = 1 + n2 = (1 + x1)/(1 + x2) (→ 0 as √λ)."""
+        w2 = self.amp + self.w1
+        lam = _safe_div(self.w1, w2)
+        ok = lam > 0
+        rj = elliprj(0.0, self.m1, 1.0, jnp.where(ok, lam, 1.0))
+        n2 = -_safe_div(self.amp, w2)
+        return jnp.where(ok, lam * rf - (n2 / 3.0) * lam * rj, 0.0)
+
+    def action(self) -> Float[Array, "..."]:
+        """Action J = ∫_{α_min}^{α_max} α̇ dα = ∫_{x1}^{x2} √f/(1 − u²) du (eq. 7), s⁻¹; 0 where a ≥ 0.
+
+        Eq. 7 with the article's "+n" Π: J = γ(a11 K + a12 E + a13 Π1 + a14 Π2). Its terms cancel
+        to O(A²) at small amplitude, so for A < 0.1 and m < ½ the integral is done by Gauss–
+        Legendre in θ of (1/γ)∫ f/(1 − u²) dθ/√(1 − m sin²θ) with f formed from root differences;
+        a pole of 1/(1 ∓ u) closer than A is subtracted analytically (Π), which carries the kink
+        −(π/2)|G ∓ R|.
+        """
+        A, v2, w1, d10, w0, eta, m, m1 = self.amp, self.v2, self.w1, self.d10, self.w0, self.eta, self.m, self.m1
+        v1, w2 = A + v2, A + w1
+        rf, ee = self._carlson()
+        pi1 = self._pi1(rf)
+        lam_pi2 = self._lam_pi2(rf)
+        # a14 Π2 = (w1 w0/η) Π2 = w2 w0/η · λΠ2.
+        inner = (
+            -2.0 * _safe_div(self.x1 + self.x2, eta) * rf
+            + 4.0 * ee
+            - v1 * (2.0 + _safe_div(v2, eta)) * pi1
+            + _safe_div(w2 * w0, eta) * lam_pi2
+        )
+        closed = self.gamma * inner
+        # Quadrature, s = sin²θ, c = cos²θ: f/(1 − u²) = r P Q.
+        ex = lambda v: jnp.asarray(v)[..., None]
+        s, c = _SIN2, _COS2
+        absa = -self.a
+        r = 2.0 * ex(absa) * (ex(d10) + ex(A) * c)
+        den1, den2 = ex(v2) + ex(A) * s, ex(w1) + ex(A) * c
+        P = _safe_div(ex(A) * s, den1)
+        Q = _safe_div(ex(A) * c, den2)
+        near1, near2 = A > v2, w1 < A
+        Fp = ex(absa * v1 * (v1 + d10))  # (Q r) at the pole s = −(1 − x2)/A
+        Fq = ex(absa * (-w0) * w2)  # (r P) at the pole s = 1 + (1 + x1)/A
+        g = jnp.where(
+            ex(near1),
+            Q * r - (Q * r - Fp) * _safe_div(ex(v2), den1),
+            jnp.where(ex(near2), P * r - (P * r - Fq) * _safe_div(ex(w1), den2), r * P * Q),
+        )
+        wt = _THETA_W / jnp.sqrt(ex(m1) + ex(m) * c)
+        extra = jnp.where(near1, -Fp[..., 0] * pi1, jnp.where(near2, -Fq[..., 0] * lam_pi2, 0.0))
+        quad = _safe_div(jnp.sum(wt * g, axis=-1) + extra, self.gamma)
+        J = jnp.where((A < _A_QUAD) & (m < 0.5), quad, closed)
+        return jnp.where(self.restoring, J, 0.0)
+
+    # --------------------------------------------------------------------- descent
+    def at_altitude(self, a_new: Scalar, n_iter: int = 16) -> "Oscillation":
+        """The oscillation after a changes slowly to ``a_new`` with R, G and J fixed (adiabatic).
+
+        Solves J(α_max; a_new, R, G) = J0 by bracketed Newton in α_max ∈ [0, π) with a fixed trip
+        count, started from the planar eq. (8) series; the gradient is implicit (last Newton step
+        with stopped derivative). If J0 exceeds the action of every libration at a_new (tumbling
+        over 180°), α_max = π and ``stabilized`` is False.
+        """
+        J0 = self.action()
+        a_new = jnp.asarray(a_new, jnp.float64)
+        R, G, J0, a_new, al0, a0 = jnp.broadcast_arrays(self.R, self.G, J0, a_new, self.alpha_max, self.a)
+        ok = a_new < 0
+        a_s = jnp.where(ok, a_new, -1.0)
+        hi_al = jnp.pi * (1.0 - 1e-9)
+
+        def J_of(al, R, G, a_s):
+            return Oscillation.from_alpha_max(al, R, G, a_s).action()
+
+        def resid_and_slope(al):
+            return jax.jvp(lambda x: J_of(x, _SG(R), _SG(G), _SG(a_s)) - _SG(J0), (al,), (jnp.ones_like(al),))
+
+        guess = alpha_max_eq8(jnp.minimum(al0, hi_al), a0, a_s, variant="series")
+
+        def body(_, state):
+            x, lo, hi = state
+            p, dp = resid_and_slope(x)
+            below = p < 0
+            lo = jnp.where(below, x, lo)
+            hi = jnp.where(below, hi, x)
+            xn = x - _safe_div(p, dp)
+            inside = (xn > lo) & (xn < hi) & (dp > 0)
+            return jnp.where(inside, xn, 0.5 * (lo + hi)), lo, hi
+
+        x0 = jnp.clip(_SG(guess), 1e-300, hi_al)
+        x, _, _ = jax.lax.fori_loop(0, n_iter, body, (x0, jnp.zeros_like(x0), jnp.full_like(x0, hi_al)))
+        x = _SG(x)
+        p, dp = resid_and_slope(x)
+        p = J_of(x, R, G, a_s) - J0  # with gradients w.r.t. R, G, a_new, J0
+        x = jnp.clip(x - _safe_div(p, _SG(dp)), 0.0, hi_al)
+        tumbling = _SG(J_of(jnp.full_like(x, hi_al), R, G, a_s)) < _SG(J0)
+        new = Oscillation.from_alpha_max(x, R, G, a_s)
+        stab = new.stabilized & ok & ~tumbling & self.restoring
+        return eqx.tree_at(lambda o: (o.restoring, o.stabilized), new, (ok & self.restoring, stab))
+
+
+# -------------------------------------------------------------------------- eq. (8)
+def _planar_invariant(m, m1):
+    """E(k) − k1² K(k) = m (R_F − R_D/3), args (0, m1, 1): no cancellation at small m."""
+    return m * (elliprf(0.0, m1, 1.0) - elliprd(0.0, m1, 1.0) / 3.0)
+
+
+def alpha_max_eq8(
+    alpha_max0: Scalar,
+    a0: Scalar,
+    a_new: Scalar,
+    variant: Literal["article", "series", "exact"] = "article",
+) -> Float[Array, "..."]:
+    """Planar adiabatic α_max after a changes from a0 to a_new (eq. 8), rad.
+
+    D = (E(k0) − k1₀² K(k0)) √(a0/a_new), k0 = sin(α_max0/2) (the corrected I0 of PHYSICS.md).
+    ``"article"``: α = 2 arcsin √(4D/π − 2D²/π² − D³/π³ − 2.5 D⁴/π⁴) as printed; ``"series"``: the
+    exact series reversion (fourth coefficient 1.25); ``"exact"``: solves E(k) − k1²K(k) = D for
+    k² (bracketed Newton, implicit gradient). The arcsin argument is clipped to [0, 1]; D ≥ 1
+    (over the top) gives π.
+    """
+    al0, a0, a_new = jnp.broadcast_arrays(*(jnp.asarray(v, jnp.float64) for v in (alpha_max0, a0, a_new)))
+    m0 = jnp.sin(0.5 * al0) ** 2
+    D = _planar_invariant(m0, jnp.cos(0.5 * al0) ** 2) * _safe_sqrt(_safe_div(a0, a_new))
+    x = D / jnp.pi
+    c4 = 2.5 if variant == "article" else 1.25
+    y = jnp.clip(4.0 * x - 2.0 * x**2 - x**3 - c4 * x**4, 0.0, 1.0)
+    if variant == "exact":
+
+        def resid(mm, D):
+            return _planar_invariant(mm, 1.0 - mm) - D
+
+        def body(_, state):
+            mm, lo, hi = state
+            p, dp = jax.jvp(lambda t: resid(t, _SG(D)), (mm,), (jnp.ones_like(mm),))
+            below = p < 0
+            lo, hi = jnp.where(below, mm, lo), jnp.where(below, hi, mm)
+            mn = mm - _safe_div(p, dp)
+            inside = (mn > lo) & (mn < hi)
+            return jnp.where(inside, mn, 0.5 * (lo + hi)), lo, hi
+
+        mm, _, _ = jax.lax.fori_loop(0, 30, body, (_SG(y), jnp.zeros_like(y), jnp.ones_like(y)))
+        mm = _SG(mm)
+        _, dp = jax.jvp(lambda t: resid(t, _SG(D)), (mm,), (jnp.ones_like(mm),))
+        y = jnp.clip(mm - _safe_div(resid(mm, D), _SG(dp)), 0.0, 1.0)
+        y = jnp.where(D >= 1.0, 1.0, y)
+    return 2.0 * jnp.arcsin(jnp.sqrt(y))
+
+
+# ------------------------------------------------------------ public thin wrappers
+def turning_points(R: Scalar, G: Scalar, a: Scalar, E: Scalar):
+    """Roots (x1, x2, x0) of the energy cubic: x1 = cos α_max, x2 = cos α_min, x0 ≤ −1."""
+    o = Oscillation.from_constants(R, G, a, E)
+    return o.x1, o.x2, o.x0
+
+
+def alpha_max(R: Scalar, G: Scalar, a: Scalar, E: Scalar) -> Float[Array, "..."]:
+    """α_max (rad); π where not stabilized (a ≥ 0, or α reaches 180°)."""
+    return Oscillation.from_constants(R, G, a, E).alpha_max
+
+
+def period(R: Scalar, G: Scalar, a: Scalar, E: Scalar) -> Float[Array, "..."]:
+    """Period of α, T = 2K(k)/γ (s); inf where a ≥ 0."""
+    return Oscillation.from_constants(R, G, a, E).period
+
+
+def cos_alpha(R: Scalar, G: Scalar, a: Scalar, E: Scalar, t: Scalar, t0: Scalar = 0.0) -> Float[Array, "..."]:
+    """cos α(t) of eq. (5), α = α_max at t = t0 (s)."""
+    return Oscillation.from_constants(R, G, a, E).cos_alpha(t, t0)
+
+
+def mean_cos_powers(R: Scalar, G: Scalar, a: Scalar, E: Scalar, n: int) -> Float[Array, "... n+1"]:
+    """N_0…N_n = ⟨cos^i α⟩ (eq. 6), stacked on a trailing axis."""
+    return Oscillation.from_constants(R, G, a, E).mean_cos_powers(n)
+
+
+def mean_ballistic_coefficient(R: Scalar, G: Scalar, a: Scalar, E: Scalar, coeffs) -> Float[Array, "..."]:
+    """β̄ = Σ a_σi N_i (eq. 6); coeffs = (a_σ0, …, a_σn) of eq. (3), units of β (m²/kg)."""
+    return Oscillation.from_constants(R, G, a, E).mean_ballistic_coefficient(coeffs)
+
+
+def action_integral(R: Scalar, G: Scalar, a: Scalar, E: Scalar) -> Float[Array, "..."]:
+    """Action J of eq. (7), the half-loop ∫α̇ dα (rad/s)."""
+    return Oscillation.from_constants(R, G, a, E).action()
+
+
+def alpha_max_at_altitude(R: Scalar, G: Scalar, a: Scalar, E: Scalar, a_new: Scalar) -> Float[Array, "..."]:
+    """α_max (rad) after a changes slowly to a_new with R, G and J fixed; π if it tumbles."""
+    return Oscillation.from_constants(R, G, a, E).at_altitude(a_new).alpha_max
