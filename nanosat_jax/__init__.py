@@ -1,10 +1,27 @@
 """nanosat_jax: differentiable models of passively aerodynamically stabilized CubeSats.
 
 Importing the package enables float64 in JAX (``jax_enable_x64``): the physics needs it.
+The data path runs geometry (`aero`) → `Satellite` → environment (`atmosphere`, `orbit`) →
+equations of motion (`motion`, `rigid_body`) → integration (`integrate`).
 """
 
 import jax
 
 jax.config.update("jax_enable_x64", True)
+
+from . import aero, atmosphere, constants, integrate, motion, orbit, presets, rigid_body  # noqa: E402
+from .atmosphere import NRLMSIS, USSA76  # noqa: E402
+from .integrate import (  # noqa: E402
+    SaveExtremes,
+    SaveFinal,
+    SaveSeries,
+    simulate_angle_of_attack,
+    simulate_descent,
+    simulate_rigid_body,
+    simulate_separation,
+)
+from .motion import energy, motion_constants  # noqa: E402
+from .rigid_body import RigidBodyModel  # noqa: E402
+from .satellite import Satellite  # noqa: E402
 
 __version__ = "0.1.0"

@@ -1,0 +1,288 @@
+"""Elliptic integrals and Jacobi elliptic functions as differentiable JAX functions.
+
+Conventions follow scipy / Abramowitz–Stegun / DLMF chapter 19 and 22:
+
+- the parameter is ``m = k²``; every complete function also accepts the complementary parameter
+  ``m1 = 1 − m``. Pass it whenever you know it more accurately than ``1 − m`` (near the separatrix
+  the physics gets ``m1`` from root differences; forming ``1 − m`` there would lose all of it);
+- ``Π(n | m) = ∫₀^{π/2} dθ / ((1 − n sin²θ) √(1 − m sin²θ))`` ("−n" sign, as scipy and mpmath);
+  :func:`ellippi_article` gives the article's (and GSL's) "+n" form.
+
+Everything is built on Carlson's symmetric integrals R_F, R_D, R_J (DLMF 19.16), computed by the
+duplication algorithm (DLMF 19.36.1) with a *fixed* number of steps, and on the descending Landen
+(AGM) scheme for the Jacobi functions (DLMF 22.20), also with a fixed number of steps. Fixed trip
+counts make every function jit-, vmap-, grad-, jacfwd- and hessian-safe: derivatives are taken
+through the iterations, which are exact identities (each duplication step leaves R_F, R_D, R_J
+unchanged), so they are as accurate as the values.
+
+Supported domain (full double precision, ≈ 1e-15 relative; see tests/test_elliptic.py):
+arguments x, y, z ≥ 0 with at most one of them zero, p > 0, and the ratio of the smallest nonzero
+argument to the largest ≥ 1e-300; hence 0 ≤ 1 − m ≥ 1e-300 for K, E, Π and the Jacobi functions.
+A partial derivative with respect to an argument that is exactly 0 is infinite (a √ branch point);
+hold such an argument constant, as the complete integrals here do. As for ``jnp.sqrt`` at 0, pushing
+a forward-mode tangent through a zero argument gives NaN.
+"""
+
+import jax
+import jax.numpy as jnp
+from jaxtyping import Array, ArrayLike, Float
+
+__all__ = [
+    "elliprf",
+    "elliprd",
+    "elliprj",
+    "ellipk",
+    "ellipe",
+    "ellip_e_minus_m1k",
+    "ellippi",
+    "ellippi_article",
+    "ellipj",
+]
+
+# Duplication steps. Each step shrinks the spread of the arguments by 4 once they are comparable;
+# a spread of 1e-300 first needs ~9 square-rooting steps to become comparable. With the degree-5
+# Taylor tail (error ~ spread⁶) 14 steps reach double precision at ratio 1e-300; two spare steps.
+_N_DUPLICATION = 16
+# Landen/AGM steps for the Jacobi functions: AGM(1, √m1) with m1 = 1e-300 converges in 13.
+_N_LANDEN = 16
+# |t − 1| below which R_C(1, t) is summed as a series (17 terms: error < 1e-18).
+_RC_SERIES_RADIUS = 0.1
+_RC_SERIES_TERMS = 17
+
+
+def _as_float_arrays(*args):
+    return jnp.broadcast_arrays(*(jnp.asarray(a, dtype=jnp.float64) for a in args))
+
+
+def _complement(m, m1):
+    """Broadcast (m, m1); m1 defaults to 1 − m (exact to rounding only when m is not near 1)."""
+    if m1 is None:
+        (m,) = _as_float_arrays(m)
+        return m, 1.0 - m
+    return tuple(_as_float_arrays(m, m1))
+
+
+def _rd_tail(X, Y, Z, P):
+    """Taylor tail shared by R_D and R_J (DLMF 19.36.2, Carlson 1995 eq. 2.19): P = Z for R_D."""
+    e2 = X * Y + X * Z + Y * Z - 3 * P**2
+    e3 = X * Y * Z + 2 * e2 * P + 4 * P**3
+    e4 = (2 * X * Y * Z + e2 * P + 3 * P**3) * P
+    e5 = X * Y * Z * P**2
+    return (
+        1
+        - 3 * e2 / 14
+        + e3 / 6
+        + 9 * e2**2 / 88
+        - 3 * e4 / 22
+        - 9 * e2 * e3 / 52
+        + 3 * e5 / 26
+    )
+
+
+def _rc_one(t):
+    """R_C(1, t) for t > 0 (DLMF 19.2.18–19), smooth through t = 1 and accurate as t → 0."""
+    e = t - 1
+    near_one = jnp.abs(e) < _RC_SERIES_RADIUS
+    # Σ (−e)^k / (2k + 1): the Taylor series of both closed forms about t = 1, by Horner.
+    series = jnp.zeros_like(e)
+    for k in reversed(range(_RC_SERIES_TERMS)):
+        series = 1 / (2 * k + 1) - e * series
+    e_safe = jnp.where(near_one, 1.0, e)  # keeps the unused branches finite under AD
+    s = jnp.sqrt(jnp.abs(e_safe))
+    above = jnp.arctan(s) / s
+    t_below = jnp.where(e_safe < 0, t, 0.5)
+    below = jnp.log((1 + s) / jnp.sqrt(t_below)) / s  # = artanh(s)/s without forming 1 − s
+    return jnp.where(near_one, series, jnp.where(e_safe > 0, above, below))
+
+
+def elliprf(
+    x: Float[ArrayLike, "..."], y: Float[ArrayLike, "..."], z: Float[ArrayLike, "..."]
+) -> Float[Array, "..."]:
+    """Carlson's R_F(x, y, z) = ½ ∫₀^∞ dt / √((t + x)(t + y)(t + z))  (DLMF 19.16.1).
+
+    x, y, z ≥ 0, at most one of them zero. Same argument order and values as scipy.special.elliprf.
+    """
+    return _rf_rd(*_as_float_arrays(x, y, z))[0]
+
+
+def elliprd(
+    x: Float[ArrayLike, "..."], y: Float[ArrayLike, "..."], z: Float[ArrayLike, "..."]
+) -> Float[Array, "..."]:
+    """Carlson's R_D(x, y, z) = (3/2) ∫₀^∞ dt / (√((t + x)(t + y)) (t + z)^{3/2})  (DLMF 19.16.5).
+
+    x, y ≥ 0 (not both zero), z > 0. Symmetric in x, y only; as scipy.special.elliprd.
+    """
+    return _rf_rd(*_as_float_arrays(x, y, z))[1]
+
+
+def _rf_rd(x, y, z):
+    """R_F(x, y, z) and R_D(x, y, z) from one duplication sequence (both use the same steps)."""
+    a_f = (x + y + z) / 3
+    a_d = (x + y + 3 * z) / 5
+    # Deviations scaled by 4^-j stay exact differences of the *initial* arguments (Carlson 1995).
+    dx_f, dy_f = a_f - x, a_f - y
+    dx_d, dy_d = a_d - x, a_d - y
+
+    def step(j, carry):
+        x, y, z, a_f, a_d, rd_sum, scale = carry
+        sx, sy, sz = jnp.sqrt(x), jnp.sqrt(y), jnp.sqrt(z)
+        lam = sx * sy + sy * sz + sz * sx
+        rd_sum = rd_sum + scale / (sz * (z + lam))
+        quarter = lambda v: (v + lam) / 4  # the duplication theorem, DLMF 19.26.18
+        return quarter(x), quarter(y), quarter(z), quarter(a_f), quarter(a_d), rd_sum, scale / 4
+
+    zeros = jnp.zeros_like(x)
+    _, _, _, a_f, a_d, rd_sum, scale = jax.lax.fori_loop(
+        0, _N_DUPLICATION, step, (x, y, z, a_f, a_d, zeros, jnp.ones_like(x))
+    )
+    X, Y = scale * dx_f / a_f, scale * dy_f / a_f
+    Z = -(X + Y)
+    e2, e3 = X * Y - Z**2, X * Y * Z
+    rf = (1 - e2 / 10 + e3 / 14 + e2**2 / 24 - 3 * e2 * e3 / 44) / jnp.sqrt(a_f)
+    X, Y = scale * dx_d / a_d, scale * dy_d / a_d
+    Z = -(X + Y) / 3
+    rd = 3 * rd_sum + scale * _rd_tail(X, Y, Z, Z) / (a_d * jnp.sqrt(a_d))
+    return rf, rd
+
+
+def elliprj(
+    x: Float[ArrayLike, "..."],
+    y: Float[ArrayLike, "..."],
+    z: Float[ArrayLike, "..."],
+    p: Float[ArrayLike, "..."],
+) -> Float[Array, "..."]:
+    """Carlson's R_J(x, y, z, p) = (3/2) ∫₀^∞ dt / ((t + p) √((t + x)(t + y)(t + z)))  (DLMF 19.16.2).
+
+    x, y, z ≥ 0 with at most one zero, and p > 0 (the Cauchy principal value for p < 0 is not
+    implemented; :func:`ellippi` reaches n > 1 through a transformation instead). As scipy's elliprj.
+    """
+    x, y, z, p = _as_float_arrays(x, y, z, p)
+    a = (x + y + z + 2 * p) / 5
+    dx, dy, dz = a - x, a - y, a - z
+
+    def step(j, carry):
+        x, y, z, p, a, rj_sum, scale = carry
+        sx, sy, sz = jnp.sqrt(x), jnp.sqrt(y), jnp.sqrt(z)
+        lam = sx * sy + sy * sz + sz * sx
+        # Carlson's (1979) R_C(alpha, beta) term, alpha = root², beta = p (p + λ)²: both are sums of
+        # positive terms, so beta/alpha keeps full precision even where it is ~1e-30 (p far below
+        # x, y, z), and working with root = √alpha avoids underflow down to p ~ 1e-300.
+        root = p * (sx + sy + sz) + sx * sy * sz
+        ratio = (jnp.sqrt(p) * (p + lam) / root) ** 2
+        rj_sum = rj_sum + scale * _rc_one(ratio) / root
+        quarter = lambda v: (v + lam) / 4
+        return quarter(x), quarter(y), quarter(z), quarter(p), quarter(a), rj_sum, scale / 4
+
+    _, _, _, _, a, rj_sum, scale = jax.lax.fori_loop(
+        0, _N_DUPLICATION, step, (x, y, z, p, a, jnp.zeros_like(x), jnp.ones_like(x))
+    )
+    X, Y, Z = scale * dx / a, scale * dy / a, scale * dz / a
+    P = -(X + Y + Z) / 2
+    return 3 * rj_sum + scale * _rd_tail(X, Y, Z, P) / (a * jnp.sqrt(a))
+
+
+def ellipk(m: Float[ArrayLike, "..."], m1: Float[ArrayLike, "..."] | None = None) -> Float[Array, "..."]:
+    """Complete elliptic integral of the first kind K(m) = ∫₀^{π/2} dθ / √(1 − m sin²θ).
+
+    K = R_F(0, m1, 1) (DLMF 19.25.1) depends on m1 = 1 − m alone; when ``m1`` is given, ``m`` only
+    sets the broadcast shape. m ≤ 1 (m < 0 allowed); K(1) = inf. As scipy.special.ellipk(m).
+    """
+    m, m1 = _complement(m, m1)
+    return _rf_rd(jnp.zeros_like(m1), m1, jnp.ones_like(m1))[0]
+
+
+def ellipe(m: Float[ArrayLike, "..."], m1: Float[ArrayLike, "..."] | None = None) -> Float[Array, "..."]:
+    """Complete elliptic integral of the second kind E(m) = ∫₀^{π/2} √(1 − m sin²θ) dθ.
+
+    E = R_F(0, m1, 1) − (m/3) R_D(0, m1, 1) (DLMF 19.25.1). m ≤ 1. As scipy.special.ellipe(m).
+    """
+    m, m1 = _complement(m, m1)
+    rf, rd = _rf_rd(jnp.zeros_like(m1), m1, jnp.ones_like(m1))
+    return rf - m * rd / 3
+
+
+def ellip_e_minus_m1k(
+    m: Float[ArrayLike, "..."], m1: Float[ArrayLike, "..."] | None = None
+) -> Float[Array, "..."]:
+    """E(m) − (1 − m) K(m) = m (R_F − R_D/3), Carlson arguments (0, m1, 1), without cancellation.
+
+    The difference is O(m) as m → 0 (≈ π m / 4) and the two-term form loses all digits there; this
+    form is exact. It also gives dK/dm = (E − m1 K)/(2 m m1) (DLMF 19.4.1) at small m.
+    """
+    m, m1 = _complement(m, m1)
+    rf, rd = _rf_rd(jnp.zeros_like(m1), m1, jnp.ones_like(m1))
+    return m * (rf - rd / 3)
+
+
+def ellippi(
+    n: Float[ArrayLike, "..."],
+    m: Float[ArrayLike, "..."],
+    m1: Float[ArrayLike, "..."] | None = None,
+) -> Float[Array, "..."]:
+    """Complete elliptic integral of the third kind Π(n | m) = ∫₀^{π/2} dθ / ((1 − n sin²θ) √(1 − m sin²θ)).
+
+    "−n" convention of Abramowitz–Stegun, scipy and mpmath; m ≤ 1, any real n ≠ 1; for n > 1 the
+    integral is a Cauchy principal value (as mpmath.ellippi). For |n| ≤ 1,
+    Π = R_F(0, m1, 1) + (n/3) R_J(0, m1, 1, 1 − n) (DLMF 19.25.2). For |n| > 1 that sum cancels
+    (Π ~ π/(2√−n) as n → −∞), so with n' = m/n (DLMF 19.7.9 and its principal-value form 19.6.5):
+    Π(n | m) = −(n'/3) R_J(0, m1, 1, 1 − n') + [n < −1] π / (2 √((1 − n)(1 − n'))).
+    """
+    m, m1 = _complement(m, m1)
+    n, m, m1 = _as_float_arrays(n, m, m1)
+    transform = jnp.abs(n) > 1
+    n_eff = jnp.where(transform, m / jnp.where(transform, n, 2.0), n)
+    zeros, ones = jnp.zeros_like(m1), jnp.ones_like(m1)
+    tail = n_eff / 3 * elliprj(zeros, m1, ones, 1 - n_eff)
+    below = n < -1
+    radicand = jnp.where(below, (1 - n) * (1 - n_eff), 1.0)  # negative for n > 1: keep out of AD
+    circular = jnp.where(below, jnp.pi / (2 * jnp.sqrt(radicand)), 0.0)
+    k = _rf_rd(zeros, m1, ones)[0]
+    return jnp.where(transform, circular - tail, k + tail)
+
+
+def ellippi_article(
+    n: Float[ArrayLike, "..."],
+    m: Float[ArrayLike, "..."],
+    m1: Float[ArrayLike, "..."] | None = None,
+) -> Float[Array, "..."]:
+    """The article's (and GSL's) "+n" Π: ∫₀^{π/2} dθ / ((1 + n sin²θ) √(1 − m sin²θ)), m = k².
+
+    Π_article(n, k) = Π(−n | k²) = R_F(0, 1 − k², 1) − (n/3) R_J(0, 1 − k², 1, 1 + n); see
+    PHYSICS.md, eq. 7. Regular for n > −1; large n > 1 (α passing near 0) uses the n → m/n form.
+    """
+    return ellippi(-jnp.asarray(n, dtype=jnp.float64), m, m1)
+
+
+def ellipj(
+    u: Float[ArrayLike, "..."],
+    m: Float[ArrayLike, "..."],
+    m1: Float[ArrayLike, "..."] | None = None,
+) -> tuple[Float[Array, "..."], Float[Array, "..."], Float[Array, "..."], Float[Array, "..."]]:
+    """Jacobi elliptic functions (sn, cn, dn, am)(u | m), as scipy.special.ellipj(u, m).
+
+    Descending Landen transformation / AGM (DLMF 22.20.1–2) started from b₀ = √m1, so m → 1 keeps
+    all the digits carried by m1 (scipy's ellipj, given m only, is wrong by O(1) at 1 − m ~ 1e-13).
+    0 ≤ m ≤ 1 with m1 ≥ 1e-300 (m < 0 also works). dn = √(m1 + m cn²) avoids 1 − m sn² cancelling.
+    sn, cn, dn have absolute error ~1e-16 (times |u| for large |u|); near a zero of cn the
+    relative error of cn is that absolute error divided by |cn|.
+    """
+    m, m1 = _complement(m, m1)
+    u, m, m1 = _as_float_arrays(u, m, m1)
+    b = jnp.sqrt(m1)
+    # a₁, b₁, c₁ from a₀ = 1, b₀ = √m1; c₁ = (1 − √m1)/2 written without cancellation at small m.
+    a, c, b = (1 + b) / 2, m / (2 * (1 + b)), jnp.sqrt(b)
+
+    def descend(carry, _):
+        a, b, c = carry
+        a_next = (a + b) / 2
+        return (a_next, jnp.sqrt(a * b), c**2 / (4 * a_next)), (a, c / a)
+
+    _, (means, ratios) = jax.lax.scan(descend, (a, b, c), None, length=_N_LANDEN)
+
+    def ascend(phi, ratio):
+        return (phi + jnp.arcsin(ratio * jnp.sin(phi))) / 2, None
+
+    # At level N the modulus c_N/a_N has underflowed to ~0, where am(v) = v with v = 2^N a_N u.
+    am, _ = jax.lax.scan(ascend, 2.0**_N_LANDEN * means[-1] * u, ratios, reverse=True)
+    sn, cn = jnp.sin(am), jnp.cos(am)
+    return sn, cn, jnp.sqrt(m1 + m * cn**2), am

@@ -1,0 +1,1 @@
+import nanosat_jax  # noqa: F401  (enables float64 before any test builds arrays)
