@@ -43,7 +43,7 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, ArrayLike, Bool, Float
 
-from .elliptic import ellipj_m1, elliprd, elliprf, elliprj
+from .elliptic import ellipj, elliprd, elliprf, elliprj
 
 Scalar = Float[ArrayLike, "..."]
 
@@ -104,18 +104,22 @@ def _bracketed_root(c, lo, hi, guess, increasing):
     lo, hi = _SG(lo), _SG(hi)
 
     def body(_, state):
-        x, lo, hi = state
+        x, lo, hi, best, pbest = state
         p, dp = _horner(c, x)
+        # Keep the smallest residual seen: near a root rounding can point Newton the wrong way.
+        better = jnp.abs(p) < pbest
+        best, pbest = jnp.where(better, x, best), jnp.where(better, jnp.abs(p), pbest)
         below = sgn * p < 0
         lo = jnp.where(below, x, lo)
         hi = jnp.where(below, hi, x)
         xn = x - _safe_div(p, dp)
-        inside = (xn > lo) & (xn < hi) & (dp != 0)
-        return jnp.where(inside, xn, 0.5 * (lo + hi)), lo, hi
+        inside = (xn >= lo) & (xn <= hi) & (dp != 0)
+        return jnp.where(inside, xn, 0.5 * (lo + hi)), lo, hi, best, pbest
 
     x0 = jnp.clip(_SG(guess), lo, hi)
-    x, _, _ = jax.lax.fori_loop(0, _N_ROOT_ITER, body, (x0, lo, hi))
-    return x
+    init = (x0, lo, hi, x0, jnp.full_like(x0, jnp.inf))
+    x, _, _, best, pbest = jax.lax.fori_loop(0, _N_ROOT_ITER, body, init)
+    return jnp.where(jnp.abs(_horner(c, x)[0]) < pbest, x, best)
 
 
 class Oscillation(eqx.Module):
@@ -167,11 +171,14 @@ class Oscillation(eqx.Module):
         d1 = jnp.minimum(_implicit_newton(cdn, d1), 0.0)
         d2 = jnp.maximum(_implicit_newton(cdn, d2), 0.0)
         amp = d2 - d1
-        # Relative precision of 1 − x2 and 1 + x1 near the poles: Newton in the local expansions.
+        # Relative precision of 1 − x2 and 1 + x1 near the poles: Newton in the local expansions,
+        # used only where the pole is nearer than the centre (elsewhere the local form is the
+        # worse-conditioned one: another root lies closer to the pole than this one).
         v2 = jnp.clip(onemc - d2, 0.0, onemc)
         w1 = jnp.clip(onepc + d1, 0.0, onepc)
-        v2 = jnp.clip(_implicit_newton(cv, jnp.clip(_implicit_newton(cv, v2), 0.0, onemc)), 0.0, onemc)
-        w1 = jnp.clip(_implicit_newton(cw, jnp.clip(_implicit_newton(cw, w1), 0.0, onepc)), 0.0, onepc)
+        pol = lambda cc, x, hi: jnp.clip(_implicit_newton(cc, jnp.clip(_implicit_newton(cc, x), 0.0, hi)), 0.0, hi)
+        v2 = jnp.where(v2 < d2, pol(cv, v2, onemc), v2)
+        w1 = jnp.where(w1 < -d1, pol(cw, w1, onepc), w1)
         # Third root from the sum of roots in w (w0 + w1 + w2 = 2 + Em/a), then polished in w.
         w0 = jnp.minimum(_safe_div(Em, a) - w1 + v2, 0.0)
         for _ in range(2):
@@ -301,7 +308,7 @@ class Oscillation(eqx.Module):
 
     def _jacobi(self, t, t0):
         tau = self.gamma * (jnp.asarray(t, jnp.float64) - t0)
-        return ellipj_m1(tau, self.m1)
+        return ellipj(tau, self.m, self.m1)[:3]
 
     def cos_alpha(self, t: Scalar, t0: Scalar = 0.0) -> Float[Array, "..."]:
         """cos α(t) of eq. (5) (α = α_max at t = t0), as x1 + A m1 sn²τ/dn²τ = x1 + A cn²(τ + K)."""
@@ -328,7 +335,7 @@ class Oscillation(eqx.Module):
         """Midpoint nodes in τ on [0, K] (one half-period): (1 − u, 1 + u), equal weights."""
         ex = lambda v: jnp.asarray(v)[..., None]
         tau = ex(self.K) * ((np.arange(N_TIME) + 0.5) / N_TIME)
-        sn, cn, dn = ellipj_m1(tau, ex(self.m1))
+        sn, cn, dn, _ = ellipj(tau, ex(self.m), ex(self.m1))
         one_minus = ex(self.v2) + ex(self.amp) * (cn / dn) ** 2
         one_plus = ex(self.w1) + ex(self.amp) * ex(self.m1) * (sn / dn) ** 2
         return one_minus, one_plus
