@@ -1,0 +1,56 @@
+"""Rigid-body reference: the orbital-frame kinematics and gravity-gradient torque it can add."""
+
+import jax.numpy as jnp
+import numpy as np
+
+from nanosat_jax import integrate, rigid_body
+from nanosat_jax.atmosphere import USSA76
+from nanosat_jax.orbit import orbital_rate
+from nanosat_jax.presets import samsat_qb50_like
+
+
+def _rotate_y(v, theta):
+    c, s = np.cos(theta), np.sin(theta)
+    return np.array([c * v[0] + s * v[2], v[1], -s * v[0] + c * v[2]])
+
+
+def test_gravity_gradient_pitch_libration_frequency():
+    """x (least inertia) along the local vertical: pitch frequency n √(3 (Jn − Jx)/Jn)."""
+    n, iota, theta0 = 1.1e-3, 0.3, 1e-3
+    e_R = _rotate_y(np.array([1.0, 0.0, 0.0]), theta0)
+    e_V = _rotate_y(np.array([0.0, 0.0, 1.0]), theta0)
+    omega = np.array([0.0, -n, 0.0])  # co-rotating with the orbital frame (e_N = e_R × e_V = −y)
+    model = rigid_body.RigidBodyModel(0.0, iota, n, gravity_gradient=True)
+    expected = 2 * np.pi / (n * np.sqrt(3 * (1 - iota)))
+    ts = jnp.linspace(0.0, 3 * expected, 3001)
+    y = integrate.simulate_rigid_body(model, jnp.asarray(omega), jnp.asarray(e_V), jnp.asarray(e_R), ts[-1], integrate.SaveSeries(ts), rtol=1e-12, atol=1e-15)
+    pitch = np.arctan2(np.asarray(y[2][:, 2]), np.asarray(y[2][:, 0]))
+    assert np.max(np.abs(pitch)) < 1.01 * theta0  # bounded libration: the vertical is stable
+    crossings = ts[:-1][np.sign(pitch[:-1]) != np.sign(pitch[1:])]
+    period = 2 * np.mean(np.diff(crossings))
+    np.testing.assert_allclose(period, expected, rtol=1e-3)
+    # Without gravity gradient the co-rotating body spins freely about its principal y axis, in
+    # step with the orbital frame: the pitch stays θ0 (the libration above is the torque's doing).
+    free = rigid_body.RigidBodyModel(0.0, iota, n, gravity_gradient=False)
+    y = integrate.simulate_rigid_body(free, jnp.asarray(omega), jnp.asarray(e_V), jnp.asarray(e_R), ts[-1], integrate.SaveSeries(ts), rtol=1e-12, atol=1e-15)
+    assert np.max(np.abs(np.arctan2(y[2][:, 2], y[2][:, 0]))) < 1.0000001 * theta0
+    assert np.min(np.abs(np.arctan2(y[2][:, 2], y[2][:, 0]))) > 0.9999999 * theta0
+    y = integrate.simulate_rigid_body(free, jnp.zeros(3), jnp.asarray(e_V), jnp.asarray(e_R), ts[-1], integrate.SaveSeries(ts), rtol=1e-12, atol=1e-15)
+    # A body at inertial rest sees the orbital frame turn at n: e_V turns towards −e_R ≈ −x, so
+    # α grows from π/2 − θ0 at the rate n.
+    alpha = np.asarray(rigid_body.angle_of_attack(y[1]))
+    np.testing.assert_allclose(alpha[:200], np.pi / 2 - theta0 + n * np.asarray(ts[:200]), atol=1e-9)
+
+
+def test_orbit_effects_vanish_in_the_article_limit():
+    sat = samsat_qb50_like()
+    atm = USSA76()
+    plain = rigid_body.RigidBodyModel.from_satellite(sat, 380e3, atm)
+    orbit = rigid_body.RigidBodyModel.from_satellite(sat, 380e3, atm, orbit=True)
+    assert plain.orbital_rate == 0.0 and not plain.gravity_gradient
+    np.testing.assert_allclose(orbit.orbital_rate, orbital_rate(380e3), rtol=1e-15)
+    np.testing.assert_allclose(orbit.a, sat.restoring_coefficient(380e3, atm), rtol=1e-15)
+    # With orbit effects R, G, E drift; without them they are conserved (test_integrate checks
+    # that to 1e-9). Here: the aerodynamic frequency of the preset is within a factor ~3 of n,
+    # so the orbital terms matter (PHYSICS.md "Model validity").
+    assert 0.3 < np.sqrt(-float(orbit.a)) / float(orbit.orbital_rate) < 3.0
