@@ -1,14 +1,62 @@
-"""Free-molecular aerodynamics of a box body with absolutely inelastic impact (PHYSICS.md).
+"""Free-molecular aerodynamics: box closed forms and a differentiable flat-panel model.
 
-Body a × a × L (width ``a``, length ``L`` along the longitudinal axis x); the flow direction in
-body axes is e_V = (cos α, −sin α sin φ, sin α cos φ). With absolutely inelastic impact every wetted
-face takes the momentum flux ρV² (n·e_V) A along the flow, so the force is pure drag on the
-projected area S_p and the centre of pressure is the geometric centre.
+Conventions (PHYSICS.md). Body axis x points forward. The flow direction e_V — the direction in
+which the centre of mass moves relative to the gas — is e_V = (cos α, −sin α sin φ, sin α cos φ)
+in body axes; the gas hits a panel whose outward normal n has c = n·e_V > 0. Forces are
+referred to q S (q = ρV²/2), moments about the centre of mass to q S l. The restoring-moment
+coefficient m(α, φ) = M·k / (q S l) is the component along k = (e_V × x)/sin α = (0, cos φ,
+sin φ), the axis about which a positive rotation increases α, so that J_n α̈ = q S l m and
+m < 0 restores (the Satellite's m0 < 0).
+
+**Box closed forms.** Body a × a × L with absolutely inelastic impact: every wetted face takes the
+momentum flux ρV² (n·e_V) A along the flow, so the force is pure drag on the projected area S_p
+and the centre of pressure is the geometric centre.
+
+**Panel model.** `coefficients` sums flat-plate loads over the `geometry.Panels` of a
+`geometry.Geometry`, for either gas–surface model:
+
+* `Inelastic` (the article's, default): per unit area p = 2c₊², τ = 2c₊ sin θ, i.e. the force
+  −2 q A c₊ e_V, drag C_xa = 2 S_p / S.
+* `Diffuse`: Sentman's (1961) closed forms for a drifting Maxwellian with diffuse re-emission
+  at temperature T_r = T_i + α_acc (T_w − T_i) (Schamberg's accommodation), T_i = m_g V²/(4k)
+  the temperature of the incident kinetic energy, mean re-emission speed ratio
+  v_r/v_i = √(T_r / (2 T_i)) (the form of Sutton 2009 and Doornbos 2012; Moe's √(2/3) factor
+  is not used). With s the molecular speed ratio, e = exp(−c²s²), Z = 1 + erf(cs):
+  p = [c s e/√π + (½ + c²s²) Z]/s² + ½ (v_r/v_i)(√π c Z + e/s) and τ/sin θ = e/(s√π) + c Z,
+  valid on both sides of a panel (the thermal flux reaches faces with c < 0 too).
+
+The load on a panel is q A [−p n − (τ/sin θ)(e_V − c n)] (pressure into the face, shear along
+the incident tangential direction).
+
+**Shadowing** (`Shadowing`): each panel is sampled on a cell-centred grid; a sample is dark if
+the ray from it upstream (along +e_V) hits any panel of another convex component (panels of one
+convex component cannot shadow each other). It is a hyperthermal approximation (the thermal part of the flux at finite s is not
+shadowed differently) and ignores multiple reflections. The hard indicator makes the loads
+piecewise constant in the geometry at the shadow edges (gradients miss the motion of shadow
+edges and finite differences jump); ``width > 0`` replaces the step by logistic ramps of that
+width (m) for gradient-based design. Cost ∝ panels² × samples per direction.
+
+**Roll averaging** (`RollQuadrature`): Gauss–Legendre on equal φ sectors starting at φ = 0. For
+panels whose normals are along x or transverse at roll angles that are multiples of the sector
+width, the integrand is smooth on every sector and the average is exact to rounding (the box
+test: 4/π to 1e-12); kinks inside a sector (canted feathers, shadow edges) converge
+algebraically (error ~1e-5 relative at the defaults).
 """
 
+import equinox as eqx
 import jax
 import jax.numpy as jnp
+import numpy as np
+from jax.scipy.special import erf
 from jaxtyping import Array, ArrayLike, Float
+
+from .geometry import Geometry, Panels
+
+BOLTZMANN = 1.380649e-23
+"""Boltzmann constant, J/K (exact, SI 2019)."""
+
+ATOMIC_MASS = 1.66053906660e-27
+"""Atomic mass constant, kg (CODATA 2018)."""
 
 
 def box_projected_area(
@@ -67,3 +115,325 @@ def fit_cos_series(beta_fn, degree: int, num: int = 721) -> tuple[Float[Array, "
     q, r = jnp.linalg.qr(basis)
     coeffs = jax.scipy.linalg.solve_triangular(r, q.T @ values)
     return coeffs, jnp.max(jnp.abs(basis @ coeffs - values))
+
+
+# --- Gas-surface interaction ------------------------------------------------------------------
+
+
+class Inelastic(eqx.Module):
+    """Absolutely inelastic impact (the article's model): molecules stick, no re-emission."""
+
+    def pressure_shear(self, c: Float[Array, "..."]) -> tuple[Float[Array, "..."], Float[Array, "..."]]:
+        """Pressure p/q and shear (τ/sin θ)/q on a face with c = n·e_V = cos θ."""
+        c_plus = jnp.maximum(c, 0.0)
+        return 2.0 * c_plus**2, 2.0 * c_plus
+
+
+DEFAULT_GAS_TEMPERATURE = 1000.0
+"""Default free-stream temperature, K (a mid-activity thermosphere; the density models carry
+no temperature)."""
+
+DEFAULT_MOLECULAR_MASS = 16.0 * ATOMIC_MASS
+"""Default molecular mass, kg: atomic oxygen, the main constituent at 200-500 km."""
+
+DEFAULT_WALL_TEMPERATURE = 300.0
+"""Default wall temperature, K."""
+
+
+class Diffuse(eqx.Module):
+    """Diffuse re-emission, Sentman's closed forms (see the module docstring).
+
+    Attributes:
+        speed_ratio: molecular speed ratio s = V / √(2 k T / m_g).
+        reemission_ratio: v_r / v_i = √(½ [1 + α_acc (T_w / T_i − 1)]), T_i = m_g V² / (4k).
+    """
+
+    speed_ratio: Float[Array, ""] = eqx.field(converter=jnp.asarray)
+    reemission_ratio: Float[Array, ""] = eqx.field(converter=jnp.asarray)
+
+    @classmethod
+    def from_conditions(
+        cls,
+        speed=7.7e3,
+        gas_temperature=DEFAULT_GAS_TEMPERATURE,
+        molecular_mass=DEFAULT_MOLECULAR_MASS,
+        wall_temperature=DEFAULT_WALL_TEMPERATURE,
+        accommodation=1.0,
+    ) -> "Diffuse":
+        """From the speed V (m/s), gas temperature (K), molecular mass (kg), wall temperature (K)
+        and energy accommodation coefficient α_acc ∈ [0, 1]."""
+        kt_over_m = BOLTZMANN * jnp.asarray(gas_temperature) / molecular_mass
+        s = speed / jnp.sqrt(2.0 * kt_over_m)
+        incident_temperature = molecular_mass * jnp.asarray(speed) ** 2 / (4.0 * BOLTZMANN)
+        ratio = jnp.sqrt(0.5 * (1.0 + accommodation * (wall_temperature / incident_temperature - 1.0)))
+        return cls(s, ratio)
+
+    @classmethod
+    def at_altitude(cls, H, **kwargs) -> "Diffuse":
+        """At the circular orbital speed of altitude H (m); other arguments as `from_conditions`."""
+        from .orbit import circular_velocity
+
+        return cls.from_conditions(speed=circular_velocity(H), **kwargs)
+
+    def pressure_shear(self, c: Float[Array, "..."]) -> tuple[Float[Array, "..."], Float[Array, "..."]]:
+        """Pressure p/q and shear (τ/sin θ)/q on a face with c = n·e_V = cos θ."""
+        s = self.speed_ratio
+        e = jnp.exp(-((c * s) ** 2))
+        z = 1.0 + erf(c * s)
+        incident = (c * s * e / jnp.sqrt(jnp.pi) + (0.5 + (c * s) ** 2) * z) / s**2
+        reemitted = 0.5 * self.reemission_ratio * (jnp.sqrt(jnp.pi) * c * z + e / s)
+        return incident + reemitted, e / (s * jnp.sqrt(jnp.pi)) + c * z
+
+
+class Shadowing(eqx.Module):
+    """Ray-test shadowing between components: ``samples`` × ``samples`` points per panel;
+    ``width`` (m) = 0 is the hard indicator, > 0 logistic ramps of that width."""
+
+    samples: int = eqx.field(default=4, static=True)
+    width: float = eqx.field(default=0.0, static=True)
+
+
+class RollQuadrature(eqx.Module):
+    """Gauss–Legendre rule for the φ-average: ``nodes`` points on each of ``sectors`` equal
+    sectors of [0, 2π) starting at φ = 0."""
+
+    sectors: int = eqx.field(default=8, static=True)
+    nodes: int = eqx.field(default=8, static=True)
+
+    def rule(self) -> tuple[np.ndarray, np.ndarray]:
+        """Nodes φ (rad) and weights summing to 1."""
+        x, w = np.polynomial.legendre.leggauss(self.nodes)
+        width = 2 * np.pi / self.sectors
+        start = width * np.arange(self.sectors)[:, None]
+        phi = (start + width * (x[None, :] + 1) / 2).ravel()
+        return phi, np.tile(w / 2, self.sectors) / self.sectors
+
+
+class FlowModel(eqx.Module):
+    """How loads are computed: gas–surface ``surface`` model, ``shadowing`` (None: off) and the
+    ``roll`` quadrature of φ-averages."""
+
+    surface: Inelastic | Diffuse = Inelastic()
+    shadowing: Shadowing | None = Shadowing()
+    roll: RollQuadrature = RollQuadrature()
+
+
+# --- Loads ------------------------------------------------------------------------------------
+
+
+def flow_direction(alpha, phi) -> Float[Array, "... 3"]:
+    """e_V = (cos α, −sin α sin φ, sin α cos φ) in body axes."""
+    alpha, phi = jnp.asarray(alpha), jnp.asarray(phi)
+    return jnp.stack(
+        [jnp.cos(alpha) + 0 * phi, -jnp.sin(alpha) * jnp.sin(phi), jnp.sin(alpha) * jnp.cos(phi)], -1
+    )
+
+
+def _occluder_mask(panels: Panels) -> np.ndarray:
+    comp = np.asarray(panels.component)
+    return comp[:, None] != comp[None, :]
+
+
+def lit_fraction(
+    panels: Panels, points: Float[Array, "n k 3"], e_v: Float[Array, " 3"], shadowing: Shadowing
+) -> Float[Array, "n k"]:
+    """1 for a sample point whose upstream ray (+e_V) hits no panel of another component, else 0
+    (or a logistic-smoothed value if ``shadowing.width > 0``)."""
+    mask = _occluder_mask(panels)  # (n, n): [receiver, occluder]
+    den = panels.normals @ e_v  # (n_occ,)
+    den = jnp.where(jnp.abs(den) > 1e-12, den, 1e-12)
+    # Distance t along the ray to each occluder plane and in-plane offsets of the hit point.
+    rel = panels.centres[None, None, :, :] - points[:, :, None, :]  # (n, k, n_occ, 3)
+    t = jnp.einsum("nkoi,oi->nko", rel, panels.normals) / den
+    hit = -rel + t[..., None] * e_v
+    du = jnp.abs(jnp.einsum("nkoi,oi->nko", hit, panels.axis_u))
+    dv = jnp.abs(jnp.einsum("nkoi,oi->nko", hit, panels.axis_v))
+    half_u, half_v = panels.size_u / 2, panels.size_v / 2
+    if shadowing.width > 0:
+        w = shadowing.width
+        blocked = jax.nn.sigmoid(t / w) * jax.nn.sigmoid((half_u - du) / w) * jax.nn.sigmoid((half_v - dv) / w)
+    else:
+        blocked = ((t > 0) & (du <= half_u) & (dv <= half_v)).astype(points.dtype)
+    return jnp.prod(1.0 - blocked * mask[:, None, :], axis=-1)
+
+
+class Coefficients(eqx.Module):
+    """Aerodynamic coefficients for one flow direction (or a batch).
+
+    Attributes:
+        force: F / (q S), body axes (…, 3).
+        moment: M / (q S l) about the centre of mass, body axes (…, 3).
+        drag: C_xa = −F·e_V / (q S).
+        pitch: m = M·k / (q S l), k = (0, cos φ, sin φ); m < 0 restores.
+    """
+
+    force: Float[Array, "... 3"]
+    moment: Float[Array, "... 3"]
+    drag: Float[Array, "..."]
+    pitch: Float[Array, "..."]
+
+
+def _direction_loads(geometry: Geometry, flow: FlowModel, alpha, phi) -> Coefficients:
+    """Coefficients for scalar (α, φ)."""
+    panels = geometry.panels
+    e_v = flow_direction(alpha, phi)
+    c = panels.normals @ e_v
+    p, tau = flow.surface.pressure_shear(c)
+    traction = -p[:, None] * panels.normals - tau[:, None] * (e_v - c[:, None] * panels.normals)
+    use_shadows = flow.shadowing is not None and bool(_occluder_mask(panels).any())
+    if use_shadows:
+        points, weights = panels.sample_points(flow.shadowing.samples)
+        lit = weights * lit_fraction(panels, points, e_v, flow.shadowing)
+        area = jnp.sum(lit, axis=1)
+        first_moment = jnp.einsum("nk,nki->ni", lit, points - geometry.cm)
+    else:
+        area = panels.areas
+        first_moment = area[:, None] * (panels.centres - geometry.cm)
+    force = jnp.sum(area[:, None] * traction, axis=0)
+    moment = jnp.sum(jnp.cross(first_moment, traction), axis=0)
+    force = force / geometry.ref_area
+    moment = moment / (geometry.ref_area * geometry.ref_length)
+    k = jnp.stack([jnp.zeros_like(phi), jnp.cos(phi), jnp.sin(phi)])
+    return Coefficients(force, moment, -force @ e_v, moment @ k)
+
+
+@eqx.filter_jit
+def coefficients(
+    geometry: Geometry, alpha: Float[ArrayLike, "..."], phi: Float[ArrayLike, "..."], flow: FlowModel = FlowModel()
+) -> Coefficients:
+    """Force, moment, C_xa and m for flow directions (α, φ) (rad, broadcast together)."""
+    alpha, phi = jnp.broadcast_arrays(jnp.asarray(alpha, float), jnp.asarray(phi, float))
+    fn = lambda a, f: _direction_loads(geometry, flow, a, f)  # noqa: E731
+    out = jax.vmap(fn)(alpha.ravel(), phi.ravel())
+    return jax.tree.map(lambda x: x.reshape(alpha.shape + x.shape[1:]), out)
+
+
+def _roll_tables(geometry: Geometry, alpha: Float[Array, " n"], flow: FlowModel):
+    """φ-averages of C_xa, m and ∂m/∂x_cm (1/m) at the angles ``alpha`` (1-D).
+
+    Evaluated α by α (``lax.map`` with rematerialisation), so reverse-mode gradients
+    over large α grids with shadowing keep a small memory footprint. Moving the centre of mass
+    by dx along the axis adds −dx x × F to the moment, hence ∂m/∂x_cm = (C_z cos φ − C_y sin φ)/l.
+    """
+    phi, weight = flow.roll.rule()
+    phi = jnp.asarray(phi)
+
+    @jax.checkpoint
+    def one(a):
+        out = jax.vmap(lambda f: _direction_loads(geometry, flow, a, f))(phi)
+        slope = (out.force[:, 2] * jnp.cos(phi) - out.force[:, 1] * jnp.sin(phi)) / geometry.ref_length
+        return out.drag @ weight, out.pitch @ weight, slope @ weight
+
+    return jax.lax.map(one, alpha)
+
+
+@eqx.filter_jit
+def roll_averaged(
+    geometry: Geometry, alpha: Float[ArrayLike, "..."], flow: FlowModel = FlowModel()
+) -> tuple[Float[Array, "..."], Float[Array, "..."]]:
+    """φ-averaged drag coefficient C_xa(α) and restoring-moment coefficient m(α), any α shape."""
+    alpha = jnp.asarray(alpha, float)
+    drag, pitch, _ = _roll_tables(geometry, alpha.ravel(), flow)
+    return drag.reshape(alpha.shape), pitch.reshape(alpha.shape)
+
+
+def ballistic_coefficient(
+    geometry: Geometry, alpha: Float[ArrayLike, "..."], flow: FlowModel = FlowModel()
+) -> Float[Array, "..."]:
+    """Exact φ-averaged β(α) = C_xa S / m, m²/kg (the tabulated input of the averaging core)."""
+    return roll_averaged(geometry, alpha, flow)[0] * geometry.ref_area / geometry.mass
+
+
+def restoring_moment(
+    geometry: Geometry, alpha: Float[ArrayLike, "..."], flow: FlowModel = FlowModel()
+) -> Float[Array, "..."]:
+    """φ-averaged restoring-moment coefficient m(α) (relative to q S l; < 0 restores)."""
+    return roll_averaged(geometry, alpha, flow)[1]
+
+
+_SLOPE_STEPS = 1e-5 * np.array([1.0, 2.0, 4.0])
+"""Angles (rad) of the Richardson extrapolation of m(α)/sin α to α → 0⁺."""
+
+
+def _slope_limit(values_over_sin: Float[Array, " 3"]) -> Float[Array, ""]:
+    # g(h), g(2h), g(4h) → g(0⁺) with an O(h³) error.
+    g = values_over_sin
+    return (8 * g[0] - 6 * g[1] + g[2]) / 3
+
+
+def restoring_slope(geometry: Geometry, flow: FlowModel = FlowModel()) -> Float[Array, ""]:
+    """Small-α slope m0 = lim_{α→0⁺} m(α)/sin α (the box's m0 = −2Δ/l).
+
+    The limit is one-sided (faces parallel to the axis make m kinked at α = 0, so automatic
+    derivatives there are wrong): m/sin α at α = h, 2h, 4h (h = 1e-5) is extrapolated to
+    third order, error O(h³). Requires m to be smooth on (0, 4h], i.e. no panel normal within
+    4h of the transverse plane other than exactly in it.
+    """
+    return _slope_limit(restoring_moment(geometry, _SLOPE_STEPS, flow) / np.sin(_SLOPE_STEPS))
+
+
+@eqx.filter_jit
+def centre_of_pressure(geometry: Geometry, flow: FlowModel = FlowModel()) -> Float[Array, ""]:
+    """Axial position x_cp (m, body axes) of the small-α centre of pressure: m0 = 0 with the
+    centre of mass at (x_cp, 0, 0). The static stability margin is (x_cm − x_cp) / l > 0."""
+    _, pitch, pitch_cm = _roll_tables(geometry, jnp.asarray(_SLOPE_STEPS), flow)
+    sin = np.sin(_SLOPE_STEPS)
+    # m0 is affine in the axial centre-of-mass position: its root is the centre of pressure.
+    return geometry.cm[0] - _slope_limit(pitch / sin) / _slope_limit(pitch_cm / sin)
+
+
+def fit_sin(m_fn, num: int = 181) -> tuple[Float[Array, ""], Float[Array, ""]]:
+    """Least-squares m(α) ≈ m0 sin α on a uniform grid of α ∈ [0, π]: ``(m0, max_abs_error)``."""
+    alpha = jnp.linspace(0.0, jnp.pi, num)
+    values = jnp.asarray(m_fn(alpha))
+    s = jnp.sin(alpha)
+    m0 = values @ s / (s @ s)
+    return m0, jnp.max(jnp.abs(values - m0 * s))
+
+
+class AeroSummary(eqx.Module):
+    """What the reduced model needs from a geometry (see `summarize`).
+
+    Attributes:
+        S, l: reference area (m²) and length (m).
+        ballistic_coeffs: a_σi of β(α) ≈ Σ a_σi cosⁱα, m²/kg; ballistic_fit_error: max |error|.
+        m0: small-α slope of m(α) (`restoring_slope`).
+        m0_fit, m0_fit_error: least-squares m(α) ≈ m0_fit sin α on [0, π] and its max |error|.
+        x_cp: small-α centre of pressure on the axis, m; margin: (x_cm − x_cp) / l.
+    """
+
+    S: Float[Array, ""]
+    l: Float[Array, ""]
+    ballistic_coeffs: Float[Array, " n"]
+    ballistic_fit_error: Float[Array, ""]
+    m0: Float[Array, ""]
+    m0_fit: Float[Array, ""]
+    m0_fit_error: Float[Array, ""]
+    x_cp: Float[Array, ""]
+    margin: Float[Array, ""]
+
+
+@eqx.filter_jit
+def summarize(geometry: Geometry, degree: int = 6, flow: FlowModel = FlowModel(), num: int = 181) -> AeroSummary:
+    """Eq. (3) series of the φ-averaged β(α) (degree ``degree``, ``num`` α points on [0, π]), the
+    m0 sin α fit and small-α slope, centre of pressure and margin; all differentiable."""
+    grid = jnp.linspace(0.0, jnp.pi, num)
+    drag, pitch, pitch_cm = _roll_tables(geometry, jnp.concatenate([grid, _SLOPE_STEPS]), flow)
+    beta = drag[:num] * geometry.ref_area / geometry.mass
+    # One table serves both fits (they use the same uniform grid).
+    coeffs, beta_err = fit_cos_series(lambda a: beta, degree, num)
+    m0_fit, m_err = fit_sin(lambda a: pitch[:num], num)
+    m0 = _slope_limit(pitch[num:] / np.sin(_SLOPE_STEPS))
+    # m0 is affine in the axial centre-of-mass position: its root is the centre of pressure.
+    x_cp = geometry.cm[0] - m0 / _slope_limit(pitch_cm[num:] / np.sin(_SLOPE_STEPS))
+    return AeroSummary(
+        S=geometry.ref_area,
+        l=geometry.ref_length,
+        ballistic_coeffs=coeffs,
+        ballistic_fit_error=beta_err,
+        m0=m0,
+        m0_fit=m0_fit,
+        m0_fit_error=m_err,
+        x_cp=x_cp,
+        margin=(geometry.cm[0] - x_cp) / geometry.ref_length,
+    )

@@ -142,3 +142,44 @@ class Satellite(eqx.Module):
             m0=-2.0 * cm_offset / length,
             ballistic_coeffs=coeffs,
         )
+
+    @classmethod
+    def from_geometry(
+        cls,
+        geometry,
+        degree: int = 6,
+        flow=None,
+        m0: str = "slope",
+        Jx: float | None = None,
+        Jn: float | None = None,
+        num: int = 181,
+    ) -> "Satellite":
+        """A satellite consistent with a panel geometry (`nanosat_jax.geometry`), differentiable.
+
+        Args:
+            geometry: a `geometry.Geometry` (panels, mass, centre of mass, inertia, S, l).
+            degree: degree of the eq. (3) fit of the φ-averaged β(α) (``num`` α points on [0, π]).
+            flow: an `aero.FlowModel` (default: inelastic impact, hard shadowing).
+            m0: "slope" — the small-α slope lim m(α)/sin α (as `from_box`: −2Δ/l for a box);
+                "fit" — least squares m(α) ≈ m0 sin α over [0, π].
+            Jx, Jn: override the inertia; default Jx = I_xx and Jn = (I_yy + I_zz)/2 of the
+                geometry's inertia tensor about the centre of mass (exact for a body with
+                three- or more-fold roll symmetry).
+
+        Fit errors, the centre of pressure and the margin: `aero.summarize(geometry, ...)`.
+        An unstable geometry (m0 ≥ 0) raises, as `Satellite` does, when the values are concrete.
+        """
+        if m0 not in ("slope", "fit"):
+            raise ValueError(f"m0 must be 'slope' or 'fit', got {m0!r}")
+        flow = aero.FlowModel() if flow is None else flow
+        summary = aero.summarize(geometry, degree, flow, num)
+        inertia = geometry.inertia
+        return cls(
+            mass=geometry.mass,
+            Jx=inertia[0, 0] if Jx is None else Jx,
+            Jn=(inertia[1, 1] + inertia[2, 2]) / 2 if Jn is None else Jn,
+            S=summary.S,
+            l=summary.l,
+            m0=summary.m0 if m0 == "slope" else summary.m0_fit,
+            ballistic_coeffs=summary.ballistic_coeffs,
+        )
