@@ -41,6 +41,12 @@ panels whose normals are along x or transverse at roll angles that are multiples
 width, the integrand is smooth on every sector and the average is exact to rounding (the box
 test: 4/π to 1e-12); kinks inside a sector (canted feathers, shadow edges) converge
 algebraically (error ~1e-5 relative at the defaults).
+
+**Fits and tables** (`summarize`): eq. (3) β(α) ≈ Σ a_σi cosⁱα by `fit_cos_series`, m(α) ≈
+m0 sin α by `fit_sin`, both with their max errors; the small-α slope `restoring_slope`; the
+small-α centre of pressure and static margin. `ballistic_coefficient(geometry, α)` is the exact
+φ-averaged β(α) at any α, for the averaging core's quadrature. Everything is pure JAX: `jax.grad`
+reaches the builder parameters of `geometry` (panel sizes, cant, centre-of-mass position).
 """
 
 import equinox as eqx
@@ -368,6 +374,11 @@ def restoring_slope(geometry: Geometry, flow: FlowModel = FlowModel()) -> Float[
     derivatives there are wrong): m/sin α at α = h, 2h, 4h (h = 1e-5) is extrapolated to
     third order, error O(h³). Requires m to be smooth on (0, 4h], i.e. no panel normal within
     4h of the transverse plane other than exactly in it.
+
+    With shadowing this is the limit of the *sampled* model. A shadow that begins at α = 0⁺ (the
+    body hiding the roots of the leeward feathers hinged on its rear edge) grows linearly in α,
+    but reaches the first sample row only at α ≈ spacing × sin δ / L, so the slope is the
+    unshadowed one; the least-squares `fit_sin` over a range of α includes the shadows.
     """
     return _slope_limit(restoring_moment(geometry, _SLOPE_STEPS, flow) / np.sin(_SLOPE_STEPS))
 
@@ -382,9 +393,10 @@ def centre_of_pressure(geometry: Geometry, flow: FlowModel = FlowModel()) -> Flo
     return geometry.cm[0] - _slope_limit(pitch / sin) / _slope_limit(pitch_cm / sin)
 
 
-def fit_sin(m_fn, num: int = 181) -> tuple[Float[Array, ""], Float[Array, ""]]:
-    """Least-squares m(α) ≈ m0 sin α on a uniform grid of α ∈ [0, π]: ``(m0, max_abs_error)``."""
-    alpha = jnp.linspace(0.0, jnp.pi, num)
+def fit_sin(m_fn, num: int = 181, alpha_max: float = np.pi) -> tuple[Float[Array, ""], Float[Array, ""]]:
+    """Least-squares m(α) ≈ m0 sin α on ``num`` uniform α ∈ [0, alpha_max] (rad), as in the
+    article; returns ``(m0, max_abs_error)``."""
+    alpha = jnp.linspace(0.0, alpha_max, num)
     values = jnp.asarray(m_fn(alpha))
     s = jnp.sin(alpha)
     m0 = values @ s / (s @ s)

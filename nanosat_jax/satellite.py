@@ -160,8 +160,9 @@ class Satellite(eqx.Module):
             geometry: a `geometry.Geometry` (panels, mass, centre of mass, inertia, S, l).
             degree: degree of the eq. (3) fit of the φ-averaged β(α) (``num`` α points on [0, π]).
             flow: an `aero.FlowModel` (default: inelastic impact, hard shadowing).
-            m0: "slope" — the small-α slope lim m(α)/sin α (as `from_box`: −2Δ/l for a box);
-                "fit" — least squares m(α) ≈ m0 sin α over [0, π].
+            m0: "slope" — the small-α slope lim m(α)/sin α (as `from_box`: −2Δ/l for a box;
+                it misses shadows that start at α = 0⁺, see `aero.restoring_slope`);
+                "fit" — least squares m(α) ≈ m0 sin α over [0, π] (the article's fit).
             Jx, Jn: override the inertia; default Jx = I_xx and Jn = (I_yy + I_zz)/2 of the
                 geometry's inertia tensor about the centre of mass (exact for a body with
                 three- or more-fold roll symmetry).

@@ -250,3 +250,27 @@ def test_presets_built_from_geometry():
     sat = presets.shuttlecock_3u()
     assert float(sat.m0) < 0 and float(sat.mass) == pytest.approx(2.8)
     np.testing.assert_allclose(sat.l, 3 * geometry.UNIT_LENGTH, rtol=1e-15)
+
+
+def test_builders_units_deployment_skirt_and_mass_properties():
+    assert [geometry.cubesat_length(u) for u in (1, 2, 3)] == pytest.approx([0.1135, 0.227, 0.3405])
+    six = geometry.cubesat(units=6, mass=8.0)
+    np.testing.assert_allclose([six.ref_length, six.ref_area], [0.366, 0.2263 * 0.1], rtol=1e-15)
+    with pytest.raises(ValueError):
+        geometry.cubesat_length(4)
+    # A 2U that deploys to a 3U shape: heavy stowed part in front, so the centre of mass is ahead.
+    deployed = geometry.cubesat(units=2, deployed_units=1, mass=2.0, deployed_mass=0.2)
+    np.testing.assert_allclose(deployed.ref_length, 3 * geometry.UNIT_LENGTH, rtol=1e-15)
+    expected_cm = (2.0 * geometry.UNIT_LENGTH / 2 + 0.2 * -geometry.UNIT_LENGTH) / 2.2
+    np.testing.assert_allclose(deployed.cm, [expected_cm, 0, 0], atol=1e-15)
+    homogeneous = geometry.cubesat(units=3, mass=3.0)
+    np.testing.assert_allclose(np.diag(homogeneous.inertia), 3.0 / 12 * np.array([0.02, 0.01 + 0.3405**2, 0.01 + 0.3405**2]), rtol=1e-14)
+    # Skirt: petals' total area equals the frustum's lateral area.
+    cant, length = 0.5, 0.15
+    skirt = geometry.cubesat(units=3, feather_count=12, feather_length=length, feather_cant=cant, skirt=True)
+    frustum = np.pi * (0.05 + 0.05 + length * np.sin(cant)) * length
+    np.testing.assert_allclose(np.sum(skirt.panels.areas[6:]) / 2, frustum, rtol=1e-14)
+    # Panels: unit normals, axis_u × axis_v = normal.
+    p = skirt.panels
+    np.testing.assert_allclose(np.cross(p.axis_u, p.axis_v), p.normals, atol=1e-15)
+    np.testing.assert_allclose(np.linalg.norm(p.normals, axis=1), 1.0, rtol=1e-15)
