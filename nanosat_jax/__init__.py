@@ -1,16 +1,34 @@
 """nanosat_jax: differentiable models of passively aerodynamically stabilized CubeSats.
 
 Importing the package enables float64 in JAX (``jax_enable_x64``): the physics needs it.
-The data path runs geometry (`aero`) → `Satellite` → environment (`atmosphere`, `orbit`) →
-equations of motion (`motion`, `rigid_body`) → integration (`integrate`).
+The data path runs geometry (`geometry`) → aerodynamics (`aero`) → `Satellite` → environment
+(`atmosphere`, `orbit`) → equations of motion (`motion`, `rigid_body`) → direct integration
+(`integrate`) or closed-form averaging (`elliptic`, `averaging`) → Monte Carlo (`sampling`,
+`monte_carlo`, `statistics`).
 """
 
 import jax
 
 jax.config.update("jax_enable_x64", True)
 
-from . import aero, atmosphere, constants, integrate, motion, orbit, presets, rigid_body  # noqa: E402
+from . import (  # noqa: E402
+    aero,
+    atmosphere,
+    averaging,
+    constants,
+    elliptic,
+    geometry,
+    integrate,
+    monte_carlo,
+    motion,
+    orbit,
+    presets,
+    rigid_body,
+    sampling,
+    statistics,
+)
 from .atmosphere import NRLMSIS, USSA76  # noqa: E402
+from .averaging import Oscillation  # noqa: E402
 from .integrate import (  # noqa: E402
     SaveExtremes,
     SaveFinal,
@@ -20,8 +38,10 @@ from .integrate import (  # noqa: E402
     simulate_rigid_body,
     simulate_separation,
 )
+from .monte_carlo import descent_study, separation_study  # noqa: E402
 from .motion import energy, motion_constants  # noqa: E402
 from .rigid_body import RigidBodyModel  # noqa: E402
+from .sampling import NormalRates, RayleighRates, SeparationSampler, UniformRates  # noqa: E402
 from .satellite import Satellite  # noqa: E402
 
 __version__ = "0.1.0"

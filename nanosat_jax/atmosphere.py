@@ -73,7 +73,8 @@ def _checked_altitude(model: str, H: Float[ArrayLike, "..."], h_min: float, h_ma
     message = f"{model}: altitude H must lie in [{h_min:g}, {h_max:g}] m (and not be NaN)"
     # Written as "not inside" so that NaN counts as out of range.
     outside = ~((H >= h_min) & (H <= h_max))
-    if isinstance(H, jax.core.Tracer):
+    # Under a jit trace even a constant H gives a traced ``outside`` (omnistaging): test that.
+    if isinstance(outside, jax.core.Tracer):
         return eqx.error_if(H, outside, message)
     if np.any(np.asarray(outside)):
         raise ValueError(f"{message}; got H = {np.asarray(H)[np.asarray(outside)]} m")

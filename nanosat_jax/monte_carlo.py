@@ -1,0 +1,308 @@
+"""Monte Carlo studies of α_max and β̄ at separation and during descent — no ODE integration.
+
+Each sample's motion constants come from its separation state; the closed-form core
+(`averaging.Oscillation`) gives α_max and β̄ at separation, and the adiabatic invariant J gives
+them at any lower altitude (R, G fixed, a(H) growing). The averaged descent, eq. (2) with β̄(H):
+
+    dH/dt = −2 β̄(H) q(H) V(H) / g(H),   t(H) = ∫_H^{H0} dH' / |dH/dt|,
+
+is integrated on the altitude grid exactly for a piecewise-exponential 1/|dH/dt| (logarithmic-mean
+rule), accurate for any smooth density profile at kilometre spacing.
+
+Reproducibility: samples are drawn in fixed blocks of `BLOCK` with keys ``fold_in(key, block)``,
+so results depend only on (key, n), not on the chunk size, the device count or a resumed run.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+import sys
+import time
+from pathlib import Path
+from typing import Callable
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jaxtyping import Array, Float, PRNGKeyArray
+
+from . import provenance, statistics
+from .atmosphere import USSA76
+from .averaging import Oscillation
+from .motion import initial_rates
+from .orbit import circular_velocity, dynamic_pressure, gravity
+from .sampling import SeparationStates
+
+BLOCK = 65_536
+"""Samples per PRNG block (the unit of chunking, checkpointing and sharding)."""
+
+
+def sample_block(sampler, key: PRNGKeyArray, block: int, n: int) -> SeparationStates:
+    """Block number ``block`` of the sample stream, truncated to ``n`` ≤ BLOCK samples."""
+    states = sampler.sample(jax.random.fold_in(key, block), BLOCK)
+    return jax.tree.map(lambda x: x[:n], states)
+
+
+def oscillation_at_separation(satellite, states: SeparationStates, H, atmosphere) -> Oscillation:
+    """The closed-form oscillation of every sample at altitude H (m), built without forming E."""
+    alpha_dot0, omega_perp0 = initial_rates(states.omega, states.phi0)
+    R = satellite.Jx * states.omega[..., 0] / satellite.Jn
+    a = satellite.restoring_coefficient(H, atmosphere)
+    return Oscillation.from_initial_state(states.alpha0, alpha_dot0, omega_perp0, R, a)
+
+
+def mean_beta(osc: Oscillation, satellite, beta_fn: Callable | None):
+    """β̄ (m²/kg): eq. (6) on the satellite's cos-series, or the exact average of ``beta_fn(α)``."""
+    if beta_fn is None:
+        return osc.mean_ballistic_coefficient(satellite.ballistic_coeffs)
+    return osc.mean_value(beta_fn)
+
+
+def separation_outputs(satellite, states: SeparationStates, H, atmosphere, beta_fn=None) -> dict:
+    """Per-sample α_max (rad), α_min (rad), β̄ (m²/kg), period (s), R, G (rad/s), stabilized."""
+    osc = oscillation_at_separation(satellite, states, H, atmosphere)
+    return {
+        "alpha_max": osc.alpha_max,
+        "alpha_min": osc.alpha_min,
+        "beta_bar": mean_beta(osc, satellite, beta_fn),
+        "period": osc.period,
+        "R": osc.R,
+        "G": osc.G,
+        "stabilized": osc.stabilized,
+    }
+
+
+def _log_mean(x, y):
+    """(x − y)/(ln x − ln y), the exact mean of an exponential between two values; x at x = y."""
+    r = y / x
+    close = jnp.abs(r - 1.0) < 1e-6
+    safe = jnp.where(close, 2.0, r)
+    return jnp.where(close, x * (1.0 + 0.5 * (r - 1.0)), x * (safe - 1.0) / jnp.log(safe))
+
+
+def descent_outputs(
+    satellite, states: SeparationStates, heights: Float[Array, " h"], atmosphere, beta_fn=None, newton_iters: int = 16
+) -> dict:
+    """α_max(H), β̄(H) and the time t(H) (s) to descend from heights[0] to each height (m).
+
+    ``heights`` must be decreasing, heights[0] the separation altitude. Shapes (n, h).
+    """
+    osc0 = oscillation_at_separation(satellite, states, heights[0], atmosphere)
+    a = satellite.restoring_coefficient(heights, atmosphere)
+    # Heights on a leading axis broadcast against the samples: one adiabatic solve per pair.
+    osc = osc0.at_altitude(a[:, None], n_iter=newton_iters)
+    beta = mean_beta(osc, satellite, beta_fn)
+    rate = 2.0 * beta * (dynamic_pressure(heights, atmosphere) * circular_velocity(heights) / gravity(heights))[:, None]
+    inv = 1.0 / rate
+    dH = -jnp.diff(heights)[:, None]
+    t = jnp.concatenate([jnp.zeros_like(inv[:1]), jnp.cumsum(dH * _log_mean(inv[:-1], inv[1:]), axis=0)])
+    return {"alpha_max": osc.alpha_max.T, "beta_bar": beta.T, "time": t.T, "stabilized": osc.stabilized.T}
+
+
+# ------------------------------------------------------------------------ chunked driver
+def _mesh():
+    devices = jax.devices()
+    return jax.sharding.Mesh(np.array(devices), ("samples",)) if len(devices) > 1 else None
+
+
+def _padded_size(n: int, multiple: int) -> int:
+    """Batch size compiled for n samples: a power of two (≥ 1024, ≤ BLOCK), so a study compiles
+    for at most a few shapes, rounded up to a multiple of the device count."""
+    size = min(BLOCK, max(1024, 1 << (n - 1).bit_length()))
+    return -(-size // multiple) * multiple
+
+
+def _pad(states, size):
+    n = states.alpha0.shape[0]
+    return jax.tree.map(lambda x: jnp.concatenate([x, jnp.repeat(x[-1:], size - n, axis=0)]) if size > n else x, states)
+
+
+class _Progress:
+    def __init__(self, total, enabled):
+        self.total, self.enabled, self.start = total, enabled, time.perf_counter()
+
+    def __call__(self, done):
+        if not self.enabled:
+            return
+        rate = done / max(time.perf_counter() - self.start, 1e-9)
+        filled = int(30 * done / self.total)
+        sys.stderr.write(f"\r[{'#' * filled}{'.' * (30 - filled)}] {done}/{self.total} samples ({rate:,.0f}/s)")
+        if done >= self.total:
+            sys.stderr.write("\n")
+        sys.stderr.flush()
+
+
+def run_chunks(
+    fn: Callable[[SeparationStates], dict],
+    sampler,
+    key: PRNGKeyArray,
+    n: int,
+    progress: bool = True,
+    checkpoint_dir: str | Path | None = None,
+    shard: bool = True,
+) -> dict[str, np.ndarray]:
+    """Evaluate ``fn`` block by block over n samples; concatenate the per-sample outputs.
+
+    With ``checkpoint_dir`` each finished block is saved there and reused on a rerun, so an
+    interrupted study resumes to the identical result. With several local devices (and
+    ``shard``) each block is split across them with `jax.sharding`; outputs are identical.
+    """
+    if n <= 0:
+        raise ValueError(f"number of samples must be positive, got {n}")
+    mesh = _mesh() if shard else None
+    jitted = eqx.filter_jit(fn)
+    ckpt = Path(checkpoint_dir) if checkpoint_dir is not None else None
+    if ckpt is not None:
+        ckpt.mkdir(parents=True, exist_ok=True)
+    bar = _Progress(n, progress)
+    parts = []
+    for block in range(math.ceil(n / BLOCK)):
+        size = min(BLOCK, n - block * BLOCK)
+        path = ckpt / f"block_{block:06d}_{size}.npz" if ckpt is not None else None
+        if path is not None and path.exists():
+            with np.load(path) as data:
+                parts.append({k: data[k] for k in data.files})
+        else:
+            states = sample_block(sampler, key, block, size)
+            states = _pad(states, _padded_size(size, 1 if mesh is None else mesh.devices.size))
+            if mesh is not None:
+                spec = jax.sharding.NamedSharding(mesh, jax.sharding.PartitionSpec("samples"))
+                states = jax.device_put(states, spec)
+            out = jax.tree.map(lambda x: np.asarray(x)[:size], jitted(states))
+            if path is not None:
+                tmp = path.with_suffix(".tmp.npz")
+                np.savez(tmp, **out)
+                tmp.rename(path)
+            parts.append(out)
+        bar(block * BLOCK + size)
+    return {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
+
+
+# ----------------------------------------------------------------------------- studies
+@dataclasses.dataclass
+class StudyResult:
+    """Samples (numpy arrays, SI units/radians), their summary statistics and provenance."""
+
+    samples: dict[str, np.ndarray]
+    summary: dict
+    provenance: dict
+
+    def save(self, directory: str | Path, force: bool = False) -> Path:
+        """Write ``summary.json`` (summary + provenance) and ``samples.npz``; refuses to overwrite."""
+        directory = Path(directory)
+        targets = [directory / "summary.json", directory / "samples.npz"]
+        if any(p.exists() for p in targets) and not force:
+            raise FileExistsError(f"{directory} already holds results; pass force=True to overwrite")
+        directory.mkdir(parents=True, exist_ok=True)
+        targets[0].write_text(json.dumps({"summary": self.summary, "provenance": self.provenance}, indent=2))
+        np.savez(targets[1], **self.samples)
+        return directory
+
+
+def _degrees_summary(alpha):
+    s = statistics.summarize(np.rad2deg(alpha))
+    s["unit"] = "deg"
+    return s
+
+
+def separation_study(
+    satellite,
+    sampler,
+    key: PRNGKeyArray,
+    n: int = 10_000,
+    H: float = 380e3,
+    atmosphere=None,
+    beta_fn: Callable | None = None,
+    progress: bool = True,
+    checkpoint_dir=None,
+    alpha_limits_deg=(30.0, 60.0, 90.0, 150.0),
+) -> StudyResult:
+    """α_max and β̄ of n random separations at altitude H (m).
+
+    Args:
+        satellite: a `Satellite`. sampler: a `SeparationSampler`. key: PRNG key. n: samples.
+        H: altitude, m. atmosphere: default `USSA76()`.
+        beta_fn: optional exact roll-averaged β(α) (m²/kg, α in rad); default: eq. (6) on
+            ``satellite.ballistic_coeffs``.
+        alpha_limits_deg: thresholds of the reported P(α_max > limit).
+
+    Summary: statistics of α_max (deg) and β̄ (m²/kg), P(α_max > limit), and the fraction not
+    stabilized (α reaches 180°).
+    """
+    atmosphere = USSA76() if atmosphere is None else atmosphere
+    fn = lambda states: separation_outputs(satellite, states, H, atmosphere, beta_fn)
+    samples = run_chunks(fn, sampler, key, n, progress, checkpoint_dir)
+    summary = {
+        "alpha_max": _degrees_summary(samples["alpha_max"]),
+        "beta_bar": {**statistics.summarize(samples["beta_bar"]), "unit": "m^2/kg"},
+        "fraction_not_stabilized": float(np.mean(~samples["stabilized"])),
+        "probability_alpha_max_above_deg": {str(x): float(np.mean(samples["alpha_max"] > np.deg2rad(x))) for x in alpha_limits_deg},
+    }
+    prov = provenance.record(
+        study="separation", n=n, key=np.asarray(jax.random.key_data(key)).tolist(), altitude_m=H,
+        satellite=satellite.describe(), sampler=sampler.describe(), atmosphere=atmosphere.describe(),
+        beta="exact quadrature of beta_fn" if beta_fn is not None else "eq. (6) on the cos-series",
+        block=BLOCK,
+    )
+    return StudyResult(samples, summary, prov)
+
+
+def descent_study(
+    satellite,
+    sampler,
+    key: PRNGKeyArray,
+    n: int = 10_000,
+    H0: float = 380e3,
+    H_end: float = 150e3,
+    dH: float = 2e3,
+    report_heights=(380e3, 330e3, 280e3, 230e3),
+    atmosphere=None,
+    beta_fn: Callable | None = None,
+    progress: bool = True,
+    checkpoint_dir=None,
+    newton_iters: int = 16,
+) -> StudyResult:
+    """α_max(H), β̄(H), time to each height and orbital lifetime down to H_end, for n samples.
+
+    Altitudes in m on the grid H0, H0 − dH, …, H_end (H_end must lie on it, as must every
+    report height). Samples: ``alpha_max``, ``beta_bar``, ``time`` of shape (n, len(grid)) and
+    the grid ``heights``; ``lifetime`` = time to H_end, s.
+    """
+    atmosphere = USSA76() if atmosphere is None else atmosphere
+    steps = (H0 - H_end) / dH
+    if not (H0 > H_end and dH > 0 and abs(steps - round(steps)) < 1e-9):
+        raise ValueError(f"need H0 > H_end and (H0 − H_end)/dH an integer, got H0={H0}, H_end={H_end}, dH={dH}")
+    heights = H0 - dH * np.arange(round(steps) + 1)
+    index = {}
+    for h in report_heights:
+        i = np.flatnonzero(np.isclose(heights, h, rtol=0, atol=1e-6))
+        if i.size == 0:
+            raise ValueError(f"report height {h} m is not on the grid {H0}…{H_end} step {dH}")
+        index[h] = int(i[0])
+    grid = jnp.asarray(heights)
+    fn = lambda states: descent_outputs(satellite, states, grid, atmosphere, beta_fn, newton_iters)
+    samples = run_chunks(fn, sampler, key, n, progress, checkpoint_dir)
+    samples["heights"] = heights
+    samples["lifetime"] = samples["time"][:, -1]
+    at = {}
+    for h, i in index.items():
+        at[f"{h / 1e3:g}km"] = {
+            "alpha_max": _degrees_summary(samples["alpha_max"][:, i]),
+            "beta_bar": {**statistics.summarize(samples["beta_bar"][:, i]), "unit": "m^2/kg"},
+            "time_to_height": {**statistics.summarize(samples["time"][:, i]), "unit": "s"},
+        }
+    summary = {
+        "at_height": at,
+        "mean_beta_bar_vs_height": {"heights_m": heights.tolist(), "mean": samples["beta_bar"].mean(axis=0).tolist()},
+        "lifetime_to_H_end": {**statistics.summarize(samples["lifetime"]), "unit": "s", "H_end_m": H_end},
+    }
+    prov = provenance.record(
+        study="descent", n=n, key=np.asarray(jax.random.key_data(key)).tolist(), H0_m=H0, H_end_m=H_end, dH_m=dH,
+        satellite=satellite.describe(), sampler=sampler.describe(), atmosphere=atmosphere.describe(),
+        beta="exact quadrature of beta_fn" if beta_fn is not None else "eq. (6) on the cos-series",
+        newton_iters=newton_iters, block=BLOCK,
+    )
+    return StudyResult(samples, summary, prov)
