@@ -1,4 +1,12 @@
-"""Command line: ``nanosat-jax demo`` integrates a separation study on the embedded defaults."""
+"""Command line ``nanosat-jax``.
+
+- ``demo``: direct integration of eq. (1) for separations of the preset (the main job);
+- ``separation``, ``descent``, ``figures``: the closed-form Monte Carlo studies driven by a TOML
+  config (`nanosat_jax.config`; embedded defaults without ``--config``). Each writes
+  ``summary.json`` (statistics + provenance: config, versions, git commit, models), ``samples.npz``
+  and PNG figures into ``--out``; refuses to overwrite results without ``--force``; resumes an
+  interrupted run from the block checkpoints in ``--out/checkpoints`` to the identical result.
+"""
 
 import argparse
 import json
@@ -119,8 +127,140 @@ def demo(args) -> int:
     return 0
 
 
+def _study_setup(args, tag):
+    """Config, output folder and the checkpoint folder of one study (resuming if it matches)."""
+    import shutil
+
+    from . import config as cfg
+
+    config = cfg.load(args.config)
+    out = Path(args.out)
+    if (out / "summary.json").exists() and not args.force:
+        raise SystemExit(f"error: {out} already holds results; pass --force to overwrite")
+    ckpt = out / "checkpoints" / tag
+    stamp = ckpt / "config.json"
+    if ckpt.exists() and (args.force or not stamp.exists() or json.loads(stamp.read_text()) != config):
+        if not args.force:
+            raise SystemExit(f"error: {ckpt} holds checkpoints of another configuration; pass --force to discard them")
+        shutil.rmtree(ckpt)
+    ckpt.mkdir(parents=True, exist_ok=True)
+    stamp.write_text(json.dumps(config, indent=2))
+    return config, out, ckpt
+
+
+def _write(out: Path, summary: dict, samples: dict, figures: dict) -> None:
+    (out / "summary.json").write_text(json.dumps(summary, indent=2))
+    np.savez(out / "samples.npz", **samples)
+    for name, fig in figures.items():
+        fig.savefig(out / f"{name}.png", dpi=120)
+    print(f"wrote {out / 'summary.json'}, {out / 'samples.npz'} and {', '.join(f'{n}.png' for n in figures)}")
+
+
+def _models(config):
+    import jax
+
+    from . import config as cfg
+
+    sat, beta_exact = cfg.satellite(config)
+    beta_fn = beta_exact if config["study"]["beta"] == "exact" else None
+    return sat, cfg.atmosphere(config), beta_fn, jax.random.PRNGKey(config["study"]["seed"])
+
+
+def separation(args) -> int:
+    """α_max and β̄ at separation (closed form, no integration)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    from . import config as cfg, figures, monte_carlo
+
+    config, out, ckpt = _study_setup(args, "separation")
+    sat, atm, beta_fn, key = _models(config)
+    study = config["study"]
+    res = monte_carlo.separation_study(
+        sat, cfg.sampler(config), key, study["n"], study["altitude_km"] * 1e3, atm, beta_fn, checkpoint_dir=ckpt
+    )
+    res.provenance["inputs"]["config"] = config
+    label = f"σ = {config['sampler']['sigma_deg_s']}°/s"
+    figs = {
+        "alpha_max": figures.alpha_max_distribution({label: res.samples["alpha_max"]}),
+        "beta_bar": figures.beta_by_sigma({label: res.samples["beta_bar"]}, study["altitude_km"]),
+    }
+    _write(out, {"summary": res.summary, "provenance": res.provenance}, res.samples, figs)
+    a = res.summary["alpha_max"]
+    print(f"α_max: mean {a['mean']:.1f}°, 90% {a['percentiles']['90']:.1f}°; β̄ mean {res.summary['beta_bar']['mean']:.5f} m²/kg")
+    return 0
+
+
+def _descent(config, sat, atm, beta_fn, key, sampler, ckpt):
+    from . import monte_carlo
+
+    study, d = config["study"], config["descent"]
+    return monte_carlo.descent_study(
+        sat, sampler, key, study["n"], study["altitude_km"] * 1e3, d["H_end_km"] * 1e3, d["dH_km"] * 1e3,
+        [h * 1e3 for h in d["report_heights_km"]], atm, beta_fn, checkpoint_dir=ckpt,
+    )
+
+
+def descent(args) -> int:
+    """α_max, β̄ and time along the averaged descent, and the orbital lifetime."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    from . import config as cfg, figures
+
+    config, out, ckpt = _study_setup(args, "descent")
+    sat, atm, beta_fn, key = _models(config)
+    res = _descent(config, sat, atm, beta_fn, key, cfg.sampler(config), ckpt)
+    res.provenance["inputs"]["config"] = config
+    report = [h * 1e3 for h in config["descent"]["report_heights_km"]]
+    label = f"σ = {config['sampler']['sigma_deg_s']}°/s"
+    figs = {
+        "beta_by_height": figures.beta_by_height(res.samples["heights"], res.samples["beta_bar"], report),
+        "lifetime": figures.lifetime({label: res.samples["lifetime"]}, config["descent"]["H_end_km"]),
+    }
+    _write(out, {"summary": res.summary, "provenance": res.provenance}, res.samples, figs)
+    life = res.summary["lifetime_to_H_end"]
+    print(f"lifetime to {config['descent']['H_end_km']:g} km: median {life['percentiles']['50'] / 86400:.1f} days")
+    return 0
+
+
+def figures_command(args) -> int:
+    """The article's figures 1–3 plus the lifetime distribution, one descent study per σ."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    from . import config as cfg, figures, provenance
+
+    config, out, ckpt = _study_setup(args, "figures")
+    sat, atm, beta_fn, key = _models(config)
+    sigmas = config["figures"]["sigmas_deg_s"]
+    results = {}
+    for sigma in sigmas:
+        print(f"σ = {sigma}°/s")
+        results[sigma] = _descent(config, sat, atm, beta_fn, key, cfg.sampler(config, sigma), ckpt / f"sigma_{sigma:g}")
+    first = results[sigmas[0]]
+    heights = first.samples["heights"]
+    label = lambda s: f"σy = σz = {s}°/s, σx = {s / 3:.3g}°/s"
+    fig2_sigma = config["sampler"]["sigma_deg_s"]
+    fig2 = results.get(fig2_sigma) or _descent(config, sat, atm, beta_fn, key, cfg.sampler(config), ckpt / "fig2")
+    figs = {
+        "figure1": figures.beta_by_sigma({label(s): r.samples["beta_bar"][:, 0] for s, r in results.items()}, config["study"]["altitude_km"]),
+        "figure2": figures.beta_by_height(heights, fig2.samples["beta_bar"], [h * 1e3 for h in config["descent"]["report_heights_km"]]),
+        "figure3": figures.mean_beta_vs_height(heights, {label(s): r.samples["beta_bar"].mean(axis=0) for s, r in results.items()}),
+        "lifetime": figures.lifetime({label(s): r.samples["lifetime"] for s, r in results.items()}, config["descent"]["H_end_km"]),
+    }
+    summary = {
+        "summary": {f"sigma_{s:g}_deg_s": r.summary for s, r in results.items()},
+        "provenance": provenance.record(command="figures", config=config, studies={f"{s:g}": r.provenance["inputs"] for s, r in results.items()}),
+    }
+    samples = {f"beta_bar_sigma_{s:g}": r.samples["beta_bar"] for s, r in results.items()}
+    samples["heights"] = heights
+    _write(out, summary, samples, figs)
+    return 0
+
+
 def main(argv=None) -> int:
-    parser = argparse.ArgumentParser(prog="nanosat-jax", description=__doc__)
+    parser = argparse.ArgumentParser(prog="nanosat-jax", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     sub = parser.add_subparsers(dest="command", required=True)
     p = sub.add_parser("demo", help="separation study of the SamSat-QB50-like preset by direct integration")
     p.add_argument("--samples", type=int, default=1000)
@@ -133,6 +273,16 @@ def main(argv=None) -> int:
     p.add_argument("--out", default="nanosat_jax_demo")
     p.add_argument("--force", action="store_true", help="overwrite a non-empty output folder")
     p.set_defaults(func=demo)
+    for name, func, help_ in (
+        ("separation", separation, "α_max and β̄ at separation (closed form)"),
+        ("descent", descent, "α_max(H), β̄(H), time to height and lifetime (adiabatic invariant)"),
+        ("figures", figures_command, "the article's figures 1–3 and the lifetime distribution"),
+    ):
+        p = sub.add_parser(name, help=help_)
+        p.add_argument("--config", help="TOML file (see nanosat_jax.config); default: embedded defaults")
+        p.add_argument("--out", default=f"nanosat_jax_{name}")
+        p.add_argument("--force", action="store_true", help="overwrite results and discard checkpoints")
+        p.set_defaults(func=func)
     args = parser.parse_args(argv)
     for name in ("samples", "chunk", "periods"):
         if getattr(args, name, 1) <= 0:

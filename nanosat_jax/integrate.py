@@ -134,11 +134,11 @@ def _batch_shape(*arrays):
     return jnp.broadcast_shapes(*(jnp.shape(x) for x in arrays))
 
 
-def _vmap_flat(fn, batch_shape, batched, static_args):
-    """Apply ``fn(*batched, *static_args)`` to every element of a broadcast batch."""
+def _vmap_flat(fn, batch_shape, batched):
+    """Apply ``fn`` to every element of the broadcast batch of arrays ``batched``."""
     size = math.prod(batch_shape)
     flat = [jnp.broadcast_to(jnp.asarray(x, dtype=jnp.float64), batch_shape + jnp.shape(x)[len(batch_shape):]).reshape((size,) + jnp.shape(x)[len(batch_shape):]) for x in batched]
-    out = jax.vmap(lambda *xs: fn(*xs, *static_args))(*flat)
+    out = jax.vmap(fn)(*flat)
     return jax.tree.map(lambda x: x.reshape(batch_shape + x.shape[1:]), out)
 
 
@@ -152,7 +152,6 @@ def _signed_angle(y):
     return jnp.abs(y[0])
 
 
-@eqx.filter_jit
 def simulate_angle_of_attack(
     R: Float[ArrayLike, "..."],
     G: Float[ArrayLike, "..."],
@@ -179,12 +178,22 @@ def simulate_angle_of_attack(
         The state (α, α̇) as saved, with the batch shape leading; α is a signed planar angle when
         the motion passes through α = 0 (G = R), so the angle of attack is |α|.
     """
+    return _aoa_batch(R, G, a, alpha0, alpha_dot0, _time(t1), save, rtol, atol, dt, max_steps)
+
+
+def _time(t1):
+    # A Python float would be static under filter_jit: one compilation per final time.
+    return jnp.asarray(t1, dtype=jnp.float64)
+
+
+@eqx.filter_jit
+def _aoa_batch(R, G, a, alpha0, alpha_dot0, t1, save, rtol, atol, dt, max_steps):
     shape = _batch_shape(R, G, a, alpha0, alpha_dot0)
 
     def one(R, G, a, alpha0, alpha_dot0):
         return _solve(_aoa_vector_field, (alpha0, alpha_dot0), t1, (R, G, a), _signed_angle, save, rtol, atol, dt, max_steps)
 
-    return _vmap_flat(one, shape, (R, G, a, alpha0, alpha_dot0), ())
+    return _vmap_flat(one, shape, (R, G, a, alpha0, alpha_dot0))
 
 
 def simulate_separation(
@@ -208,7 +217,6 @@ def simulate_separation(
     return simulate_angle_of_attack(R, G, a, alpha0, alpha_dot0, t1, save, **solver_options)
 
 
-@eqx.filter_jit
 def simulate_rigid_body(
     model: RigidBodyModel,
     omega0: Float[ArrayLike, "... 3"],
@@ -226,13 +234,18 @@ def simulate_rigid_body(
     ``model``'s array fields may carry the same batch shape (or broadcast). Returns the state tuple
     (ω, e_V, e_R) as saved (`SaveExtremes` tracks α = angle between x and e_V).
     """
+    return _rigid_batch(model, jnp.asarray(omega0), jnp.asarray(e_V0), jnp.asarray(e_R0), _time(t1), save, rtol, atol, dt, max_steps)
+
+
+@eqx.filter_jit
+def _rigid_batch(model, omega0, e_V0, e_R0, t1, save, rtol, atol, dt, max_steps):
     shape = _batch_shape(omega0[..., 0], e_V0[..., 0], e_R0[..., 0], model.a, model.inertia_ratio, model.orbital_rate)
 
     def one(omega0, e_V0, e_R0, a, inertia_ratio, orbital_rate):
         m = RigidBodyModel(a, inertia_ratio, orbital_rate, model.gravity_gradient)
         return _solve(m.vector_field, (omega0, e_V0, e_R0), t1, None, lambda y: angle_of_attack(y[1]), save, rtol, atol, dt, max_steps)
 
-    return _vmap_flat(one, shape, (omega0, e_V0, e_R0, model.a, model.inertia_ratio, model.orbital_rate), ())
+    return _vmap_flat(one, shape, (omega0, e_V0, e_R0, model.a, model.inertia_ratio, model.orbital_rate))
 
 
 def _descent_vector_field(t, y, args):
@@ -243,7 +256,6 @@ def _descent_vector_field(t, y, args):
     return alpha_dot, angular_acceleration(alpha, R, G, a), H_dot
 
 
-@eqx.filter_jit
 def simulate_descent(
     satellite,
     atmosphere,
@@ -264,9 +276,14 @@ def simulate_descent(
     Eq. (2): Ḣ = −2 β(α) q(H) V(H) / g(H), β(α) from ``satellite.ballistic_coefficient``;
     R and G stay constant (PHYSICS.md). Units: rad, rad/s, m, s. Returns the state as saved.
     """
+    return _descent_batch(satellite, atmosphere, R, G, alpha0, alpha_dot0, H0, _time(t1), save, rtol, atol, dt, max_steps)
+
+
+@eqx.filter_jit
+def _descent_batch(satellite, atmosphere, R, G, alpha0, alpha_dot0, H0, t1, save, rtol, atol, dt, max_steps):
     shape = _batch_shape(R, G, alpha0, alpha_dot0, H0)
 
     def one(R, G, alpha0, alpha_dot0, H0):
         return _solve(_descent_vector_field, (alpha0, alpha_dot0, H0), t1, (R, G, satellite, atmosphere), _signed_angle, save, rtol, atol, dt, max_steps)
 
-    return _vmap_flat(one, shape, (R, G, alpha0, alpha_dot0, H0), ())
+    return _vmap_flat(one, shape, (R, G, alpha0, alpha_dot0, H0))

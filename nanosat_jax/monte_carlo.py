@@ -148,7 +148,8 @@ def run_chunks(
 
     With ``checkpoint_dir`` each finished block is saved there and reused on a rerun, so an
     interrupted study resumes to the identical result. With several local devices (and
-    ``shard``) each block is split across them with `jax.sharding`; outputs are identical.
+    ``shard``) each block is split across them with `jax.sharding`; outputs equal the
+    single-device ones to rounding (XLA vectorizes the per-device shape differently).
     """
     if n <= 0:
         raise ValueError(f"number of samples must be positive, got {n}")

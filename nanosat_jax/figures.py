@@ -1,0 +1,90 @@
+"""The article's figures 1–3 (and a lifetime figure) from study results, with matplotlib.
+
+Each function takes plain arrays (SI units; β̄ in m²/kg, heights in m, times in s) and returns a
+`matplotlib.figure.Figure`; nothing is shown or saved here.
+"""
+
+import numpy as np
+
+from . import statistics
+
+
+def _axes(ncols=2, width=11.0):
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, ncols, figsize=(width, 4.0))
+    for ax in np.atleast_1d(axes):
+        ax.grid(alpha=0.3)
+    return fig, axes
+
+
+def _cdf_and_density(ax_cdf, ax_pdf, samples, label):
+    x, p = statistics.ecdf(samples)
+    ax_cdf.step(x, p, where="post", label=label)
+    grid = np.linspace(x[0], x[-1], 400) if x[-1] > x[0] else np.array([x[0]])
+    if x.size > 1 and x[-1] > x[0]:
+        ax_pdf.plot(grid, statistics.kde_density(samples, grid), label=label)
+
+
+def beta_by_sigma(beta_bar: dict, altitude_km: float = 380.0):
+    """Figure 1: distribution (CDF) and density of β̄ for several rate σ (dict label → samples)."""
+    fig, (a1, a2) = _axes()
+    for label, samples in beta_bar.items():
+        _cdf_and_density(a1, a2, np.asarray(samples), label)
+    a1.set(xlabel="β̄, m²/kg", ylabel="F(β̄)", title=f"Fig. 1: distribution of β̄ at {altitude_km:g} km")
+    a2.set(xlabel="β̄, m²/kg", ylabel="density, kg/m²", title="density (Gaussian KDE)")
+    a1.legend(fontsize=8)
+    fig.tight_layout()
+    return fig
+
+
+def beta_by_height(heights, beta_bar, report_heights):
+    """Figure 2: distribution of β̄ at several heights of the descent (beta_bar: (n, len(heights)))."""
+    fig, (a1, a2) = _axes()
+    heights = np.asarray(heights)
+    for h in report_heights:
+        i = int(np.argmin(np.abs(heights - h)))
+        _cdf_and_density(a1, a2, np.asarray(beta_bar)[:, i], f"H = {heights[i] / 1e3:g} km")
+    a1.set(xlabel="β̄, m²/kg", ylabel="F(β̄)", title="Fig. 2: β̄ during descent")
+    a2.set(xlabel="β̄, m²/kg", ylabel="density, kg/m²", title="density (Gaussian KDE)")
+    a1.legend(fontsize=8)
+    fig.tight_layout()
+    return fig
+
+
+def mean_beta_vs_height(heights, mean_beta: dict):
+    """Figure 3: E[β̄] against height for several σ (dict label → mean over samples per height)."""
+    fig, ax = _axes(1, 6.0)
+    for label, values in mean_beta.items():
+        ax.plot(np.asarray(heights) / 1e3, np.asarray(values), label=label)
+    ax.set(xlabel="height H, km", ylabel="E[β̄], m²/kg", title="Fig. 3: mean β̄ during descent")
+    ax.invert_xaxis()
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    return fig
+
+
+def lifetime(lifetimes: dict, H_end_km: float):
+    """Distribution of the time (days) to descend to H_end (dict label → samples in s)."""
+    fig, (a1, a2) = _axes()
+    for label, samples in lifetimes.items():
+        _cdf_and_density(a1, a2, np.asarray(samples) / 86400.0, label)
+    a1.set(xlabel="days", ylabel="F", title=f"time to descend to {H_end_km:g} km")
+    a2.set(xlabel="days", ylabel="density, 1/day", title="density (Gaussian KDE)")
+    a1.legend(fontsize=8)
+    fig.tight_layout()
+    return fig
+
+
+def alpha_max_distribution(alpha_max: dict, planar=None):
+    """CDF and density of α_max (deg) per label; ``planar`` = (α grid deg, CDF) to overlay."""
+    fig, (a1, a2) = _axes()
+    for label, samples in alpha_max.items():
+        _cdf_and_density(a1, a2, np.rad2deg(np.asarray(samples)), label)
+    if planar is not None:
+        a1.plot(*planar, "k--", lw=1, label="planar Rayleigh law")
+    a1.set(xlabel="α_max, deg", ylabel="F(α_max)", title="distribution of α_max")
+    a2.set(xlabel="α_max, deg", ylabel="density, 1/deg", title="density (Gaussian KDE)")
+    a1.legend(fontsize=8)
+    fig.tight_layout()
+    return fig

@@ -1,0 +1,155 @@
+"""Monte Carlo studies: reproducibility, the planar Rayleigh law, direct-integration checks, CLI."""
+
+import json
+import os
+import subprocess
+import sys
+import textwrap
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from scipy import stats
+
+import nanosat_jax as nj
+from nanosat_jax import cli, integrate, monte_carlo, motion, sampling
+from nanosat_jax.presets import samsat_qb50_like
+
+SAT = samsat_qb50_like()
+ATM = nj.USSA76()
+
+
+def test_same_key_same_numbers_and_prefix_property():
+    smp = sampling.SeparationSampler(sampling.NormalRates.article(np.deg2rad(0.2)))
+    a = monte_carlo.separation_study(SAT, smp, jax.random.PRNGKey(7), 3000, progress=False)
+    b = monte_carlo.separation_study(SAT, smp, jax.random.PRNGKey(7), 3000, progress=False)
+    c = monte_carlo.separation_study(SAT, smp, jax.random.PRNGKey(7), 1000, progress=False)
+    np.testing.assert_array_equal(a.samples["beta_bar"], b.samples["beta_bar"])
+    # Blocks of the sample stream do not depend on n: a smaller study is a prefix of a larger one.
+    np.testing.assert_array_equal(a.samples["alpha_max"][:1000], c.samples["alpha_max"])
+    assert np.all(np.isfinite(a.samples["beta_bar"])) and np.all(np.isfinite(a.samples["alpha_max"]))
+    assert a.summary["alpha_max"]["count"] == 3000
+
+
+def test_planar_limit_matches_analytic_rayleigh_cdf():
+    """α0 → 0, ωx = 0: P(α_max ≤ α) = 1 − exp(−2|a|(sin²(α/2) − sin²(α0/2))/σ²) (PHYSICS.md)."""
+    a = float(SAT.restoring_coefficient(380e3, ATM))
+    sigma = 0.5 * np.sqrt(-a)  # most samples librate; a few pass over 180°
+    alpha0 = 1e-4
+    smp = sampling.SeparationSampler(sampling.RayleighRates(sigma, 0.0), alpha0=alpha0)
+    res = monte_carlo.separation_study(SAT, smp, jax.random.PRNGKey(0), 100_000, progress=False)
+    x = res.samples["alpha_max"]
+
+    def cdf(alpha):
+        return 1 - np.exp(-2 * abs(a) * (np.sin(alpha / 2) ** 2 - np.sin(alpha0 / 2) ** 2) / sigma**2)
+
+    # Samples beyond the planar separatrix (probability 1 − cdf(π)) pass within O(α0) of 180°
+    # (G = ω⊥ sin α0 ≠ 0 keeps α < π): count them above a cut, KS-test the rest.
+    cut = np.deg2rad(179.9)
+    above = x > cut
+    p_above = 1 - cdf(cut)
+    np.testing.assert_allclose(np.mean(above), p_above, atol=4 * np.sqrt(p_above * (1 - p_above) / x.size))
+    assert stats.kstest(x[~above], lambda alpha: cdf(alpha) / cdf(cut)).pvalue > 1e-3
+
+
+def test_separation_alpha_max_and_beta_bar_match_direct_integration():
+    smp = sampling.SeparationSampler(sampling.NormalRates.article(np.deg2rad(0.05)))
+    states = monte_carlo.sample_block(smp, jax.random.PRNGKey(3), 0, 12)
+    closed = monte_carlo.separation_outputs(SAT, states, 380e3, ATM)
+    a = float(SAT.restoring_coefficient(380e3, ATM))
+    T = float(np.max(closed["period"]))
+    ts = jnp.linspace(0.0, T, 4001)
+    series = integrate.simulate_separation(SAT, states.omega, states.alpha0, states.phi0, 380e3, T, ATM, integrate.SaveSeries(ts), rtol=1e-11, atol=1e-13)
+    alpha = np.abs(np.asarray(series[0]))
+    integrated = nj.integrate.simulate_separation(SAT, states.omega, states.alpha0, states.phi0, 380e3, T, ATM, integrate.SaveExtremes(num=4096), rtol=1e-11, atol=1e-13)
+    np.testing.assert_allclose(closed["alpha_max"], integrated.alpha_max, atol=1e-7)
+    # β̄ as the time average of β(α(t)) over one own period of each sample (trapezoid on a fine grid).
+    for i in range(12):
+        Ti = float(closed["period"][i])
+        t = np.linspace(0.0, Ti, 20001)
+        y = integrate.simulate_separation(SAT, states.omega[i], states.alpha0[i], states.phi0[i], 380e3, Ti, ATM, integrate.SaveSeries(jnp.asarray(t)), rtol=1e-11, atol=1e-13)
+        beta_t = np.asarray(SAT.ballistic_coefficient(y[0]))
+        np.testing.assert_allclose(closed["beta_bar"][i], np.trapezoid(beta_t, t) / Ti, rtol=1e-6)
+    assert np.ptp(alpha) > 0.1
+
+
+def test_study_result_save_refuses_overwrite(tmp_path):
+    smp = sampling.SeparationSampler(sampling.NormalRates.article(np.deg2rad(0.1)))
+    res = monte_carlo.separation_study(SAT, smp, jax.random.PRNGKey(0), 500, progress=False)
+    res.save(tmp_path)
+    with pytest.raises(FileExistsError):
+        res.save(tmp_path)
+    res.save(tmp_path, force=True)
+    saved = json.loads((tmp_path / "summary.json").read_text())
+    assert saved["provenance"]["inputs"]["n"] == 500
+    assert saved["provenance"]["inputs"]["atmosphere"]["model"].startswith("USSA76")
+    assert saved["provenance"]["jax"] == jax.__version__
+
+
+def test_checkpoints_are_reused_on_resume(tmp_path):
+    smp = sampling.SeparationSampler(sampling.NormalRates.article(np.deg2rad(0.1)))
+    n = monte_carlo.BLOCK + 500
+    fn = lambda s: monte_carlo.separation_outputs(SAT, s, 380e3, ATM)
+    full = monte_carlo.run_chunks(fn, smp, jax.random.PRNGKey(1), n, progress=False, checkpoint_dir=tmp_path)
+    blocks = sorted(tmp_path.glob("block_*.npz"))
+    assert len(blocks) == 2
+    # An interrupted run lost its last block; the rerun recomputes it and equals the full run.
+    blocks[1].unlink()
+    resumed = monte_carlo.run_chunks(fn, smp, jax.random.PRNGKey(1), n, progress=False, checkpoint_dir=tmp_path)
+    for k in full:
+        np.testing.assert_array_equal(full[k], resumed[k])
+    # The first block really is read back, not recomputed: a marked checkpoint shows through.
+    with np.load(blocks[0]) as data:
+        marked = {k: data[k] for k in data.files}
+    marked["beta_bar"] = marked["beta_bar"] * 0 - 1.0
+    np.savez(blocks[0], **marked)
+    again = monte_carlo.run_chunks(fn, smp, jax.random.PRNGKey(1), n, progress=False, checkpoint_dir=tmp_path)
+    assert np.all(again["beta_bar"][: monte_carlo.BLOCK] == -1.0)
+
+
+def test_sharded_over_four_host_devices_equals_unsharded(tmp_path):
+    script = textwrap.dedent(
+        """
+        import json, sys, jax, numpy as np
+        import nanosat_jax as nj
+        from nanosat_jax import monte_carlo, sampling
+        from nanosat_jax.presets import samsat_qb50_like
+        smp = sampling.SeparationSampler(sampling.NormalRates.article(np.deg2rad(0.2)))
+        res = monte_carlo.separation_study(samsat_qb50_like(), smp, jax.random.PRNGKey(5), 3001, progress=False)
+        np.save(sys.argv[1], np.stack([res.samples["alpha_max"], res.samples["beta_bar"]]))
+        print(len(jax.devices()))
+        """
+    )
+    outputs = {}
+    for count in (1, 4):
+        env = {**os.environ, "XLA_FLAGS": f"--xla_force_host_platform_device_count={count}"}
+        path = tmp_path / f"out{count}.npy"
+        run = subprocess.run([sys.executable, "-c", script, str(path)], env=env, capture_output=True, text=True, timeout=300)
+        assert run.returncode == 0, run.stderr
+        assert run.stdout.strip().splitlines()[-1] == str(count)
+        outputs[count] = np.load(path)
+    # Same samples, same per-sample arithmetic; XLA vectorizes the per-device shape differently,
+    # which moves the last bit of a transcendental here and there: agreement is to rounding.
+    np.testing.assert_allclose(outputs[1], outputs[4], rtol=1e-13, atol=0)
+
+
+def test_cli_separation_writes_outputs_refuses_overwrite_and_rejects_typos(tmp_path):
+    cfg = tmp_path / "study.toml"
+    cfg.write_text("[study]\nn = 800\nseed = 3\n[sampler]\nsigma_deg_s = 0.1\n")
+    out = tmp_path / "sep"
+    assert cli.main(["separation", "--config", str(cfg), "--out", str(out)]) == 0
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["provenance"]["inputs"]["config"]["study"]["n"] == 800
+    assert (out / "alpha_max.png").stat().st_size > 0 and (out / "beta_bar.png").stat().st_size > 0
+    with np.load(out / "samples.npz") as data:
+        first = data["beta_bar"].copy()
+    with pytest.raises(SystemExit, match="--force"):
+        cli.main(["separation", "--config", str(cfg), "--out", str(out)])
+    assert cli.main(["separation", "--config", str(cfg), "--out", str(out), "--force"]) == 0
+    with np.load(out / "samples.npz") as data:
+        np.testing.assert_array_equal(data["beta_bar"], first)  # same seed ⇒ identical numbers
+    bad = tmp_path / "bad.toml"
+    bad.write_text("[study]\nsamples = 10\n")
+    with pytest.raises(ValueError, match="unknown keys"):
+        cli.main(["separation", "--config", str(bad), "--out", str(tmp_path / "x")])
