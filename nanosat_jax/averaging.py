@@ -302,7 +302,10 @@ class Oscillation(eqx.Module):
 
     @property
     def period(self) -> Float[Array, "..."]:
-        """Period of α (and of cos α), T = 2K(m)/γ (s); inf where a ≥ 0."""
+        """Period of α ≥ 0 (and of cos α), T = 2K(m)/γ (s); inf where a ≥ 0.
+
+        For planar motion through α = 0 (G = R) this is half the period of the signed swing.
+        """
         T = _safe_div(2.0 * self.K, self.gamma)
         return jnp.where(self.restoring & (self.gamma > 0), T, jnp.inf)
 
