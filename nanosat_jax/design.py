@@ -1,0 +1,378 @@
+"""Gradient-based design of an aerodynamically stabilized CubeSat.
+
+A requirement "α_max ≤ α* at H* with probability ≥ p* for these separation rates" is met at least
+cost (drag, stabilizer mass or restoring-torque margin) by an augmented-Lagrangian optimisation
+with optax L-BFGS inner solves, on the differentiable estimators of `nanosat_jax.probability`.
+
+**Parametrization.** `CubeSatDesign` holds the design variables as pytree leaves — centre-of-mass
+position (static stability margin), deployable extension, stabilizer feather length and cant,
+inertia factors — and builds the panel geometry (`geometry.cubesat`), so a single change moves S,
+l, m0, the eq. (3) β series, the mass and the inertias consistently (`Satellite` via
+`aero.summarize`). Stabilizer and extension masses scale with their size (areal / linear density).
+
+**Cost and accuracy notes.** The design flow model defaults to *no* shadowing: with the smooth
+shadow test a value-and-gradient costs ~10 s instead of ~20 ms (see `aero`), which is too slow
+inside an optimizer; re-check an optimum with shadowing on (`aero.FlowModel()`), as the design
+notebook does. Requirements are evaluated at the altitude where the rates are given (H* =
+separation altitude): α_max only decreases in the adiabatic descent, so this is conservative.
+
+**Bounds and constraints.** Each variable lives in [lower, upper] through x = lo + (hi − lo)
+σ(z) (σ the logistic function; lo = hi fixes a variable). Inequality constraints g_i(x) ≤ 0 enter
+the Powell–Hestenes–Rockafellar augmented Lagrangian; the probability constraint is written
+g = ln L* − ln L(P), L(P) = ln(1/(1 − P)), which is linear in ln|a| in the planar Rayleigh limit.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Callable, Sequence
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optax
+from jaxtyping import Array, Float, PRNGKeyArray
+
+from . import aero, geometry, probability
+from .averaging import Oscillation, alpha_max_eq8
+from .orbit import circular_velocity, dynamic_pressure, gravity
+from .probability import RateNoise
+from .sampling import NormalRates, RayleighRates, SeparationSampler
+from .satellite import Satellite
+
+CM_TOLERANCE = {1: 0.02, 2: 0.045, 3: 0.07, 6: 0.045}
+"""Allowed axial distance (m) of the centre of mass from the stowed box's geometric centre
+(CubeSat Design Specification rev. 14, Z axis), by CubeSat size."""
+
+_f64 = lambda x: jnp.asarray(x, jnp.float64)  # noqa: E731
+
+
+class CubeSatDesign(eqx.Module):
+    """Design variables (float leaves, differentiable) and fixed configuration (static).
+
+    Variables:
+        cm_x: axial centre-of-mass position, m, from the deployed box's centre (+ forward).
+        deployed_units: rear extension length in CubeSat units (113.5 mm), ≥ 0.
+        feather_length: length of each stabilizer feather, m.
+        feather_cant: cant angle of the feathers from the axis, rad.
+        jx_scale, jn_scale: factors on the geometry's Jx and Jn (1 = homogeneous components),
+            standing for the internal mass layout (e.g. batteries moved outwards).
+    Configuration: ``units`` (1, 2, 3, 6), ``bus_mass`` (kg), ``extension_mass_per_unit``
+    (kg per unit of extension), ``feather_count`` (0: a plain box), ``feather_areal_density``
+    (kg/m²; feather width = box width), ``degree`` of the β fit, ``num`` α points of the fits
+    and the aerodynamic ``flow`` model.
+    """
+
+    cm_x: Float[Array, ""] = eqx.field(converter=_f64)
+    deployed_units: Float[Array, ""] = eqx.field(converter=_f64, default=0.0)
+    feather_length: Float[Array, ""] = eqx.field(converter=_f64, default=0.0)
+    feather_cant: Float[Array, ""] = eqx.field(converter=_f64, default=0.0)
+    jx_scale: Float[Array, ""] = eqx.field(converter=_f64, default=1.0)
+    jn_scale: Float[Array, ""] = eqx.field(converter=_f64, default=1.0)
+    units: int = eqx.field(static=True, default=3)
+    bus_mass: float = eqx.field(static=True, default=2.6)
+    extension_mass_per_unit: float = eqx.field(static=True, default=0.3)
+    feather_count: int = eqx.field(static=True, default=4)
+    feather_areal_density: float = eqx.field(static=True, default=2.5)
+    degree: int = eqx.field(static=True, default=6)
+    num: int = eqx.field(static=True, default=91)
+    flow: aero.FlowModel = eqx.field(static=True, default=aero.FlowModel(shadowing=None))
+
+    @property
+    def stowed_length(self) -> float:
+        return geometry.cubesat_length(self.units)
+
+    @property
+    def width(self) -> float:
+        return geometry.SIX_U[1] if self.units == 6 else geometry.UNIT_WIDTH
+
+    @property
+    def extension_mass(self) -> Float[Array, ""]:
+        """Mass of the deployable extension, kg."""
+        return self.extension_mass_per_unit * self.deployed_units
+
+    @property
+    def feather_mass(self) -> Float[Array, ""]:
+        """Mass of one feather, kg."""
+        return self.feather_areal_density * self.feather_length * self.width
+
+    @property
+    def stabilizer_mass(self) -> Float[Array, ""]:
+        """Mass of everything that is there for stability (feathers and extension), kg."""
+        return self.feather_count * self.feather_mass + self.extension_mass
+
+    def geometry(self) -> geometry.Geometry:
+        """The panel geometry (`geometry.cubesat`), centre of mass at ``cm_x`` on the axis."""
+        g = geometry.cubesat(
+            units=self.units, deployed_units=self.deployed_units, mass=self.bus_mass,
+            deployed_mass=self.extension_mass, feather_count=self.feather_count,
+            feather_length=self.feather_length, feather_cant=self.feather_cant,
+            feather_mass=self.feather_mass, cm_x=self.cm_x,
+        )  # fmt: skip
+        J = g.inertia * jnp.diag(jnp.stack([self.jx_scale, self.jn_scale, self.jn_scale]))
+        return eqx.tree_at(lambda t: t.inertia, g, J)
+
+    def evaluate(self) -> tuple[Satellite, aero.AeroSummary]:
+        """The `Satellite` of this design and its aerodynamic summary (margin, fit errors)."""
+        g = self.geometry()
+        s = aero.summarize(g, self.degree, self.flow, self.num)
+        sat = Satellite(
+            mass=g.mass, Jx=g.inertia[0, 0], Jn=0.5 * (g.inertia[1, 1] + g.inertia[2, 2]),
+            S=s.S, l=s.l, m0=s.m0, ballistic_coeffs=s.ballistic_coeffs,
+        )  # fmt: skip
+        return sat, s
+
+    def satellite(self) -> Satellite:
+        return self.evaluate()[0]
+
+    def cm_offset(self) -> Float[Array, ""]:
+        """Axial distance (m) of the centre of mass from the stowed box's geometric centre."""
+        extension = self.deployed_units * geometry.UNIT_LENGTH
+        return self.cm_x - 0.5 * extension
+
+    def span(self) -> Float[Array, ""]:
+        """Deployed radial extent of the feather tips from the axis, m."""
+        tip = 0.5 * self.width + self.feather_length * jnp.sin(self.feather_cant)
+        return jnp.where(self.feather_count > 0, tip, 0.5 * self.width)
+
+    def overall_length(self) -> Float[Array, ""]:
+        """Deployed axial length: box plus feathers' axial reach, m."""
+        box = self.stowed_length + self.deployed_units * geometry.UNIT_LENGTH
+        return box + jnp.where(self.feather_count > 0, self.feather_length * jnp.cos(self.feather_cant), 0.0)
+
+    def variables(self) -> dict[str, Float[Array, ""]]:
+        return {f: getattr(self, f) for f in VARIABLES}
+
+    def replace(self, **values) -> "CubeSatDesign":
+        return dataclasses.replace(self, **values)
+
+
+VARIABLES = ("cm_x", "deployed_units", "feather_length", "feather_cant", "jx_scale", "jn_scale")
+"""Names of the design variables of `CubeSatDesign`."""
+
+
+class Requirement(eqx.Module):
+    """P(α_max ≤ alpha_star at altitude H) ≥ p_star for separations drawn by ``sampler``.
+
+    alpha_star in rad, H in m (the altitude the rates are given at: H* = separation altitude),
+    ``atmosphere`` a density model.
+    """
+
+    alpha_star: float = eqx.field(static=True, converter=float)
+    p_star: float = eqx.field(static=True, converter=float)
+    H: float = eqx.field(static=True, converter=float)
+    sampler: SeparationSampler
+    atmosphere: eqx.Module
+
+    @property
+    def rates(self):
+        return self.sampler.rates
+
+
+# ---------------------------------------------------------------------------- quantities
+def probability_of(design: CubeSatDesign, req: Requirement, draws: RateNoise | None, path: str = "mc", rates=None):
+    """P(α_max ≤ α*) at H: ``path="mc"`` conditional MC on ``draws``, ``"planar"`` the analytic
+    planar Rayleigh law (α0 = the sampler's fixed α0, ωx ignored)."""
+    sat = design.satellite()
+    rates = req.rates if rates is None else rates
+    if path == "planar":
+        a = sat.restoring_coefficient(req.H, req.atmosphere)
+        return probability.planar_probability(req.alpha_star, a, planar_sigma(rates), req.sampler.alpha0)
+    return probability.probability(sat, draws, rates, req.alpha_star, req.H, req.atmosphere)[0]
+
+
+def planar_sigma(rates) -> Float[Array, ""]:
+    """σ of the transverse rate components (Rayleigh law, or normal with σy = σz), rad/s."""
+    if isinstance(rates, RayleighRates):
+        return rates.sigma_transverse
+    if isinstance(rates, NormalRates):
+        return rates.sigma_y
+    raise TypeError(f"the planar path needs normal or Rayleigh transverse rates, got {type(rates).__name__}")
+
+
+def restoring_magnitude(design: CubeSatDesign, req: Requirement) -> Float[Array, ""]:
+    """|a(H)| = |m0| q S l / Jn, s⁻²."""
+    return -design.satellite().restoring_coefficient(req.H, req.atmosphere)
+
+
+def expected_beta(design: CubeSatDesign, req: Requirement, draws: RateNoise, rates=None) -> Float[Array, ""]:
+    """E[β̄] at H (m²/kg), pathwise Monte Carlo on ``draws``."""
+    rates = req.rates if rates is None else rates
+    return probability.expected_beta(design.satellite(), draws, rates, req.H, req.atmosphere)[0]
+
+
+def probability_constraint(p, p_star) -> Float[Array, ""]:
+    """g = ln L(p*) − ln L(P) ≤ 0 with L(P) = ln(1/(1 − P)) (well scaled across decades of P)."""
+    L = lambda q: jnp.log(jnp.maximum(-jnp.log1p(-jnp.clip(q, 0.0, 1.0 - 1e-16)), 1e-300))  # noqa: E731
+    return L(p_star) - L(p)
+
+
+def planar_lifetime(sat: Satellite, draws: RateNoise, rates, atmosphere, H0: float, H_end: float, n_heights: int = 24):
+    """Mean orbital lifetime from H0 to H_end (m), s, in the planar adiabatic approximation.
+
+    Each draw's α_max at H0 is exact (closed form); below, α_max(H) follows the planar invariant
+    (eq. 8, exact series reversion; R, G are ignored) and β̄(H) is the planar eq. (6) average at
+    that amplitude. The time integral of eq. (2) uses the exact-for-exponential log-mean rule on
+    ``n_heights`` altitudes. Cheap and differentiable; it overstates the coning part of β̄ only
+    where R, G matter (fast roll or large α0). The full model is `monte_carlo.descent_study`.
+    """
+    heights = jnp.linspace(H0, H_end, n_heights)
+    osc0 = probability.oscillations(sat, draws, rates, H0, atmosphere)
+    a = sat.restoring_coefficient(heights, atmosphere)[:, None]
+    al = alpha_max_eq8(osc0.alpha_max[None, :], osc0.a[None, :], a, variant="series")
+    zero = jnp.zeros_like(al)
+    beta = Oscillation.from_alpha_max(al, zero, zero, a).mean_ballistic_coefficient(sat.ballistic_coeffs)
+    rate = 2.0 * beta * (dynamic_pressure(heights, atmosphere) * circular_velocity(heights) / gravity(heights))[:, None]
+    inv = 1.0 / rate
+    x, y = inv[:-1], inv[1:]
+    r = y / x
+    close = jnp.abs(r - 1.0) < 1e-6
+    log_mean = jnp.where(close, x * (1.0 + 0.5 * (r - 1.0)), x * (jnp.where(close, 2.0, r) - 1.0) / jnp.log(jnp.where(close, 2.0, r)))
+    t = jnp.sum((heights[:-1] - heights[1:])[:, None] * log_mean, axis=0)
+    return jnp.mean(t)
+
+
+# ---------------------------------------------------------------------------- optimiser
+class Bounds(eqx.Module):
+    """Lower and upper `CubeSatDesign`s (same configuration); lo = hi fixes a variable."""
+
+    lower: CubeSatDesign
+    upper: CubeSatDesign
+
+    def to_design(self, z: dict) -> CubeSatDesign:
+        vals = {}
+        for f in VARIABLES:
+            lo, hi = getattr(self.lower, f), getattr(self.upper, f)
+            vals[f] = lo + (hi - lo) * jax.nn.sigmoid(z[f])
+        return self.lower.replace(**vals)
+
+    def to_unbounded(self, design: CubeSatDesign) -> dict:
+        z = {}
+        for f in VARIABLES:
+            lo, hi = getattr(self.lower, f), getattr(self.upper, f)
+            span = jnp.where(hi > lo, hi - lo, 1.0)
+            t = jnp.clip((getattr(design, f) - lo) / span, 1e-6, 1 - 1e-6)
+            z[f] = jnp.where(hi > lo, jnp.log(t) - jnp.log1p(-t), 0.0)
+        return z
+
+
+@dataclasses.dataclass
+class OptimisationResult:
+    """Optimum design, objective, constraint values g_i (≤ 0 feasible), multipliers, history."""
+
+    design: CubeSatDesign
+    objective: float
+    constraints: np.ndarray
+    multipliers: np.ndarray
+    history: list[dict]
+
+    @property
+    def feasible(self) -> bool:
+        return bool(np.all(self.constraints <= 1e-6))
+
+
+def optimise(
+    objective: Callable[[CubeSatDesign], Array],
+    constraints: Callable[[CubeSatDesign], Array],
+    start: CubeSatDesign,
+    bounds: Bounds,
+    outer: int = 12,
+    inner: int = 20,
+    rho: float = 10.0,
+    rho_growth: float = 3.0,
+    tol: float = 1e-9,
+) -> OptimisationResult:
+    """Minimize ``objective(design)`` subject to ``constraints(design) ≤ 0`` (a vector), within bounds.
+
+    Augmented Lagrangian (PHR) outer loop; each inner problem is solved by ``inner`` optax L-BFGS
+    steps (zoom line search) in the logistic coordinates of `Bounds`. Scale the objective and the
+    constraints to O(1). Stops when the multipliers and the design stop changing (``tol``).
+    """
+    solver = optax.lbfgs()
+
+    def lagrangian(z, lam, rho):
+        d = bounds.to_design(z)
+        g = constraints(d)
+        shifted = jnp.maximum(0.0, g + lam / rho)
+        return objective(d) + 0.5 * rho * jnp.sum(shifted**2 - (lam / rho) ** 2)
+
+    @eqx.filter_jit
+    def solve(z, lam, rho):
+        fun = lambda z: lagrangian(z, lam, rho)  # noqa: E731
+        vg = optax.value_and_grad_from_state(fun)
+
+        def step(carry, _):
+            z, state = carry
+            value, grad = vg(z, state=state)
+            updates, state = solver.update(grad, state, z, value=value, grad=grad, value_fn=fun)
+            return (optax.apply_updates(z, updates), state), value
+
+        (z, _), _ = jax.lax.scan(step, (z, solver.init(z)), None, length=inner)
+        d = bounds.to_design(z)
+        return z, objective(d), constraints(d)
+
+    # Strongly typed float64 carries, so the jitted inner solve compiles once.
+    strong = lambda t: jax.tree.map(lambda v: jnp.array(v, dtype=jnp.float64), t)  # noqa: E731
+    z = strong(bounds.to_unbounded(start))
+    lam = jnp.zeros(np.shape(constraints(start)), jnp.float64)
+    history = []
+    for it in range(outer):
+        z_new, f, g = solve(z, lam, jnp.array(rho, dtype=jnp.float64))
+        z_new = strong(z_new)
+        lam_new = strong(jnp.maximum(0.0, lam + rho * g))
+        dz = max(float(jnp.max(jnp.abs(z_new[k] - z[k]))) for k in z)
+        z = z_new
+        history.append({"iteration": it, "objective": float(f), "max_constraint": float(jnp.max(g)), "rho": rho})
+        done = float(jnp.max(jnp.abs(lam_new - lam))) < tol * max(1.0, float(jnp.max(lam_new))) and dz < 1e-6
+        lam = lam_new
+        if done and float(jnp.max(g)) <= 1e-8:
+            break
+        if float(jnp.max(g)) > 1e-8:
+            rho *= rho_growth
+    d = bounds.to_design(z)
+    return OptimisationResult(d, float(objective(d)), np.asarray(constraints(d)), np.asarray(lam), history)
+
+
+def optimise_multistart(objective, constraints, starts: Sequence[CubeSatDesign], bounds: Bounds, **kwargs):
+    """`optimise` from every start; returns (best feasible result, all results)."""
+    results = [optimise(objective, constraints, s, bounds, **kwargs) for s in starts]
+    feasible = [r for r in results if r.feasible] or results
+    return min(feasible, key=lambda r: r.objective), results
+
+
+def confirm(design: CubeSatDesign, req: Requirement, key: PRNGKeyArray, n: int = 100_000) -> dict:
+    """Independent plain Monte Carlo of an optimum: fresh samples, indicator counts (no
+    conditioning, no smoothing). Returns P̂, its standard error, E[β̄] and its standard error."""
+    out = probability.plain_monte_carlo(design.satellite(), req.sampler, key, n, req.alpha_star, req.H, req.atmosphere)
+    out.pop("alpha_max")
+    return out
+
+
+# --------------------------------------------------------------------------- sensitivity
+def sensitivities(
+    quantities: Callable[[CubeSatDesign, object], dict[str, Array]],
+    design: CubeSatDesign,
+    rates,
+) -> dict[str, dict[str, float]]:
+    """∂q/∂x for every output q of ``quantities(design, rates)`` and every design variable x and
+    rate parameter (plus ``sigma_scale``: a common factor on all rate parameters, at 1).
+
+    Returns {output: {"value": q, variable: ∂q/∂x, …}} in SI units (rad for angles).
+    """
+
+    def with_scale(design, rates, s):
+        return quantities(design, jax.tree.map(lambda v: v * s, rates))
+
+    values = quantities(design, rates)
+    jac = eqx.filter_jit(jax.jacrev(with_scale, argnums=(0, 1, 2)))(design, rates, jnp.asarray(1.0))
+    out = {}
+    for name, v in values.items():
+        jd, jr, js = jac[0][name], jac[1][name], jac[2][name]
+        row = {"value": float(v)}
+        row.update({f: float(getattr(jd, f)) for f in VARIABLES})
+        for f in dataclasses.fields(rates):
+            row[f.name] = float(getattr(jr, f.name))
+        row["sigma_scale"] = float(js)
+        out[name] = row
+    return out

@@ -1,0 +1,264 @@
+"""Differentiable estimators of P(α_max ≤ α*), E[β̄] and percentiles of α_max at separation.
+
+**Conditional Monte Carlo.** Write the transverse rate as ω_t (cos θ, sin θ). With ψ = θ − φ0,
+α̇0 = ω_t cos ψ and ω⊥0 = ω_t sin ψ (`motion.initial_rates`). α_max ≤ α* (α* > α0) holds exactly
+when u* = cos α* lies at or below the turning point x1 = cos α_max, i.e. when the energy cubic is
+non-positive there, f(u*) ≤ 0 (f ≤ 0 on [−1, x1], ≥ 0 on [x1, cos α0]). For fixed (ψ, ωx, α0),
+f(u*) is a *quadratic* in ω_t:
+
+    Q(ω_t) = (s*² − g²) ω_t² − 2 R g d ω_t − d (2|a| s*² + R² d),
+    s* = sin α*, g = sin ψ sin α0, d = cos α0 − cos α* > 0, R = Jx ωx / Jn.
+
+Q(0) < 0 for a < 0. Where s*² > g² (every α* < π − α0: the practical regime) Q has one positive
+root ω_t* and α_max ≤ α* ⟺ ω_t ≤ ω_t*: α_max is increasing in ω_t. In the corner s*² ≤ g² (α*
+within α0 of 180°) the event is {ω_t ≤ r1} ∪ {ω_t ≥ r2} (or everything), handled exactly. So
+
+    P(α_max ≤ α* | ψ, ωx, α0) = F_t(ω_t*) (or 1 − F_t(r2) + F_t(r1)),
+
+with F_t the conditional law of ω_t given the direction θ: Rayleigh(σ_θ) for normal rates,
+σ_θ⁻² = cos²θ/σy² + sin²θ/σz² (so any anisotropic normal law works, not only the isotropic
+Rayleigh one), and (ω_t/r_max(θ))² for uniform rates on a rectangle. The average of these
+closed forms over draws of (θ, ωx, α0, φ0) is unbiased, smooth in the design and in the rate
+parameters, and has exact gradients (no root iterations; the draws are reparametrized).
+
+**Planar fast path** (ωx = 0, ω⊥0 = 0 or α0 → 0): P = 1 − exp(−2|a|(sin²(α*/2) − sin²(α0/2))/σ²).
+
+**E[β̄]** is a plain pathwise (reparametrized) Monte Carlo mean — β̄ is continuous in the rates.
+**Percentiles** q_p solve F̂(q_p) = p for the smooth conditional-MC CDF F̂; the gradient is the
+implicit one, dq_p = −∂F̂/∂θ / ∂F̂/∂q (no differentiation through the bisection).
+
+Altitude: everything here is evaluated at the altitude H where the rates are given (the
+separation altitude); α_max only decreases during the adiabatic descent (a grows), so H* =
+separation altitude is the conservative reading of a requirement "α_max ≤ α* at H*".
+"""
+
+from __future__ import annotations
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+from jaxtyping import Array, ArrayLike, Float, PRNGKeyArray
+
+from .averaging import Oscillation
+from .motion import initial_rates
+from .sampling import NormalRates, RayleighRates, SeparationSampler, SeparationStates, UniformRates
+
+_SG = jax.lax.stop_gradient
+_TINY = 1e-300
+
+
+def _safe_div(num, den):
+    ok = den != 0
+    return jnp.where(ok, num / jnp.where(ok, den, 1.0), 0.0)
+
+
+def _safe_sqrt(x):
+    ok = x > 0
+    return jnp.where(ok, jnp.sqrt(jnp.where(ok, x, 1.0)), 0.0)
+
+
+class RateNoise(eqx.Module):
+    """Standardized draws behind a separation sample, independent of every parameter.
+
+    ``noise`` (n, 3): standard normal (normal law), (N(0,1), U(0,1), U(0,1)) for the Rayleigh law
+    (ωx, magnitude, direction) or U(−1, 1) (uniform law); ``alpha0`` and ``phi0`` (n,) in rad.
+    The rates are rebuilt from them by `omega` with the law's current parameters, so gradients
+    with respect to σ are pathwise.
+    """
+
+    noise: Float[Array, "n 3"]
+    alpha0: Float[Array, " n"]
+    phi0: Float[Array, " n"]
+
+    @classmethod
+    def draw(cls, sampler: SeparationSampler, key: PRNGKeyArray, n: int) -> "RateNoise":
+        """n draws for ``sampler`` (a `SeparationSampler` over normal, Rayleigh or uniform rates)."""
+        k_rates, k_alpha, k_phi = jax.random.split(key, 3)
+        rates = sampler.rates
+        if isinstance(rates, NormalRates):
+            noise = jax.random.normal(k_rates, (n, 3))
+        elif isinstance(rates, RayleighRates):
+            kx, ku = jax.random.split(k_rates)
+            u = jax.random.uniform(ku, (n, 2), minval=jnp.finfo(jnp.float64).tiny)
+            noise = jnp.concatenate([jax.random.normal(kx, (n, 1)), u], axis=1)
+        elif isinstance(rates, UniformRates):
+            noise = jax.random.uniform(k_rates, (n, 3), minval=-1.0, maxval=1.0)
+        else:
+            raise TypeError(f"no conditional law for rate sampler {type(rates).__name__}")
+        if sampler.alpha0_range is None:
+            alpha0 = jnp.full((n,), sampler.alpha0)
+        else:
+            alpha0 = jax.random.uniform(k_alpha, (n,), minval=sampler.alpha0_range[0], maxval=sampler.alpha0_range[1])
+        phi0 = jax.random.uniform(k_phi, (n,), maxval=2 * jnp.pi)
+        return cls(noise, alpha0, phi0)
+
+    def omega(self, rates) -> Float[Array, "n 3"]:
+        """Body rates (rad/s) of these draws under ``rates`` (same law as drawn)."""
+        e = self.noise
+        if isinstance(rates, NormalRates):
+            return e * jnp.stack([rates.sigma_x, rates.sigma_y, rates.sigma_z])
+        if isinstance(rates, RayleighRates):
+            mag = rates.sigma_transverse * jnp.sqrt(-2.0 * jnp.log(e[:, 1]))
+            th = 2 * jnp.pi * e[:, 2]
+            return jnp.stack([rates.sigma_x * e[:, 0], mag * jnp.cos(th), mag * jnp.sin(th)], axis=-1)
+        return e * jnp.stack([rates.half_width_x, rates.half_width_y, rates.half_width_z])
+
+    def states(self, rates) -> SeparationStates:
+        """The full separation states (for plain Monte Carlo with the same draws)."""
+        return SeparationStates(self.omega(rates), self.alpha0, self.phi0)
+
+    def direction(self, rates):
+        """(ωx (rad/s), θ (rad), conditional CDF r ↦ P(ω_t ≤ r | θ)) of these draws."""
+        e = self.noise
+        if isinstance(rates, RayleighRates):
+            th = 2 * jnp.pi * e[:, 2]
+            s2 = rates.sigma_transverse**2
+            return rates.sigma_x * e[:, 0], th, lambda r: -jnp.expm1(-(r * r) / (2.0 * s2))
+        w = self.omega(rates)
+        th = jnp.arctan2(w[:, 2], w[:, 1])
+        c, s = jnp.cos(th), jnp.sin(th)
+        if isinstance(rates, NormalRates):
+            inv = c * c / rates.sigma_y**2 + s * s / rates.sigma_z**2
+            return w[:, 0], th, lambda r: -jnp.expm1(-0.5 * r * r * inv)
+        # Uniform on a rectangle: given θ the radius has density ∝ r up to the edge r_max(θ).
+        inv_rmax = jnp.maximum(jnp.abs(c) / rates.half_width_y, jnp.abs(s) / rates.half_width_z)
+        return w[:, 0], th, lambda r: jnp.clip(r * inv_rmax, 0.0, 1.0) ** 2
+
+
+def conditional_probability(
+    alpha_star: Float[ArrayLike, "..."],
+    alpha0: Float[ArrayLike, "..."],
+    psi: Float[ArrayLike, "..."],
+    R: Float[ArrayLike, "..."],
+    a: Float[ArrayLike, "..."],
+    cdf,
+) -> Float[Array, "..."]:
+    """P(α_max ≤ α* | ψ, R, α0) for a transverse-rate magnitude with conditional CDF ``cdf``.
+
+    α*, α0, ψ = θ − φ0 in rad, R = Jx ωx/Jn (rad/s), a (s⁻², < 0 restoring). Closed form from the
+    quadratic Q(ω_t) of the module docstring; 0 where α* ≤ α0 or a ≥ 0.
+    """
+    al, al0, psi, R, a = jnp.broadcast_arrays(*(jnp.asarray(v, jnp.float64) for v in (alpha_star, alpha0, psi, R, a)))
+    s2 = jnp.sin(al) ** 2
+    g = jnp.sin(psi) * jnp.sin(al0)
+    d = 2.0 * jnp.sin(0.5 * (al + al0)) * jnp.sin(0.5 * (al - al0))  # cos α0 − cos α*, exact
+    absa = jnp.maximum(-a, 0.0)
+    A2 = s2 - g * g
+    A1 = -2.0 * R * g * d
+    A0 = -d * (2.0 * absa * s2 + R * R * d)  # ≤ 0
+    disc = jnp.maximum(A1 * A1 - 4.0 * A2 * A0, 0.0)
+    sq = jnp.sqrt(disc)
+    # Cancellation-free roots: t = −(A1 + sign(A1)√D)/2, roots t/A2 and A0/t.
+    t = -0.5 * (A1 + jnp.where(A1 >= 0, sq, -sq))
+    ra, rb = _safe_div(t, A2), _safe_div(A0, t)
+    up = A2 > 0
+    # A2 > 0: exactly one non-negative root, below it Q ≤ 0.
+    w_star = jnp.maximum(jnp.maximum(ra, rb), 0.0)
+    p_up = cdf(w_star)
+    # A2 ≤ 0 (α* near 180°): Q ≤ 0 except between two positive roots, if they exist.
+    r1, r2 = jnp.minimum(ra, rb), jnp.maximum(ra, rb)
+    gap = (A1 > 0) & (A1 * A1 > 4.0 * A2 * A0) & (A2 < 0)
+    p_down = jnp.where(gap, 1.0 - cdf(jnp.maximum(r2, 0.0)) + cdf(jnp.maximum(r1, 0.0)), 1.0)
+    p = jnp.where(up, p_up, p_down)
+    return jnp.where((d > 0) & (a < 0), p, 0.0)
+
+
+def planar_probability(alpha_star, a, sigma, alpha0=0.0) -> Float[Array, "..."]:
+    """Planar Rayleigh law P(α_max ≤ α*) = 1 − exp(−2|a|(sin²(α*/2) − sin²(α0/2))/σ²) (PHYSICS.md).
+
+    α*, α0 rad; a s⁻² (< 0); σ rad/s (per transverse component). 0 for a ≥ 0 or α* ≤ α0.
+    """
+    a = jnp.asarray(a, jnp.float64)
+    x = jnp.sin(0.5 * jnp.asarray(alpha_star)) ** 2 - jnp.sin(0.5 * jnp.asarray(alpha0)) ** 2
+    p = -jnp.expm1(-2.0 * jnp.maximum(-a, 0.0) * jnp.maximum(x, 0.0) / jnp.asarray(sigma) ** 2)
+    return jnp.where(a < 0, p, 0.0)
+
+
+def planar_required_a(alpha_star, p_star, sigma) -> Float[Array, "..."]:
+    """The article family's design rule: |a| ≥ σ² ln(1/(1 − p*)) / (2 sin²(α*/2)), s⁻²."""
+    return jnp.asarray(sigma) ** 2 * -jnp.log1p(-jnp.asarray(p_star)) / (2.0 * jnp.sin(0.5 * jnp.asarray(alpha_star)) ** 2)
+
+
+def _constants(satellite, draws: RateNoise, rates, H, atmosphere):
+    wx, th, cdf = draws.direction(rates)
+    R = satellite.Jx * wx / satellite.Jn
+    a = satellite.restoring_coefficient(H, atmosphere)
+    return R, th - draws.phi0, a, cdf
+
+
+def probability_samples(satellite, draws: RateNoise, rates, alpha_star, H, atmosphere) -> Float[Array, " n"]:
+    """Per-draw conditional probabilities P(α_max ≤ α* | θ, ωx, α0, φ0) at altitude H (m)."""
+    R, psi, a, cdf = _constants(satellite, draws, rates, H, atmosphere)
+    return conditional_probability(alpha_star, draws.alpha0, psi, R, a, cdf)
+
+
+def probability(satellite, draws: RateNoise, rates, alpha_star, H, atmosphere) -> tuple[Array, Array]:
+    """Conditional-MC estimate of P(α_max ≤ α*) at altitude H (m) and its standard error."""
+    p = probability_samples(satellite, draws, rates, alpha_star, H, atmosphere)
+    return jnp.mean(p), jnp.std(p) / jnp.sqrt(p.shape[0])
+
+
+def oscillations(satellite, draws: RateNoise, rates, H, atmosphere) -> Oscillation:
+    """The closed-form oscillation of every draw at altitude H (m) (as `monte_carlo`)."""
+    w = draws.omega(rates)
+    alpha_dot0, omega_perp0 = initial_rates(w, draws.phi0)
+    R = satellite.Jx * w[:, 0] / satellite.Jn
+    a = satellite.restoring_coefficient(H, atmosphere)
+    return Oscillation.from_initial_state(draws.alpha0, alpha_dot0, omega_perp0, R, a)
+
+
+def expected_beta(satellite, draws: RateNoise, rates, H, atmosphere) -> tuple[Array, Array]:
+    """Pathwise MC estimate of E[β̄] (eq. 6 on the satellite's series, m²/kg) and its standard error."""
+    b = oscillations(satellite, draws, rates, H, atmosphere).mean_ballistic_coefficient(satellite.ballistic_coeffs)
+    return jnp.mean(b), jnp.std(b) / jnp.sqrt(b.shape[0])
+
+
+def quantile(satellite, draws: RateNoise, rates, p, H, atmosphere, n_iter: int = 60) -> Float[Array, ""]:
+    """p-quantile of α_max (rad): the root of F̂(q) = p, F̂ the conditional-MC CDF.
+
+    Bisection on [max α0, π] with a fixed trip count, then one implicit-function step, so the
+    gradient is −∂F̂/∂θ / F̂′(q) exactly (nothing is differentiated through the loop).
+    """
+    R, psi, a, cdf = _constants(satellite, draws, rates, H, atmosphere)
+    F = lambda q, R, psi, a: jnp.mean(conditional_probability(q, draws.alpha0, psi, R, a, cdf))
+    R_, psi_, a_ = _SG(R), _SG(psi), _SG(a)
+
+    def body(_, lohi):
+        lo, hi = lohi
+        mid = 0.5 * (lo + hi)
+        below = F(mid, R_, psi_, a_) < p
+        return jnp.where(below, mid, lo), jnp.where(below, hi, mid)
+
+    lo0 = jnp.max(draws.alpha0)
+    lo, hi = jax.lax.fori_loop(0, n_iter, body, (lo0, jnp.asarray(jnp.pi)))
+    q = _SG(0.5 * (lo + hi))
+    slope = jax.grad(F)(q, R_, psi_, a_)
+    return q - _safe_div(F(q, R, psi, a) - p, _SG(slope))
+
+
+def plain_monte_carlo(satellite, sampler: SeparationSampler, key: PRNGKeyArray, n: int, alpha_star, H, atmosphere,
+                      block: int = 50_000) -> dict:
+    """Independent plain Monte Carlo (indicator counts), in blocks: P̂(α_max ≤ α*), its standard
+    error, E[β̄] and its standard error, from n fresh samples of ``sampler`` (no conditioning)."""
+    stats = []
+    jitted = eqx.filter_jit(lambda st: _indicator_block(satellite, st, alpha_star, H, atmosphere))
+    for i, start in enumerate(range(0, n, block)):
+        states = sampler.sample(jax.random.fold_in(key, i), min(block, n - start))
+        stats.append(jitted(states))
+    hit = jnp.concatenate([s[0] for s in stats])
+    beta = jnp.concatenate([s[1] for s in stats])
+    amax = jnp.concatenate([s[2] for s in stats])
+    return {
+        "p": float(jnp.mean(hit)), "p_se": float(jnp.std(hit) / jnp.sqrt(n)),
+        "beta": float(jnp.mean(beta)), "beta_se": float(jnp.std(beta) / jnp.sqrt(n)),
+        "alpha_max": amax, "n": n,
+    }  # fmt: skip
+
+
+def _indicator_block(satellite, states, alpha_star, H, atmosphere):
+    alpha_dot0, omega_perp0 = initial_rates(states.omega, states.phi0)
+    R = satellite.Jx * states.omega[:, 0] / satellite.Jn
+    a = satellite.restoring_coefficient(H, atmosphere)
+    osc = Oscillation.from_initial_state(states.alpha0, alpha_dot0, omega_perp0, R, a)
+    amax = osc.alpha_max
+    return (amax <= alpha_star).astype(jnp.float64), osc.mean_ballistic_coefficient(satellite.ballistic_coeffs), amax
