@@ -116,7 +116,12 @@ def elliprd(
 
 
 def _rf_rd(x, y, z):
-    """R_F(x, y, z) and R_D(x, y, z) from one duplication sequence (both use the same steps)."""
+    """R_F(x, y, z) and R_D(x, y, z) from one duplication sequence (both use the same steps).
+
+    The first step is taken outside the loop: a constant zero argument, as in K = R_F(0, m1, 1),
+    then stays a constant, whereas a loop carry would give it a zero tangent and √0 turns that
+    into 0·∞ = NaN under differentiation.
+    """
     a_f = (x + y + z) / 3
     a_d = (x + y + 3 * z) / 5
     # Deviations scaled by 4^-j stay exact differences of the *initial* arguments (Carlson 1995).
@@ -131,10 +136,8 @@ def _rf_rd(x, y, z):
         quarter = lambda v: (v + lam) / 4  # the duplication theorem, DLMF 19.26.18
         return quarter(x), quarter(y), quarter(z), quarter(a_f), quarter(a_d), rd_sum, scale / 4
 
-    zeros = jnp.zeros_like(x)
-    _, _, _, a_f, a_d, rd_sum, scale = jax.lax.fori_loop(
-        0, _N_DUPLICATION, step, (x, y, z, a_f, a_d, zeros, jnp.ones_like(x))
-    )
+    carry = step(0, (x, y, z, a_f, a_d, jnp.zeros_like(x), jnp.ones_like(x)))
+    _, _, _, a_f, a_d, rd_sum, scale = jax.lax.fori_loop(1, _N_DUPLICATION, step, carry)
     X, Y = scale * dx_f / a_f, scale * dy_f / a_f
     Z = -(X + Y)
     e2, e3 = X * Y - Z**2, X * Y * Z
@@ -173,9 +176,8 @@ def elliprj(
         quarter = lambda v: (v + lam) / 4
         return quarter(x), quarter(y), quarter(z), quarter(p), quarter(a), rj_sum, scale / 4
 
-    _, _, _, _, a, rj_sum, scale = jax.lax.fori_loop(
-        0, _N_DUPLICATION, step, (x, y, z, p, a, jnp.zeros_like(x), jnp.ones_like(x))
-    )
+    carry = step(0, (x, y, z, p, a, jnp.zeros_like(x), jnp.ones_like(x)))
+    _, _, _, _, a, rj_sum, scale = jax.lax.fori_loop(1, _N_DUPLICATION, step, carry)
     X, Y, Z = scale * dx / a, scale * dy / a, scale * dz / a
     P = -(X + Y + Z) / 2
     return 3 * rj_sum + scale * _rd_tail(X, Y, Z, P) / (a * jnp.sqrt(a))
@@ -188,17 +190,59 @@ def ellipk(m: Float[ArrayLike, "..."], m1: Float[ArrayLike, "..."] | None = None
     sets the broadcast shape. m ≤ 1 (m < 0 allowed); K(1) = inf. As scipy.special.ellipk(m).
     """
     m, m1 = _complement(m, m1)
-    return _rf_rd(jnp.zeros_like(m1), m1, jnp.ones_like(m1))[0]
+    return _k_e_carlson(m1)[0]
+
+
+def _k_e_carlson(m1):
+    """R_F(0, m1, 1) and R_D(0, m1, 1), the Carlson forms of K and E (DLMF 19.25.1)."""
+    return _rf_rd(jnp.zeros_like(m1), m1, jnp.ones_like(m1))
+
+
+def _along_unit_line(dm, dm1):
+    """The change of m along m + m1 = 1 from the tangents of both.
+
+    E = R_F − (m/3) R_D has partials of order 1/m1 in m1 that cancel to O(log m1) along the line,
+    so the derivative rules below use the closed forms (DLMF 19.4.1–2) in m instead. For
+    consistent inputs dm1 = −dm and this is just dm.
+    """
+    return (dm - dm1) / 2
+
+
+@jax.custom_jvp
+def _ellipe(m, m1):
+    rf, rd = _k_e_carlson(m1)
+    return rf - m * rd / 3
+
+
+@_ellipe.defjvp
+def _ellipe_jvp(primals, tangents):
+    m, m1 = primals
+    rf, rd = _k_e_carlson(m1)
+    # dE/dm = (E − K)/(2m) = −R_D(0, m1, 1)/6, finite at m = 0.
+    return rf - m * rd / 3, -rd / 6 * _along_unit_line(*tangents)
+
+
+@jax.custom_jvp
+def _ellip_e_minus_m1k(m, m1):
+    rf, rd = _k_e_carlson(m1)
+    return m * (rf - rd / 3)
+
+
+@_ellip_e_minus_m1k.defjvp
+def _ellip_e_minus_m1k_jvp(primals, tangents):
+    m, m1 = primals
+    rf, rd = _k_e_carlson(m1)
+    # d(E − m1 K)/dm = K/2 (from DLMF 19.4.1–2).
+    return m * (rf - rd / 3), rf / 2 * _along_unit_line(*tangents)
 
 
 def ellipe(m: Float[ArrayLike, "..."], m1: Float[ArrayLike, "..."] | None = None) -> Float[Array, "..."]:
     """Complete elliptic integral of the second kind E(m) = ∫₀^{π/2} √(1 − m sin²θ) dθ.
 
     E = R_F(0, m1, 1) − (m/3) R_D(0, m1, 1) (DLMF 19.25.1). m ≤ 1. As scipy.special.ellipe(m).
+    Derivatives assume m + m1 = 1: dE/dm = (E − K)/(2m) (DLMF 19.4.2), applied to (dm − dm1)/2.
     """
-    m, m1 = _complement(m, m1)
-    rf, rd = _rf_rd(jnp.zeros_like(m1), m1, jnp.ones_like(m1))
-    return rf - m * rd / 3
+    return _ellipe(*_complement(m, m1))
 
 
 def ellip_e_minus_m1k(
@@ -208,10 +252,9 @@ def ellip_e_minus_m1k(
 
     The difference is O(m) as m → 0 (≈ π m / 4) and the two-term form loses all digits there; this
     form is exact. It also gives dK/dm = (E − m1 K)/(2 m m1) (DLMF 19.4.1) at small m.
+    Derivatives assume m + m1 = 1: d(E − m1 K)/dm = K/2, applied to (dm − dm1)/2.
     """
-    m, m1 = _complement(m, m1)
-    rf, rd = _rf_rd(jnp.zeros_like(m1), m1, jnp.ones_like(m1))
-    return m * (rf - rd / 3)
+    return _ellip_e_minus_m1k(*_complement(m, m1))
 
 
 def ellippi(
@@ -236,7 +279,7 @@ def ellippi(
     below = n < -1
     radicand = jnp.where(below, (1 - n) * (1 - n_eff), 1.0)  # negative for n > 1: keep out of AD
     circular = jnp.where(below, jnp.pi / (2 * jnp.sqrt(radicand)), 0.0)
-    k = _rf_rd(zeros, m1, ones)[0]
+    k = _k_e_carlson(m1)[0]
     return jnp.where(transform, circular - tail, k + tail)
 
 
@@ -251,6 +294,25 @@ def ellippi_article(
     PHYSICS.md, eq. 7. Regular for n > −1; large n > 1 (α passing near 0) uses the n → m/n form.
     """
     return ellippi(-jnp.asarray(n, dtype=jnp.float64), m, m1)
+
+
+def _landen_ascend(phi, modulus):
+    """φ_{n−1} = (φ_n + arcsin(r sin φ_n))/2 (DLMF 22.20.2), r = c_n/a_n, s = b_n/a_n = √(1 − r²).
+
+    As r → 1 (m → 1) and sin φ → ±1, arcsin(r sin φ) is ill-conditioned; with φ = jπ + ψ,
+    |ψ| ≤ π/2 and θ = arcsin(r sin ψ), the small angle δ = ψ − θ is formed from sums of positive
+    terms instead: sin δ ∝ s² sin ψ, cos δ ∝ cos ψ cos θ + r sin²ψ, with cos θ = √(cos²ψ + s² sin²ψ).
+    """
+    r, s = modulus
+    j = jnp.round(phi / jnp.pi)
+    psi = phi - j * jnp.pi
+    sin_psi, cos_psi = jnp.sin(psi), jnp.cos(psi)
+    cos_theta = jnp.sqrt(cos_psi**2 + (s * sin_psi) ** 2)
+    delta = jnp.arctan2(
+        s**2 * sin_psi, (cos_theta + r * cos_psi) * (cos_psi * cos_theta + r * sin_psi**2)
+    )
+    even = jnp.mod(j, 2) == 0
+    return j * jnp.pi / 2 + jnp.where(even, psi - delta / 2, delta / 2), None
 
 
 def ellipj(
@@ -270,19 +332,17 @@ def ellipj(
     u, m, m1 = _as_float_arrays(u, m, m1)
     b = jnp.sqrt(m1)
     # a₁, b₁, c₁ from a₀ = 1, b₀ = √m1; c₁ = (1 − √m1)/2 written without cancellation at small m.
-    a, c, b = (1 + b) / 2, m / (2 * (1 + b)), jnp.sqrt(b)
+    a, b, c = (1 + b) / 2, jnp.sqrt(b), m / (2 * (1 + b))
 
     def descend(carry, _):
         a, b, c = carry
         a_next = (a + b) / 2
-        return (a_next, jnp.sqrt(a * b), c**2 / (4 * a_next)), (a, c / a)
+        # c_{n+1} = (a_n − b_n)/2 = c_n²/(4 a_{n+1}); (c_n/a_n)² + (b_n/a_n)² = 1 exactly.
+        return (a_next, jnp.sqrt(a * b), c**2 / (4 * a_next)), (a, c / a, b / a)
 
-    _, (means, ratios) = jax.lax.scan(descend, (a, b, c), None, length=_N_LANDEN)
-
-    def ascend(phi, ratio):
-        return (phi + jnp.arcsin(ratio * jnp.sin(phi))) / 2, None
-
-    # At level N the modulus c_N/a_N has underflowed to ~0, where am(v) = v with v = 2^N a_N u.
-    am, _ = jax.lax.scan(ascend, 2.0**_N_LANDEN * means[-1] * u, ratios, reverse=True)
+    _, (means, cosines, sines) = jax.lax.scan(descend, (a, b, c), None, length=_N_LANDEN)
+    # At level N the modulus c_N/a_N is ~0, where am(v) = v with v = 2^N a_N u.
+    phi = 2.0**_N_LANDEN * means[-1] * u
+    am, _ = jax.lax.scan(_landen_ascend, phi, (cosines, sines), reverse=True)
     sn, cn = jnp.sin(am), jnp.cos(am)
     return sn, cn, jnp.sqrt(m1 + m * cn**2), am

@@ -1,0 +1,361 @@
+"""Tests of nanosat_jax.elliptic against scipy and mpmath, identities and derivatives.
+
+References: scipy.special (ellipk, ellipkm1, ellipe, elliprf, elliprd, elliprj, ellipj) where it is
+accurate; mpmath at 40 digits where scipy is not (complete Π for |n| > 1, where the Carlson sum
+cancels; Jacobi functions for m near 1, where scipy.special.ellipj loses digits).
+"""
+
+import jax
+import jax.numpy as jnp
+import mpmath
+import numpy as np
+import pytest
+import scipy.special as sp
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from hypothesis.extra import numpy as hnp
+
+from nanosat_jax import elliptic as el
+
+mpmath.mp.dps = 40
+RTOL = 1e-13
+
+
+def assert_rel(actual, expected, rtol=RTOL):
+    actual, expected = np.asarray(actual), np.asarray(expected)
+    err = np.abs(actual - expected) / np.abs(expected)
+    assert np.all(err <= rtol), f"max relative error {np.nanmax(err):.3g}"
+
+
+def m_grid():
+    """Dense m in [0, 1 − 1e-12]: linear, log-spaced towards 0 and towards 1, and negative m."""
+    return np.concatenate(
+        [
+            np.linspace(0.0, 1 - 1e-12, 2001),
+            np.logspace(-300, -1, 200),
+            1 - np.logspace(-12, -1, 200),
+            -np.logspace(-3, 6, 50),
+        ]
+    )
+
+
+# --- values ----------------------------------------------------------------------------------
+
+
+def test_complete_k_e_match_scipy():
+    m = m_grid()
+    assert_rel(el.ellipk(m), sp.ellipk(m))
+    assert_rel(el.ellipe(m), sp.ellipe(m))
+
+
+def test_ellipk_from_m1_keeps_digits_near_one():
+    m1 = np.logspace(-300, 0, 301)
+    assert_rel(el.ellipk(1 - m1, m1), sp.ellipkm1(m1))
+    # With only m the information in m1 < 1e-16 is gone; with m1 it is kept.
+    assert float(el.ellipk(1.0, 1e-30)) == pytest.approx(float(sp.ellipkm1(1e-30)), rel=RTOL)
+
+
+def test_e_minus_m1k_matches_two_term_form_and_small_m_series():
+    m = np.linspace(0.01, 1 - 1e-12, 500)
+    assert_rel(el.ellip_e_minus_m1k(m), sp.ellipe(m) - (1 - m) * sp.ellipk(m), rtol=1e-12)
+    # Small m: E − m1 K = (π m/4)(1 + m/8 + 3m²/64 + …) (from the hypergeometric series of K, E);
+    # the two-term form has lost every digit here.
+    m = np.logspace(-300, -6, 50)
+    assert_rel(el.ellip_e_minus_m1k(m), np.pi * m / 4 * (1 + m / 8 + 3 * m**2 / 64))
+
+
+def log_uniform(rng, size, lo=-20, hi=20):
+    return 10.0 ** rng.uniform(lo, hi, size)
+
+
+def test_carlson_match_scipy_random():
+    rng = np.random.default_rng(0)
+    x, y, z = (log_uniform(rng, 5000) for _ in range(3))
+    x[::4] = 0.0  # at most one zero argument
+    assert_rel(el.elliprf(x, y, z), sp.elliprf(x, y, z))
+    assert_rel(el.elliprd(x, y, z), sp.elliprd(x, y, z))
+    # R_J: p up to 1e4 max(x, y, z) (the documented range) and down to 1e-250 of it.
+    scale = np.maximum(np.maximum(x, y), z)
+    p = scale * 10.0 ** rng.uniform(-250, 4, x.size)
+    assert_rel(el.elliprj(x, y, z, p), elliprj_reference(el.elliprj(x, y, z, p), x, y, z, p))
+
+
+def elliprj_reference(ours, x, y, z, p):
+    """scipy's elliprj, arbitrated by mpmath where the two disagree by more than RTOL.
+
+    scipy's R_J is off by up to ~1e-11 when p and one argument are both far below the others.
+    """
+    ref = sp.elliprj(x, y, z, p)
+    for i in np.flatnonzero(np.abs(np.asarray(ours) - ref) > RTOL * np.abs(ref)):
+        ref[i] = float(mpmath.elliprj(*(mpmath.mpf(float(v[i])) for v in (x, y, z, p))))
+    return ref
+
+
+@pytest.mark.parametrize(
+    "args",
+    [
+        (0.0, 1e-300, 1.0),
+        (1e-300, 1e-300, 1.0),
+        (0.0, 1.0, 1e-300),
+        (1e-300, 1.0, 1.0),
+        (0.0, 1e-150, 1.0),
+        (1e-200, 1e-100, 1.0),
+        (0.0, 1e-12, 1.0),
+        (1.0, 1.0, 1.0),
+    ],
+)
+def test_carlson_duplication_count_suffices_at_extreme_ratios(args):
+    """The fixed step count is the whole error budget: check the extremes of the supported range."""
+    assert_rel(el.elliprf(*args), sp.elliprf(*args))
+    assert_rel(el.elliprd(*args), sp.elliprd(*args))
+    if sorted(args)[1] >= 1e-100:  # R_J: at most one tiny argument (its documented range)
+        for p in (1e-12, 0.5, 1.0):
+            assert_rel(el.elliprj(*args, p), sp.elliprj(*args, p))
+
+
+def pi_scipy(n, m):
+    """Π(n | m) = R_F(0, m1, 1) + (n/3) R_J(0, m1, 1, 1 − n) from scipy (accurate for |n| ≤ 1)."""
+    return sp.elliprf(0, 1 - m, 1) + n / 3 * sp.elliprj(0, 1 - m, 1, 1 - n)
+
+
+def test_ellippi_small_n_matches_scipy_carlson():
+    rng = np.random.default_rng(1)
+    n = np.concatenate([np.linspace(-1, 1 - 1e-9, 400), 1 - np.logspace(-12, -1, 100)])
+    m = np.concatenate([rng.uniform(0, 1, 400), 1 - np.logspace(-12, -1, 100)])
+    assert_rel(el.ellippi(n, m), pi_scipy(n, m))
+
+
+@pytest.mark.parametrize("n", [-1e6, -3e4, -1e3, -30.0, -1.5, 1.01, 1.5, 3.0, 10.0, 1e3, 1e6])
+@pytest.mark.parametrize("m", [0.0, 1e-8, 0.3, 0.9, 1 - 1e-12])
+def test_ellippi_large_n_matches_mpmath(n, m):
+    """|n| > 1: mpmath.ellippi; for n > 1 its real part is the Cauchy principal value."""
+    expected = float(mpmath.re(mpmath.ellippi(mpmath.mpf(n), mpmath.mpf(m))))
+    if expected == 0.0:  # Π(n > 1 | 0) = 0 exactly
+        assert float(el.ellippi(n, m)) == 0.0
+    else:
+        assert_rel(el.ellippi(n, m), expected)
+
+
+def test_worked_example_of_physics_md():
+    m = 0.126196267565
+    assert float(el.ellipk(m)) == pytest.approx(1.62421280376, rel=1e-11)
+    assert float(el.ellipe(m)) == pytest.approx(1.52000027294, rel=1e-11)
+    assert float(el.ellippi_article(7.98732336742, m)) == pytest.approx(0.532770875941, rel=1e-11)
+    assert float(el.ellippi_article(-0.132307740217, m)) == pytest.approx(1.7457398854, rel=1e-10)
+    # The article's "+n" form is the Carlson sum R_F − (n/3) R_J(0, m1, 1, 1 + n).
+    n = -0.132307740217
+    assert_rel(el.ellippi_article(n, m), pi_scipy(-n, m))
+
+
+def test_ellipj_matches_scipy_away_from_one():
+    rng = np.random.default_rng(2)
+    u = rng.uniform(-10, 10, 20000)
+    m = np.concatenate([rng.uniform(0, 1 - 1e-6, 15000), 1 - np.logspace(-6, 0, 5000)])
+    ours = el.ellipj(u, m)
+    ref = sp.ellipj(u, m)
+    # Relative accuracy, except near the zeros of sn, cn, dn where only the absolute error
+    # ~ ε (1 + |u|) is meaningful (the argument u itself carries that much). scipy's dn is off by
+    # up to ~1e-13 for 1 − m ~ 1e-6; where scipy and we disagree, mpmath decides.
+    for name, a, b in zip(("sn", "cn", "dn", "am"), ours, ref):
+        a = np.asarray(a)
+        bound = RTOL * np.abs(b) + 4e-16 * (1 + np.abs(u))
+        disputed = np.flatnonzero(np.abs(a - b) > bound) if name != "am" else []
+        for i in disputed:
+            b[i] = float(mpmath.ellipfun(name, u[i], m=mpmath.mpf(float(m[i]))))
+        err = np.abs(a - b)
+        assert np.all(err <= bound), f"{name}: worst excess {np.max(err / bound):.3g}"
+
+
+@pytest.mark.parametrize("m1", [1e-6, 1e-9, 1e-13, 1e-16, 1e-30, 1e-300])
+def test_ellipj_near_one_matches_mpmath(m1):
+    m = mpmath.mpf(1) - mpmath.mpf(m1)
+    u = np.array([-5.0, 0.1, 1.0, 3.0, 7.0, 12.0, 20.0, 40.0])
+    ours = el.ellipj(u, float(m), m1)
+    for name, values in zip(("sn", "cn", "dn"), ours):
+        ref = np.array([float(mpmath.ellipfun(name, ui, m=m)) for ui in u])
+        err = np.abs(np.asarray(values) - ref)
+        assert np.all(err <= RTOL * np.abs(ref) + 4e-16 * (1 + np.abs(u))), (name, err)
+
+
+def test_ellipj_near_one_matches_series_about_m_equal_one():
+    """sn = tanh u + (m1/4)(sinh u cosh u − u) sech²u + O(m1²)  (DLMF 22.10.ii)."""
+    u, m1 = np.linspace(-3, 3, 61), 1e-10
+    sn = el.ellipj(u, 1 - m1, m1)[0]
+    expected = np.tanh(u) + m1 / 4 * (np.sinh(u) * np.cosh(u) - u) / np.cosh(u) ** 2
+    np.testing.assert_allclose(np.asarray(sn), expected, rtol=0, atol=1e-15)
+
+
+# --- identities ------------------------------------------------------------------------------
+
+
+def test_legendre_relation():
+    m = np.concatenate([np.linspace(1e-6, 1 - 1e-6, 999), np.logspace(-12, -1, 50)])
+    m1 = 1 - m
+    k, e = el.ellipk(m, m1), el.ellipe(m, m1)
+    kp, ep = el.ellipk(m1, m), el.ellipe(m1, m)
+    assert_rel(e * kp + ep * k - k * kp, np.pi / 2)
+
+
+def test_jacobi_identities():
+    rng = np.random.default_rng(3)
+    u = rng.uniform(-20, 20, 5000)
+    m1 = 10.0 ** rng.uniform(-300, 0, 5000)
+    m = 1 - m1
+    sn, cn, dn, _ = el.ellipj(u, m, m1)
+    np.testing.assert_allclose(np.asarray(sn**2 + cn**2), 1.0, rtol=0, atol=4e-16)
+    np.testing.assert_allclose(np.asarray(dn**2 + m * sn**2), 1.0, rtol=0, atol=4e-16)
+
+
+# --- derivatives -----------------------------------------------------------------------------
+
+
+def central_difference(f, x, h):
+    return (f(x + h) - f(x - h)) / (2 * h)
+
+
+M_SMOOTH = np.array([0.0, 1e-10, 1e-3, 0.2, 0.5, 0.9, 0.999, -3.0])
+
+
+def test_dk_de_match_closed_forms():
+    """dK/dm = (E − m1 K)/(2 m m1), dE/dm = (E − K)/(2m) (DLMF 19.4.1–2), finite at m = 0."""
+    m = np.concatenate([M_SMOOTH, 1 - np.logspace(-12, -4, 9)])
+    m1 = 1 - m
+    dk = jax.vmap(jax.grad(el.ellipk))(m)
+    de = jax.vmap(jax.grad(el.ellipe))(m)
+    # (E − K)/(2m) = −R_D(0, m1, 1)/6 and (E − m1 K)/m = R_F − R_D/3: the forms without 0/0.
+    rf, rd = sp.elliprf(0, m1, 1), sp.elliprd(0, m1, 1)
+    assert_rel(dk, (rf - rd / 3) / (2 * m1), rtol=2e-13)
+    assert_rel(de, -rd / 6, rtol=2e-13)
+    assert_rel(jax.vmap(jax.grad(el.ellip_e_minus_m1k))(m), sp.ellipk(m) / 2)
+    assert float(jax.grad(el.ellipk)(0.0)) == pytest.approx(np.pi / 8, rel=RTOL)
+
+
+def test_derivatives_near_one_through_m1():
+    """Near m = 1 a difference in m is useless (m ± h rounds); differentiate in m1 instead."""
+    m1 = np.array([1e-12, 1e-8, 1e-4])
+    h = 1e-4 * m1
+    for f in (lambda q: el.ellipk(1 - q, q), lambda q: el.ellipe(1 - q, q)):
+        d1 = jax.jit(jax.vmap(jax.grad(f)))
+        assert_rel(d1(m1), central_difference(f, m1, h), rtol=1e-8)
+        assert_rel(jax.jit(jax.vmap(jax.grad(jax.grad(f))))(m1), central_difference(d1, m1, h), rtol=1e-7)
+
+
+def test_first_and_second_derivatives_in_m_by_finite_differences():
+    m = M_SMOOTH[M_SMOOTH > 0]
+    h = 1e-5 * np.minimum(m, 1 - m)
+    for f in (el.ellipk, el.ellipe, el.ellip_e_minus_m1k, lambda q: el.ellippi(0.4, q)):
+        d1 = jax.vmap(jax.grad(f))(m)
+        assert_rel(d1, central_difference(f, m, h), rtol=1e-8)
+        d2 = jax.vmap(jax.hessian(f))(m)
+        assert_rel(d2, central_difference(jax.vmap(jax.grad(f)), m, h), rtol=1e-7)
+
+
+def test_ellippi_derivatives_match_dlmf_19_4():
+    """∂Π/∂n and ∂Π/∂m (DLMF 19.4.3–4, in the parameter m), valid for n ≠ 0, n ≠ m."""
+    n, m = (a.ravel() for a in np.meshgrid([-1e4, -5.0, -0.7, 0.3, 0.95, 3.0], [1e-6, 0.3, 0.9]))
+    k, e, pi = sp.ellipk(m), sp.ellipe(m), np.asarray(el.ellippi(n, m))
+    dn, dm = jax.jit(jax.vmap(jax.grad(el.ellippi, argnums=(0, 1))))(n, m)
+    assert_rel(dn, (e + (m - n) * k / n + (n**2 - m) * pi / n) / (2 * (m - n) * (n - 1)), rtol=1e-12)
+    assert_rel(dm, (e / (1 - m) - pi) / (2 * (n - m)), rtol=1e-11)
+    # n = 0, where the formula is 0/0: ∂Π/∂n = ∫ sin²θ dθ/√(1 − m sin²θ) = (K − E)/m.
+    expected = (sp.ellipk(0.3) - sp.ellipe(0.3)) / 0.3
+    assert float(jax.grad(el.ellippi)(0.0, 0.3)) == pytest.approx(expected, rel=1e-13)
+
+
+def test_carlson_gradients_match_dlmf_19_18():
+    """∂R_F/∂z = −R_D(x, y, z)/6 (DLMF 19.18.1), and the Euler relation of R_J (degree −3/2)."""
+    x, y, z, p = 0.3, 1.7, 2.9, 0.6
+    gf = jax.grad(el.elliprf, argnums=(0, 1, 2))(x, y, z)
+    for g, args in zip(gf, [(y, z, x), (z, x, y), (x, y, z)]):
+        assert float(g) == pytest.approx(-sp.elliprd(*args) / 6, rel=1e-13)
+    gj = jax.grad(el.elliprj, argnums=(0, 1, 2, 3))(x, y, z, p)
+    euler = sum(float(g) * v for g, v in zip(gj, (x, y, z, p)))
+    assert euler == pytest.approx(-1.5 * sp.elliprj(x, y, z, p), rel=1e-13)
+    # With a zero argument held constant, the other partials stay finite (K = R_F(0, m1, 1)).
+    g = jax.grad(lambda y, z: el.elliprf(0.0, y, z), argnums=(0, 1))(y, z)
+    assert float(g[1]) == pytest.approx(-sp.elliprd(0.0, y, z) / 6, rel=1e-13)
+
+
+def test_ellipj_derivatives():
+    u = np.linspace(-6, 6, 25)
+    for m in (0.0, 0.3, 0.99, 1 - 1e-9):
+        sn, cn, dn, am = el.ellipj(u, m)
+        du = jax.vmap(jax.jacfwd(lambda u: jnp.stack(el.ellipj(u, m))))(u)
+        expected = np.stack([cn * dn, -sn * dn, -m * sn * cn, dn], axis=-1)
+        np.testing.assert_allclose(np.asarray(du), np.asarray(expected), rtol=0, atol=2e-14)
+    for m in (0.0, 0.3, 0.9):
+        h = 1e-6
+        f = lambda q: jnp.stack(el.ellipj(u, q, 1 - q))
+        dm = jax.jacfwd(f)(m)
+        lo = max(m - h, 0.0)
+        fd = (f(m + h) - f(lo)) / (m + h - lo)
+        tol = 1e-8 if m > 0 else 1e-5  # one-sided at m = 0: O(h) truncation
+        np.testing.assert_allclose(np.asarray(dm), np.asarray(fd), rtol=0, atol=tol * 10)
+        d2 = jax.jacfwd(jax.jacfwd(f))(m)
+        assert np.all(np.isfinite(np.asarray(d2)))
+
+
+def test_hessian_of_ellipj_in_u_and_m():
+    def cn(p):
+        return el.ellipj(p[0], p[1])[1]
+
+    p = jnp.array([1.3, 0.7])
+    h = 1e-5
+    fd = np.stack(
+        [
+            (jax.grad(cn)(p + h * e) - jax.grad(cn)(p - h * e)) / (2 * h)
+            for e in np.eye(2)
+        ]
+    )
+    np.testing.assert_allclose(np.asarray(jax.hessian(cn)(p)), fd, rtol=1e-7, atol=1e-9)
+
+
+# --- transformations -------------------------------------------------------------------------
+
+
+def test_no_nan_on_domain_including_m_zero_and_derivatives():
+    m = np.concatenate([[0.0], np.linspace(0, 1 - 1e-12, 101), 1 - np.logspace(-300, -1, 30)])
+    m1 = np.concatenate([[1.0], 1 - np.linspace(0, 1 - 1e-12, 101), np.logspace(-300, -1, 30)])
+    fs = (
+        lambda q, q1: el.ellipk(q, q1),
+        lambda q, q1: el.ellipe(q, q1),
+        lambda q, q1: el.ellip_e_minus_m1k(q, q1),
+        lambda q, q1: el.ellippi(0.5, q, q1),
+        lambda q, q1: el.ellippi(-20.0, q, q1),
+        lambda q, q1: el.ellipj(0.7, q, q1)[1],
+    )
+    for f in fs:
+        values = jax.vmap(f)(m, m1)
+        grads = jax.vmap(jax.grad(f, argnums=(0, 1)))(m, m1)
+        hess = jax.vmap(jax.hessian(f, argnums=(0, 1)))(m, m1)
+        for leaf in jax.tree_util.tree_leaves((values, grads, hess)):
+            assert np.all(np.isfinite(np.asarray(leaf)))
+
+
+def test_jit_vmap_jacfwd_agree_with_eager():
+    m = jnp.linspace(0.0, 0.99, 7)
+    n = jnp.linspace(-3.0, 0.9, 7)
+    eager = el.ellippi(n, m)
+    np.testing.assert_array_equal(np.asarray(jax.jit(el.ellippi)(n, m)), np.asarray(eager))
+    np.testing.assert_allclose(np.asarray(jax.vmap(el.ellippi)(n, m)), np.asarray(eager), rtol=1e-15)
+    jac = jax.jacfwd(el.ellipe)(m)
+    np.testing.assert_allclose(np.diag(np.asarray(jac)), np.asarray(jax.vmap(jax.grad(el.ellipe))(m)), rtol=1e-14)
+    jac_rev = jax.jacrev(el.ellipe)(m)
+    np.testing.assert_allclose(np.asarray(jac_rev), np.asarray(jac), rtol=1e-14, atol=0)
+
+
+@settings(max_examples=25, deadline=None)
+@given(
+    shapes=hnp.mutually_broadcastable_shapes(num_shapes=2, max_dims=3, max_side=4),
+    data=st.data(),
+)
+def test_broadcasting_matches_elementwise(shapes, data):
+    u = data.draw(hnp.arrays(np.float64, shapes.input_shapes[0], elements=st.floats(-8, 8)))
+    m = data.draw(hnp.arrays(np.float64, shapes.input_shapes[1], elements=st.floats(0, 0.999)))
+    sn, cn, dn, am = el.ellipj(u, m)
+    pi = el.ellippi(u / 10, m)
+    assert sn.shape == pi.shape == shapes.result_shape
+    ub, mb = np.broadcast_arrays(u, m)
+    ref = sp.ellipj(ub, mb)
+    np.testing.assert_allclose(np.asarray(sn), ref[0], rtol=0, atol=1e-14)
+    np.testing.assert_allclose(np.asarray(pi), pi_scipy(ub / 10, mb), rtol=1e-13)
