@@ -463,15 +463,19 @@ class Oscillation(eqx.Module):
         return jnp.where(self.restoring, J, 0.0)
 
     # --------------------------------------------------------------------- descent
-    def at_altitude(self, a_new: Scalar, n_iter: int = 16) -> "Oscillation":
+    def at_altitude(
+        self, a_new: Scalar, n_iter: int = 16, alpha_max_guess: Scalar | None = None, action: Scalar | None = None
+    ) -> "Oscillation":
         """The oscillation after a changes slowly to ``a_new`` with R, G and J fixed (adiabatic).
 
         Solves J(α_max; a_new, R, G) = J0 by bracketed Newton in α_max ∈ [0, π) with a fixed trip
-        count, started from the planar eq. (8) series; the gradient is implicit (last Newton step
-        with stopped derivative). If J0 exceeds the action of every libration at a_new (tumbling
-        over 180°), α_max = π and ``stabilized`` is False.
+        count, started from ``alpha_max_guess`` (rad; e.g. the previous altitude's solution when
+        tracking a descent, which needs only a few iterations) or else the planar eq. (8) series;
+        ``action`` may pass J0 = self.action() when it is already known. The gradient is implicit
+        (last Newton step with stopped derivative). If J0 exceeds the action of every libration at
+        a_new (tumbling over 180°), α_max = π and ``stabilized`` is False.
         """
-        J0 = self.action()
+        J0 = self.action() if action is None else jnp.asarray(action, jnp.float64)
         a_new = jnp.asarray(a_new, jnp.float64)
         R, G, J0, a_new, al0, a0 = jnp.broadcast_arrays(self.R, self.G, J0, a_new, self.alpha_max, self.a)
         ok = a_new < 0
@@ -484,7 +488,10 @@ class Oscillation(eqx.Module):
         def resid_and_slope(al):
             return jax.jvp(lambda x: J_of(x, _SG(R), _SG(G), _SG(a_s)) - _SG(J0), (al,), (jnp.ones_like(al),))
 
-        guess = alpha_max_eq8(jnp.minimum(al0, hi_al), a0, a_s, variant="series")
+        if alpha_max_guess is None:
+            guess = alpha_max_eq8(jnp.minimum(al0, hi_al), a0, a_s, variant="series")
+        else:
+            guess = jnp.broadcast_to(jnp.asarray(alpha_max_guess, jnp.float64), a_s.shape)
 
         def body(_, state):
             x, lo, hi = state

@@ -84,22 +84,29 @@ def _log_mean(x, y):
 
 
 def descent_outputs(
-    satellite, states: SeparationStates, heights: Float[Array, " h"], atmosphere, beta_fn=None, newton_iters: int = 16
+    satellite, states: SeparationStates, heights: Float[Array, " h"], atmosphere, beta_fn=None, newton_iters: int = 4
 ) -> dict:
     """α_max(H), β̄(H) and the time t(H) (s) to descend from heights[0] to each height (m).
 
-    ``heights`` must be decreasing, heights[0] the separation altitude. Shapes (n, h).
+    ``heights`` must be decreasing, heights[0] the separation altitude. The adiabatic solve at
+    each height starts from the previous height's α_max (continuation), so a few Newton
+    iterations suffice at kilometre spacing. Shapes (n, h).
     """
     osc0 = oscillation_at_separation(satellite, states, heights[0], atmosphere)
+    J0 = osc0.action()
     a = satellite.restoring_coefficient(heights, atmosphere)
-    # Heights on a leading axis broadcast against the samples: one adiabatic solve per pair.
-    osc = osc0.at_altitude(a[:, None], n_iter=newton_iters)
-    beta = mean_beta(osc, satellite, beta_fn)
+
+    def step(alpha_prev, a_h):
+        osc = osc0.at_altitude(a_h, n_iter=newton_iters, alpha_max_guess=alpha_prev, action=J0)
+        alpha = osc.alpha_max
+        return alpha, (alpha, mean_beta(osc, satellite, beta_fn), osc.stabilized)
+
+    _, (alpha_max, beta, stabilized) = jax.lax.scan(step, osc0.alpha_max, a)
     rate = 2.0 * beta * (dynamic_pressure(heights, atmosphere) * circular_velocity(heights) / gravity(heights))[:, None]
     inv = 1.0 / rate
     dH = -jnp.diff(heights)[:, None]
     t = jnp.concatenate([jnp.zeros_like(inv[:1]), jnp.cumsum(dH * _log_mean(inv[:-1], inv[1:]), axis=0)])
-    return {"alpha_max": osc.alpha_max.T, "beta_bar": beta.T, "time": t.T, "stabilized": osc.stabilized.T}
+    return {"alpha_max": alpha_max.T, "beta_bar": beta.T, "time": t.T, "stabilized": stabilized.T}
 
 
 # ------------------------------------------------------------------------ chunked driver
@@ -264,7 +271,7 @@ def descent_study(
     beta_fn: Callable | None = None,
     progress: bool = True,
     checkpoint_dir=None,
-    newton_iters: int = 16,
+    newton_iters: int = 4,
 ) -> StudyResult:
     """α_max(H), β̄(H), time to each height and orbital lifetime down to H_end, for n samples.
 
