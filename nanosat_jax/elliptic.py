@@ -17,7 +17,10 @@ unchanged), so they are as accurate as the values.
 
 Supported domain (full double precision, ≈ 1e-15 relative; see tests/test_elliptic.py):
 arguments x, y, z ≥ 0 with at most one of them zero, p > 0, and the ratio of the smallest nonzero
-argument to the largest ≥ 1e-300; hence 0 ≤ 1 − m ≥ 1e-300 for K, E, Π and the Jacobi functions.
+argument to the largest ≥ 1e-300; hence 1 − m ≥ 1e-300 for K, E, Π and the Jacobi functions.
+R_J additionally needs p ≤ 1e4 max(x, y, z) and at most one of x, y, z below 1e-100 max(x, y, z):
+the duplication does not mix p into λ, so a large p converges only by a factor 4 per step (Π only
+ever calls it with p ≤ 2, z = 1).
 A partial derivative with respect to an argument that is exactly 0 is infinite (a √ branch point);
 hold such an argument constant, as the complete integrals here do. As for ``jnp.sqrt`` at 0, pushing
 a forward-mode tangent through a zero argument gives NaN.
