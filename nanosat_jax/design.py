@@ -35,7 +35,8 @@ import optax
 from jaxtyping import Array, Float, PRNGKeyArray
 
 from . import aero, geometry, probability
-from .averaging import Oscillation, alpha_max_eq8
+from .averaging import Oscillation
+from .elliptic import elliprd, elliprf
 from .orbit import circular_velocity, dynamic_pressure, gravity
 from .probability import RateNoise
 from .sampling import NormalRates, RayleighRates, SeparationSampler
@@ -208,11 +209,40 @@ def probability_constraint(p, p_star) -> Float[Array, ""]:
     return L(p_star) - L(p)
 
 
+def _planar_invariant(m):
+    """E(k) − k1²K(k) = m (R_F − R_D/3) at k² = m (the planar action over 4√|a|)."""
+    m1 = 1.0 - m
+    return m * (elliprf(0.0, m1, 1.0) - elliprd(0.0, m1, 1.0) / 3.0)
+
+
+def _planar_adiabatic(alpha_max0, a0, a):
+    """Planar α_max (rad) after a0 → a with √|a| (E − k1²K) conserved (eq. 8 solved exactly).
+
+    Bisection in m = sin²(α_max/2) (robust up to 180°, where the eq. 8 series clips), then one
+    implicit-function step for the gradient. |a| ≥ |a0| on the way down, so the target < 1.
+    """
+    m0 = jnp.minimum(jnp.sin(0.5 * alpha_max0) ** 2, 1.0 - 1e-12)
+    D = _planar_invariant(m0) * jnp.sqrt(a0 / a)
+    D_, shape = jax.lax.stop_gradient(D), jnp.broadcast_shapes(m0.shape, D.shape)
+
+    def body(_, lohi):
+        lo, hi = lohi
+        mid = 0.5 * (lo + hi)
+        below = _planar_invariant(mid) < D_
+        return jnp.where(below, mid, lo), jnp.where(below, hi, mid)
+
+    lo, hi = jax.lax.fori_loop(0, 60, body, (jnp.zeros(shape), jnp.full(shape, 1.0 - 1e-12)))
+    m = jax.lax.stop_gradient(0.5 * (lo + hi))
+    slope = jax.vmap(jax.grad(_planar_invariant))(m.ravel()).reshape(shape)
+    m = m - (_planar_invariant(m) - D) / jax.lax.stop_gradient(slope)
+    return 2.0 * jnp.arcsin(jnp.sqrt(jnp.clip(m, 0.0, 1.0)))
+
+
 def planar_lifetime(sat: Satellite, draws: RateNoise, rates, atmosphere, H0: float, H_end: float, n_heights: int = 24):
     """Mean orbital lifetime from H0 to H_end (m), s, in the planar adiabatic approximation.
 
     Each draw's α_max at H0 is exact (closed form); below, α_max(H) follows the planar invariant
-    (eq. 8, exact series reversion; R, G are ignored) and β̄(H) is the planar eq. (6) average at
+    (eq. 8 solved exactly; R, G are ignored) and β̄(H) is the planar eq. (6) average at
     that amplitude. The time integral of eq. (2) uses the exact-for-exponential log-mean rule on
     ``n_heights`` altitudes. Cheap and differentiable; it overstates the coning part of β̄ only
     where R, G matter (fast roll or large α0). The full model is `monte_carlo.descent_study`.
@@ -220,7 +250,7 @@ def planar_lifetime(sat: Satellite, draws: RateNoise, rates, atmosphere, H0: flo
     heights = jnp.linspace(H0, H_end, n_heights)
     osc0 = probability.oscillations(sat, draws, rates, H0, atmosphere)
     a = sat.restoring_coefficient(heights, atmosphere)[:, None]
-    al = alpha_max_eq8(osc0.alpha_max[None, :], osc0.a[None, :], a, variant="series")
+    al = _planar_adiabatic(osc0.alpha_max[None, :], osc0.a[None, :], a)
     zero = jnp.zeros_like(al)
     beta = Oscillation.from_alpha_max(al, zero, zero, a).mean_ballistic_coefficient(sat.ballistic_coeffs)
     rate = 2.0 * beta * (dynamic_pressure(heights, atmosphere) * circular_velocity(heights) / gravity(heights))[:, None]
@@ -368,7 +398,7 @@ def sensitivities(
     jac = eqx.filter_jit(jax.jacrev(with_scale, argnums=(0, 1, 2)))(design, rates, jnp.asarray(1.0))
     out = {}
     for name, v in values.items():
-        jd, jr, js = jac[0][name], jac[1][name], jac[2][name]
+        jd, jr, js = jac[name]
         row = {"value": float(v)}
         row.update({f: float(getattr(jd, f)) for f in VARIABLES})
         for f in dataclasses.fields(rates):

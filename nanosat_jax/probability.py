@@ -146,8 +146,7 @@ def conditional_probability(
     A2 = s2 - g * g
     A1 = -2.0 * R * g * d
     A0 = -d * (2.0 * absa * s2 + R * R * d)  # ≤ 0
-    disc = jnp.maximum(A1 * A1 - 4.0 * A2 * A0, 0.0)
-    sq = jnp.sqrt(disc)
+    sq = _safe_sqrt(A1 * A1 - 4.0 * A2 * A0)
     # Cancellation-free roots: t = −(A1 + sign(A1)√D)/2, roots t/A2 and A0/t.
     t = -0.5 * (A1 + jnp.where(A1 >= 0, sq, -sq))
     ra, rb = _safe_div(t, A2), _safe_div(A0, t)
@@ -217,7 +216,8 @@ def quantile(satellite, draws: RateNoise, rates, p, H, atmosphere, n_iter: int =
     """p-quantile of α_max (rad): the root of F̂(q) = p, F̂ the conditional-MC CDF.
 
     Bisection on [max α0, π] with a fixed trip count, then one implicit-function step, so the
-    gradient is −∂F̂/∂θ / F̂′(q) exactly (nothing is differentiated through the loop).
+    gradient is −∂F̂/∂θ / F̂′(q) exactly (nothing is differentiated through the loop). Where a
+    fraction ≥ 1 − p of the draws reaches 180° the quantile is π, with zero gradient.
     """
     R, psi, a, cdf = _constants(satellite, draws, rates, H, atmosphere)
     F = lambda q, R, psi, a: jnp.mean(conditional_probability(q, draws.alpha0, psi, R, a, cdf))
@@ -232,8 +232,11 @@ def quantile(satellite, draws: RateNoise, rates, p, H, atmosphere, n_iter: int =
     lo0 = jnp.max(draws.alpha0)
     lo, hi = jax.lax.fori_loop(0, n_iter, body, (lo0, jnp.asarray(jnp.pi)))
     q = _SG(0.5 * (lo + hi))
+    top = hi >= jnp.pi
+    q = jnp.where(top, 0.5 * jnp.pi, q)  # keeps the untaken branch's derivatives finite
     slope = jax.grad(F)(q, R_, psi_, a_)
-    return q - _safe_div(F(q, R, psi, a) - p, _SG(slope))
+    q = q - _safe_div(F(q, R, psi, a) - p, _SG(slope))
+    return jnp.where(top, jnp.pi, q)
 
 
 def plain_monte_carlo(satellite, sampler: SeparationSampler, key: PRNGKeyArray, n: int, alpha_star, H, atmosphere,
@@ -241,10 +244,12 @@ def plain_monte_carlo(satellite, sampler: SeparationSampler, key: PRNGKeyArray, 
     """Independent plain Monte Carlo (indicator counts), in blocks: P̂(α_max ≤ α*), its standard
     error, E[β̄] and its standard error, from n fresh samples of ``sampler`` (no conditioning)."""
     stats = []
-    jitted = eqx.filter_jit(lambda st: _indicator_block(satellite, st, alpha_star, H, atmosphere))
+    block = min(block, n)
+    alpha_star, H = jnp.asarray(alpha_star, jnp.float64), jnp.asarray(H, jnp.float64)
     for i, start in enumerate(range(0, n, block)):
-        states = sampler.sample(jax.random.fold_in(key, i), min(block, n - start))
-        stats.append(jitted(states))
+        # Full blocks only (one compiled shape); the last one is truncated after evaluation.
+        out = _indicator_block(satellite, sampler.sample(jax.random.fold_in(key, i), block), alpha_star, H, atmosphere)
+        stats.append(jax.tree.map(lambda x: x[: n - start], out))
     hit = jnp.concatenate([s[0] for s in stats])
     beta = jnp.concatenate([s[1] for s in stats])
     amax = jnp.concatenate([s[2] for s in stats])
@@ -255,6 +260,7 @@ def plain_monte_carlo(satellite, sampler: SeparationSampler, key: PRNGKeyArray, 
     }  # fmt: skip
 
 
+@eqx.filter_jit
 def _indicator_block(satellite, states, alpha_star, H, atmosphere):
     alpha_dot0, omega_perp0 = initial_rates(states.omega, states.phi0)
     R = satellite.Jx * states.omega[:, 0] / satellite.Jn

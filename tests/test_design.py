@@ -1,0 +1,244 @@
+"""Differentiable design: estimators vs plain Monte Carlo, gradients vs finite differences, the
+planar design rule reproduced by the optimiser, an optimum confirmed by independent MC."""
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+import scipy.integrate
+
+import nanosat_jax  # noqa: F401  (float64)
+from nanosat_jax import design as D
+from nanosat_jax import probability as P
+from nanosat_jax.atmosphere import USSA76
+from nanosat_jax.orbit import circular_velocity, dynamic_pressure, gravity
+from nanosat_jax.presets import samsat_qb50_like
+from nanosat_jax.sampling import NormalRates, RayleighRates, SeparationSampler, UniformRates
+
+ATM = USSA76()
+H = 300e3
+SAT = samsat_qb50_like()  # a(300 km) ≈ −2.5e-5 s⁻²
+DEG = np.pi / 180
+
+
+N = 50_000  # one block of `plain_monte_carlo`: every α_max evaluation shares one compilation
+
+
+def _amax(states):
+    """Closed-form α_max of separation states (rad), in blocks of N (the compiled shape)."""
+    out = []
+    for i in range(0, states.alpha0.shape[0], N):
+        block = jax.tree.map(lambda x: x[i : i + N], states)
+        out.append(np.asarray(P._indicator_block(SAT, block, jnp.asarray(np.pi), jnp.asarray(H), ATM)[2]))
+    return np.concatenate(out)
+
+
+@pytest.mark.parametrize(
+    "rates, alpha0_range",
+    [
+        (NormalRates(1e-3, 4e-3, 6e-3), (0.0, 60 * DEG)),
+        (UniformRates(2e-3, 8e-3, 6e-3), (0.0, 30 * DEG)),
+    ],
+)
+def test_conditional_law_is_exact_per_draw(rates, alpha0_range):
+    """With a point mass at each draw's own ω_t as 'conditional law', the closed form must return
+    exactly the indicator α_max ≤ α* of the closed-form oscillation (incl. the corner α* ≈ π)."""
+    sampler = SeparationSampler(rates, alpha0=5 * DEG, alpha0_range=alpha0_range)
+    draws = P.RateNoise.draw(sampler, jax.random.key(3), N)
+    amax = _amax(draws.states(rates))
+    w = draws.omega(rates)
+    wt = jnp.hypot(w[:, 1], w[:, 2])
+    wx, th, _ = draws.direction(rates)
+    R = SAT.Jx * wx / SAT.Jn
+    a = SAT.restoring_coefficient(H, ATM)
+    for alpha_star in (20 * DEG, 60 * DEG, 120 * DEG, 175 * DEG):
+        p = P.conditional_probability(alpha_star, draws.alpha0, th - draws.phi0, R, a, lambda r: (wt <= r).astype(float))
+        assert np.sum(np.asarray(p) != (amax <= alpha_star)) == 0
+
+
+@pytest.mark.parametrize(
+    "rates, alpha0_range, alpha_star",
+    [
+        (NormalRates(2e-3, 6e-3, 6e-3), None, 30 * DEG),
+        (NormalRates(1e-3, 4e-3, 8e-3), (0.0, 40 * DEG), 90 * DEG),
+        (UniformRates(2e-3, 1e-2, 8e-3), (0.0, 30 * DEG), 150 * DEG),
+    ],
+)
+def test_probability_matches_plain_monte_carlo(rates, alpha0_range, alpha_star):
+    sampler = SeparationSampler(rates, alpha0=5 * DEG, alpha0_range=alpha0_range)
+    draws = P.RateNoise.draw(sampler, jax.random.key(0), 20_000)
+    p, se = P.probability(SAT, draws, rates, alpha_star, H, ATM)
+    mc = P.plain_monte_carlo(SAT, sampler, jax.random.key(11), 2 * N, alpha_star, H, ATM)
+    assert 0.02 < mc["p"] < 0.98
+    assert abs(float(p) - mc["p"]) < 2 * np.hypot(float(se), mc["p_se"])
+    # Rao–Blackwellization: the conditional estimator is far less noisy than the indicator.
+    assert float(se) * np.sqrt(20_000) < 0.8 * mc["p_se"] * np.sqrt(2 * N)
+
+
+def test_planar_fast_path_is_the_planar_limit():
+    sigma = 5e-3
+    rates = NormalRates(0.0, sigma, sigma)
+    draws = P.RateNoise.draw(SeparationSampler(rates, alpha0=0.0), jax.random.key(1), 256)
+    a = SAT.restoring_coefficient(H, ATM)
+    for alpha_star in (10 * DEG, 45 * DEG, 120 * DEG):
+        p, se = P.probability(SAT, draws, rates, alpha_star, H, ATM)
+        np.testing.assert_allclose(float(p), float(P.planar_probability(alpha_star, a, sigma)), rtol=1e-12)
+        assert float(se) < 1e-14  # exact: nothing left to average in the planar limit
+    # The design rule makes the planar law equal p*.
+    a_req = P.planar_required_a(30 * DEG, 0.9, sigma)
+    np.testing.assert_allclose(float(P.planar_probability(30 * DEG, -a_req, sigma)), 0.9, rtol=1e-13)
+    assert float(P.planar_probability(30 * DEG, 1e-5, sigma)) == 0.0  # unstable: never within α*
+
+
+def _fd(f, x, h):
+    return (f(x + h) - f(x - h)) / (2 * h)
+
+
+def test_gradients_match_finite_differences():
+    """AD of the conditional-MC P, E[β̄] and the 90 % quantile (here in the α* ≈ 175° corner) vs
+    central differences of the same estimators (common random numbers), w.r.t. the satellite
+    (m0, Jx) and a common factor on the rate σ's."""
+    sampler = SeparationSampler(NormalRates(2e-3, 6e-3, 6e-3), alpha0_range=(0.0, 20 * DEG))
+    draws = P.RateNoise.draw(sampler, jax.random.key(2), 4000)
+
+    def quantities(x):
+        sat = eqx.tree_at(lambda t: (t.m0, t.Jx), SAT, (x[0], x[1]))
+        rates = NormalRates(2e-3 * x[2], 6e-3 * x[2], 6e-3 * x[2])
+        return jnp.stack([
+            P.probability(sat, draws, rates, 40 * DEG, H, ATM)[0],
+            P.expected_beta(sat, draws, rates, H, ATM)[0] * 10,
+            P.quantile(sat, draws, rates, 0.9, H, ATM),
+        ])  # fmt: skip
+
+    # One compilation serves the Jacobian and the shifted evaluations.
+    value_and_jac = jax.jit(lambda x: (quantities(x), jax.jacfwd(quantities)(x)))
+    x0 = jnp.array([float(SAT.m0), float(SAT.Jx), 1.0])
+    jac = np.asarray(value_and_jac(x0)[1])
+    for i, h in enumerate((1e-5, 1e-7, 1e-5)):
+        e = jnp.zeros(3).at[i].set(h)
+        fd = np.asarray((value_and_jac(x0 + e)[0] - value_and_jac(x0 - e)[0]) / (2 * h))
+        np.testing.assert_allclose(jac[:, i], fd, rtol=2e-4, atol=1e-9 * np.abs(jac).max())
+    assert np.all(np.abs(jac[:, 0]) > 0) and np.all(np.abs(jac[:, 2]) > 0)
+
+
+def test_probability_gradient_matches_plain_mc_differences():
+    """dP/dσ of the conditional estimator vs a large CRN plain (indicator) Monte Carlo difference."""
+    alpha_star = 45 * DEG
+    sampler = SeparationSampler(NormalRates(2e-3, 6e-3, 6e-3), alpha0_range=(0.0, 20 * DEG))
+    small = P.RateNoise.draw(sampler, jax.random.key(5), 20_000)
+    big = P.RateNoise.draw(sampler, jax.random.key(6), 4 * N)
+    rates_at = lambda s: NormalRates(2e-3 * s, 6e-3 * s, 6e-3 * s)  # noqa: E731
+    est = jax.jit(lambda s: P.probability(SAT, small, rates_at(s), alpha_star, H, ATM)[0])
+    g = float(jax.grad(est)(1.0))
+    h = 0.05
+    up = (_amax(big.states(rates_at(1 + h))) <= alpha_star).astype(float)
+    dn = (_amax(big.states(rates_at(1 - h))) <= alpha_star).astype(float)
+    diff = (up - dn) / (2 * h)
+    fd, fd_se = diff.mean(), diff.std() / np.sqrt(diff.size)
+    # Curvature bias of a ±5 % central difference, from the smooth estimator itself.
+    bias = abs(float(_fd(est, 1.0, h)) - g)
+    assert abs(g - fd) < 2 * fd_se + bias, (g, fd, fd_se, bias)
+
+
+def test_quantile_matches_empirical_percentile():
+    sampler = SeparationSampler(RayleighRates(6e-3, 2e-3))
+    draws = P.RateNoise.draw(sampler, jax.random.key(7), 20_000)
+    mc = P.plain_monte_carlo(SAT, sampler, jax.random.key(8), 2 * N, np.pi, H, ATM)
+    amax = np.sort(np.asarray(mc["alpha_max"]))
+    quantile = jax.jit(lambda p: P.quantile(SAT, draws, sampler.rates, p, H, ATM))
+    for p in (0.5, 0.9):
+        q = float(quantile(p))
+        # Binomial 2σ band of the empirical p-quantile.
+        k = 2 * np.sqrt(p * (1 - p) * amax.size)
+        lo, hi = amax[int(p * amax.size - k)], amax[int(p * amax.size + k)]
+        assert lo - 1e-3 <= q <= hi + 1e-3, (p, q, lo, hi)
+
+
+def test_design_parametrization_is_consistent():
+    d = D.CubeSatDesign(cm_x=0.02, deployed_units=0.5, feather_length=0.15, feather_cant=0.4, num=31)
+    sat, summary = d.evaluate()
+    assert float(sat.mass) == pytest.approx(2.6 + 0.5 * 0.3 + 4 * 2.5 * 0.15 * 0.1)
+    assert float(sat.l) == pytest.approx(3.5 * 0.1135)
+    assert float(summary.margin) > 0 and float(sat.m0) < 0
+    # One variable moves the whole chain: feather length → mass, m0, β series and inertia.
+    jac = jax.jvp(lambda L: d.replace(feather_length=L).satellite(), (jnp.asarray(0.15),), (jnp.asarray(1.0),))[1]
+    for name in ("mass", "Jx", "Jn", "m0"):
+        assert abs(float(getattr(jac, name))) > 0, name
+    assert np.all(np.abs(np.asarray(jac.ballistic_coeffs)) > 0)
+    assert float(d.cm_offset()) == pytest.approx(0.02 - 0.25 * 0.1135)
+
+
+def test_optimiser_reproduces_planar_design_rule():
+    """|a| = σ² ln(1/(1 − p*)) / (2 sin²(α*/2)) from two starts, with the analytic and the
+    conditional-MC probability both as constraints (one compilation), confirmed by an
+    independent 10⁵-sample plain Monte Carlo."""
+    sigma = 1e-3
+    sampler = SeparationSampler(NormalRates(0.0, sigma, sigma), alpha0=0.0)
+    req = D.Requirement(30 * DEG, 0.9, H, sampler, ATM)
+    draws = P.RateNoise.draw(sampler, jax.random.key(9), 512)
+    box = D.CubeSatDesign(cm_x=0.03, feather_count=0)
+    bounds = D.Bounds(box.replace(cm_x=0.001), box.replace(cm_x=0.07))
+
+    def constraints(d):
+        paths = [D.probability_of(d, req, draws, path) for path in ("planar", "mc")]
+        return jnp.stack([D.probability_constraint(p, req.p_star) for p in paths])
+
+    objective = lambda d: d.cm_x / 0.01  # least static margin that meets the requirement  # noqa: E731
+    a_rule = float(P.planar_required_a(req.alpha_star, req.p_star, sigma))
+    best, runs = D.optimise_multistart(objective, constraints, [box.replace(cm_x=0.01), box.replace(cm_x=0.06)], bounds)
+    for r in runs:
+        assert r.feasible
+        np.testing.assert_allclose(float(D.restoring_magnitude(r.design, req)), a_rule, rtol=1e-6)
+        np.testing.assert_allclose(r.constraints, 0.0, atol=1e-6)
+    mc = D.confirm(best.design, req, jax.random.key(10), n=2 * N)
+    assert abs(mc["p"] - req.p_star) < 2 * mc["p_se"], mc
+
+
+def test_sensitivity_table():
+    sampler = SeparationSampler(NormalRates(1e-3, 3e-3, 3e-3))
+    draws = P.RateNoise.draw(sampler, jax.random.key(12), 256)
+    d = D.CubeSatDesign(cm_x=0.03, feather_count=0)
+
+    def quantities(design, rates):
+        sat = design.satellite()
+        return {
+            "P": P.probability(sat, draws, rates, 30 * DEG, H, ATM)[0],
+            "a": sat.restoring_coefficient(H, ATM),
+        }
+
+    table = D.sensitivities(quantities, d, sampler.rates)
+    for name, row in table.items():
+        assert set(row) == {"value", *D.VARIABLES, "sigma_x", "sigma_y", "sigma_z", "sigma_scale"}
+        # Euler: d/ds at s = 1 of q(s σ) is Σ σ_i ∂q/∂σ_i.
+        euler = sum(float(getattr(sampler.rates, k)) * row[k] for k in ("sigma_x", "sigma_y", "sigma_z"))
+        assert row["sigma_scale"] == pytest.approx(euler, rel=1e-8, abs=1e-30)
+    assert table["P"]["cm_x"] > 0 and table["P"]["sigma_scale"] < 0 and table["a"]["cm_x"] < 0
+    # The box's m0 = −2Δ/l: a is linear in the centre-of-mass position.
+    assert table["a"]["cm_x"] == pytest.approx(table["a"]["value"] / 0.03, rel=1e-6)
+    assert table["a"]["jn_scale"] == pytest.approx(-table["a"]["value"], rel=1e-9)
+
+
+def test_planar_lifetime():
+    sampler = SeparationSampler(NormalRates(1e-3, 3e-3, 3e-3))
+    draws = P.RateNoise.draw(sampler, jax.random.key(13), 256)
+
+    def life(m0, s):
+        sat = eqx.tree_at(lambda t: t.m0, SAT, m0)
+        rates = NormalRates(1e-3 * s, 3e-3 * s, 3e-3 * s)
+        return D.planar_lifetime(sat, draws, rates, ATM, H, 250e3, n_heights=26)
+
+    f = jax.jit(lambda x: jax.jvp(life, (x[0], x[1]), (jnp.asarray(1.0), jnp.asarray(0.0))))
+    m0 = float(SAT.m0)
+    t, dt = f(jnp.array([m0, 1.0]))
+    h = 1e-4
+    fd = (f(jnp.array([m0 + h, 1.0]))[0] - f(jnp.array([m0 - h, 1.0]))[0]) / (2 * h)
+    assert float(dt) == pytest.approx(float(fd), rel=1e-5)
+    assert float(dt) < 0  # a larger restoring torque (m0 more negative) lowers β̄: longer life
+    # Vanishing rates: α_max ≡ 0, so the lifetime is the plain eq. (2) integral with β(0).
+    t0 = float(f(jnp.array([m0, 1e-7]))[0])
+    beta0 = float(SAT.ballistic_coefficient(0.0))
+    speed = lambda h: 2 * beta0 * float(dynamic_pressure(h, ATM) * circular_velocity(h) / gravity(h))  # noqa: E731
+    ref = scipy.integrate.quad(lambda h: 1 / speed(h), 250e3, H, limit=200)[0]
+    assert t0 == pytest.approx(ref, rel=2e-3)
+    assert float(t) < t0
