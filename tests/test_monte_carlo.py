@@ -153,3 +153,46 @@ def test_cli_separation_writes_outputs_refuses_overwrite_and_rejects_typos(tmp_p
     bad.write_text("[study]\nsamples = 10\n")
     with pytest.raises(ValueError, match="unknown keys"):
         cli.main(["separation", "--config", str(bad), "--out", str(tmp_path / "x")])
+
+
+def test_averaged_descent_matches_direct_integration_of_eqs_1_and_2():
+    """α_max(H) within 0.1°, β̄(H) within 0.5 %, time to height within 1 % (250 → 235 km)."""
+    smp = sampling.SeparationSampler(sampling.NormalRates.article(np.deg2rad(0.15)))
+    states = monte_carlo.sample_block(smp, jax.random.PRNGKey(11), 0, 4)
+    heights = jnp.asarray(250e3 - 0.5e3 * np.arange(31))
+    avg = jax.jit(lambda s: monte_carlo.descent_outputs(SAT, s, heights, ATM))(states)
+    article = jax.jit(lambda s: monte_carlo.descent_outputs(SAT, s, heights, ATM, coupling="article"))(states)
+    article_error = 0.0
+    alpha_dot0, omega_perp0 = motion.initial_rates(states.omega, states.phi0)
+    R = SAT.Jx * states.omega[:, 0] / SAT.Jn
+    G = R * jnp.cos(states.alpha0) + omega_perp0 * jnp.sin(states.alpha0)
+    t1 = float(np.max(avg["time"][:, -1]))
+    ts = jnp.linspace(0.0, t1, 40_001)
+    y = integrate.simulate_descent(SAT, ATM, R, G, states.alpha0, alpha_dot0, 250e3, t1, integrate.SaveSeries(ts), rtol=1e-10, atol=1e-12, max_steps=2_000_000)
+    ts = np.asarray(ts)
+    for i in range(4):
+        alpha, H = np.abs(np.asarray(y[0][i])), np.asarray(y[2][i])
+        H_grid, t_grid = np.asarray(heights), np.asarray(avg["time"][i])
+        # Time to height: where the integrated H(t) crosses each grid height.
+        for j in (10, 20, 30):
+            t_direct = np.interp(-H_grid[j], -H, ts)
+            if H_grid[j] >= H[-1]:
+                np.testing.assert_allclose(t_direct, t_grid[j], rtol=0.01)
+        # α_max(H): the local maxima of the integrated α against the averaged α_max at their H.
+        k = np.where((alpha[1:-1] > alpha[:-2]) & (alpha[1:-1] >= alpha[2:]))[0] + 1
+        k = k[H[k] >= H_grid[-1]]  # only within the averaged grid (no extrapolation)
+        assert k.size > 50
+        predicted = np.interp(-H[k], -H_grid, np.asarray(avg["alpha_max"][i]))
+        np.testing.assert_allclose(np.rad2deg(alpha[k]), np.rad2deg(predicted), atol=0.1)
+        constant_J = np.interp(-H[k], -H_grid, np.asarray(article["alpha_max"][i]))
+        article_error = max(article_error, np.max(np.abs(np.rad2deg(alpha[k] - constant_J))))
+        # β̄(H): β(α(t)) averaged over 10 periods (between maxima, so sampling the window edges
+        # costs ~Δt/(10 T)) against the averaged β̄ at the window's mid-height.
+        beta_t = np.asarray(SAT.ballistic_coefficient(alpha))
+        for k0, k1 in list(zip(k[:-10], k[10:]))[::20]:
+            mean = np.trapezoid(beta_t[k0 : k1 + 1], ts[k0 : k1 + 1]) / (ts[k1] - ts[k0])
+            h_mid = 0.5 * (H[k0] + H[k1])
+            np.testing.assert_allclose(mean, np.interp(-h_mid, -H_grid, np.asarray(avg["beta_bar"][i])), rtol=0.005)
+    # Holding J constant (the article) ignores that Ḣ ∝ β(α) correlates with the phase: over these
+    # 15 km it is already off by more than the 0.1° the drag-coupled invariant achieves.
+    assert article_error > 0.25
