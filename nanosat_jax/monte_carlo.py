@@ -186,8 +186,16 @@ class _Progress:
         sys.stderr.flush()
 
 
+@eqx.filter_jit
+def _evaluate(fn, states, args):
+    # ``fn`` is a module-level function (static, hashed by identity) and ``args`` a pytree, so
+    # studies that differ only in array values (σ, satellite, altitude grid) share one compilation.
+    return fn(args[0], states, *args[1:])
+
+
 def run_chunks(
-    fn: Callable[[SeparationStates], dict],
+    fn: Callable[..., dict],
+    args: tuple,
     sampler,
     key: PRNGKeyArray,
     n: int,
@@ -195,7 +203,7 @@ def run_chunks(
     checkpoint_dir: str | Path | None = None,
     shard: bool = True,
 ) -> dict[str, np.ndarray]:
-    """Evaluate ``fn`` block by block over n samples; concatenate the per-sample outputs.
+    """Evaluate ``fn(args[0], states, *args[1:])`` block by block over n samples; concatenate.
 
     With ``checkpoint_dir`` each finished block is saved there and reused on a rerun, so an
     interrupted study resumes to the identical result. With several local devices (and
@@ -205,7 +213,6 @@ def run_chunks(
     if n <= 0:
         raise ValueError(f"number of samples must be positive, got {n}")
     mesh = _mesh() if shard else None
-    jitted = eqx.filter_jit(fn)
     ckpt = Path(checkpoint_dir) if checkpoint_dir is not None else None
     if ckpt is not None:
         ckpt.mkdir(parents=True, exist_ok=True)
@@ -223,7 +230,7 @@ def run_chunks(
             if mesh is not None:
                 spec = jax.sharding.NamedSharding(mesh, jax.sharding.PartitionSpec("samples"))
                 states = jax.device_put(states, spec)
-            out = jax.tree.map(lambda x: np.asarray(x)[:size], jitted(states))
+            out = jax.tree.map(lambda x: np.asarray(x)[:size], _evaluate(fn, states, args))
             if path is not None:
                 tmp = path.with_suffix(".tmp.npz")
                 np.savez(tmp, **out)
@@ -285,8 +292,8 @@ def separation_study(
     stabilized (α reaches 180°).
     """
     atmosphere = USSA76() if atmosphere is None else atmosphere
-    fn = lambda states: separation_outputs(satellite, states, H, atmosphere, beta_fn)
-    samples = run_chunks(fn, sampler, key, n, progress, checkpoint_dir)
+    args = (satellite, jnp.asarray(H, jnp.float64), atmosphere, beta_fn)
+    samples = run_chunks(separation_outputs, args, sampler, key, n, progress, checkpoint_dir)
     summary = {
         "alpha_max": _degrees_summary(samples["alpha_max"]),
         "beta_bar": {**statistics.summarize(samples["beta_bar"]), "unit": "m^2/kg"},
@@ -340,8 +347,8 @@ def descent_study(
             raise ValueError(f"report height {h} m is not on the grid {H0}…{H_end} step {dH}")
         index[h] = int(i[0])
     grid = jnp.asarray(heights)
-    fn = lambda states: descent_outputs(satellite, states, grid, atmosphere, beta_fn, newton_iters, coupling)
-    samples = run_chunks(fn, sampler, key, n, progress, checkpoint_dir)
+    args = (satellite, grid, atmosphere, beta_fn, newton_iters, coupling)
+    samples = run_chunks(descent_outputs, args, sampler, key, n, progress, checkpoint_dir)
     samples["heights"] = heights
     samples["lifetime"] = samples["time"][:, -1]
     at = {}

@@ -90,13 +90,13 @@ def test_study_result_save_refuses_overwrite(tmp_path):
 def test_checkpoints_are_reused_on_resume(tmp_path):
     smp = sampling.SeparationSampler(sampling.NormalRates.article(np.deg2rad(0.1)))
     n = monte_carlo.BLOCK + 500
-    fn = lambda s: monte_carlo.separation_outputs(SAT, s, 380e3, ATM)
-    full = monte_carlo.run_chunks(fn, smp, jax.random.PRNGKey(1), n, progress=False, checkpoint_dir=tmp_path)
+    fn, args = monte_carlo.separation_outputs, (SAT, jnp.asarray(380e3), ATM, None)
+    full = monte_carlo.run_chunks(fn, args, smp, jax.random.PRNGKey(1), n, progress=False, checkpoint_dir=tmp_path)
     blocks = sorted(tmp_path.glob("block_*.npz"))
     assert len(blocks) == 2
     # An interrupted run lost its last block; the rerun recomputes it and equals the full run.
     blocks[1].unlink()
-    resumed = monte_carlo.run_chunks(fn, smp, jax.random.PRNGKey(1), n, progress=False, checkpoint_dir=tmp_path)
+    resumed = monte_carlo.run_chunks(fn, args, smp, jax.random.PRNGKey(1), n, progress=False, checkpoint_dir=tmp_path)
     for k in full:
         np.testing.assert_array_equal(full[k], resumed[k])
     # The first block really is read back, not recomputed: a marked checkpoint shows through.
@@ -104,7 +104,7 @@ def test_checkpoints_are_reused_on_resume(tmp_path):
         marked = {k: data[k] for k in data.files}
     marked["beta_bar"] = marked["beta_bar"] * 0 - 1.0
     np.savez(blocks[0], **marked)
-    again = monte_carlo.run_chunks(fn, smp, jax.random.PRNGKey(1), n, progress=False, checkpoint_dir=tmp_path)
+    again = monte_carlo.run_chunks(fn, args, smp, jax.random.PRNGKey(1), n, progress=False, checkpoint_dir=tmp_path)
     assert np.all(again["beta_bar"][: monte_carlo.BLOCK] == -1.0)
 
 
