@@ -302,6 +302,32 @@ class OptimisationResult:
         return bool(np.all(self.constraints <= 1e-6))
 
 
+@eqx.filter_jit
+def _inner_solve(objective, constraints, bounds, inner, z, lam, rho):
+    """Up to ``inner`` optax L-BFGS steps on the PHR augmented Lagrangian (compiled once per problem:
+    the callables are static, the multipliers and the penalty traced)."""
+    solver = optax.lbfgs()
+
+    def fun(z):
+        d = bounds.to_design(z)
+        shifted = jnp.maximum(0.0, constraints(d) + lam / rho)
+        return objective(d) + 0.5 * rho * jnp.sum(shifted**2 - (lam / rho) ** 2)
+
+    vg = optax.value_and_grad_from_state(fun)
+
+    def step(carry):
+        z, state, k, _ = carry
+        value, grad = vg(z, state=state)
+        updates, state = solver.update(grad, state, z, value=value, grad=grad, value_fn=fun)
+        return optax.apply_updates(z, updates), state, k + 1, optax.tree_utils.tree_norm(grad)
+
+    # Stop at ``inner`` steps or once the gradient norm in the logistic coordinates is < 1e-10.
+    cond = lambda c: (c[2] < inner) & (c[3] > 1e-10)  # noqa: E731
+    z, *_ = jax.lax.while_loop(cond, step, (z, solver.init(z), 0, jnp.asarray(jnp.inf)))
+    d = bounds.to_design(z)
+    return z, objective(d), constraints(d)
+
+
 def optimise(
     objective: Callable[[CubeSatDesign], Array],
     constraints: Callable[[CubeSatDesign], Array],
@@ -319,36 +345,13 @@ def optimise(
     steps (zoom line search) in the logistic coordinates of `Bounds`. Scale the objective and the
     constraints to O(1). Stops when the multipliers and the design stop changing (``tol``).
     """
-    solver = optax.lbfgs()
-
-    def lagrangian(z, lam, rho):
-        d = bounds.to_design(z)
-        g = constraints(d)
-        shifted = jnp.maximum(0.0, g + lam / rho)
-        return objective(d) + 0.5 * rho * jnp.sum(shifted**2 - (lam / rho) ** 2)
-
-    @eqx.filter_jit
-    def solve(z, lam, rho):
-        fun = lambda z: lagrangian(z, lam, rho)  # noqa: E731
-        vg = optax.value_and_grad_from_state(fun)
-
-        def step(carry, _):
-            z, state = carry
-            value, grad = vg(z, state=state)
-            updates, state = solver.update(grad, state, z, value=value, grad=grad, value_fn=fun)
-            return (optax.apply_updates(z, updates), state), value
-
-        (z, _), _ = jax.lax.scan(step, (z, solver.init(z)), None, length=inner)
-        d = bounds.to_design(z)
-        return z, objective(d), constraints(d)
-
     # Strongly typed float64 carries, so the jitted inner solve compiles once.
     strong = lambda t: jax.tree.map(lambda v: jnp.array(v, dtype=jnp.float64), t)  # noqa: E731
     z = strong(bounds.to_unbounded(start))
-    lam = jnp.zeros(np.shape(constraints(start)), jnp.float64)
+    lam = jnp.zeros(jax.eval_shape(constraints, start).shape, jnp.float64)
     history = []
     for it in range(outer):
-        z_new, f, g = solve(z, lam, jnp.array(rho, dtype=jnp.float64))
+        z_new, f, g = _inner_solve(objective, constraints, bounds, inner, z, lam, jnp.array(rho, dtype=jnp.float64))
         z_new = strong(z_new)
         lam_new = strong(jnp.maximum(0.0, lam + rho * g))
         dz = max(float(jnp.max(jnp.abs(z_new[k] - z[k]))) for k in z)
@@ -361,7 +364,7 @@ def optimise(
         if float(jnp.max(g)) > 1e-8:
             rho *= rho_growth
     d = bounds.to_design(z)
-    return OptimisationResult(d, float(objective(d)), np.asarray(constraints(d)), np.asarray(lam), history)
+    return OptimisationResult(d, float(f), np.asarray(g), np.asarray(lam), history)
 
 
 def optimise_multistart(objective, constraints, starts: Sequence[CubeSatDesign], bounds: Bounds, **kwargs):

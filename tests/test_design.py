@@ -177,7 +177,7 @@ def test_optimiser_reproduces_planar_design_rule():
     sampler = SeparationSampler(NormalRates(0.0, sigma, sigma), alpha0=0.0)
     req = D.Requirement(30 * DEG, 0.9, H, sampler, ATM)
     draws = P.RateNoise.draw(sampler, jax.random.key(9), 512)
-    box = D.CubeSatDesign(cm_x=0.03, feather_count=0)
+    box = D.CubeSatDesign(cm_x=0.03, feather_count=0, num=31)  # the box's m0 is exact at any num
     bounds = D.Bounds(box.replace(cm_x=0.001), box.replace(cm_x=0.07))
 
     def constraints(d):
