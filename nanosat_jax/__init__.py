@@ -4,7 +4,7 @@ Importing the package enables float64 in JAX (``jax_enable_x64``): the physics n
 The data path runs geometry (`geometry`) → aerodynamics (`aero`) → `Satellite` → environment
 (`atmosphere`, `orbit`) → equations of motion (`motion`, `rigid_body`) → direct integration
 (`integrate`) or closed-form averaging (`elliptic`, `averaging`) → Monte Carlo (`sampling`,
-`monte_carlo`, `statistics`).
+`monte_carlo`, `statistics`) → design (`probability`, `design`).
 """
 
 import jax
@@ -16,6 +16,7 @@ from . import (  # noqa: E402
     atmosphere,
     averaging,
     constants,
+    design,
     elliptic,
     geometry,
     integrate,
@@ -23,12 +24,14 @@ from . import (  # noqa: E402
     motion,
     orbit,
     presets,
+    probability,
     rigid_body,
     sampling,
     statistics,
 )
 from .atmosphere import NRLMSIS, USSA76  # noqa: E402
 from .averaging import Oscillation  # noqa: E402
+from .design import Bounds, CubeSatDesign, Requirement, confirm, optimise, optimise_multistart, sensitivities  # noqa: E402
 from .integrate import (  # noqa: E402
     SaveExtremes,
     SaveFinal,
@@ -40,6 +43,7 @@ from .integrate import (  # noqa: E402
 )
 from .monte_carlo import descent_study, separation_study  # noqa: E402
 from .motion import energy, motion_constants  # noqa: E402
+from .probability import RateNoise  # noqa: E402
 from .rigid_body import RigidBodyModel  # noqa: E402
 from .sampling import NormalRates, RayleighRates, SeparationSampler, UniformRates  # noqa: E402
 from .satellite import Satellite  # noqa: E402
