@@ -155,7 +155,8 @@ def descent_outputs(
 
 # ------------------------------------------------------------------------ chunked driver
 def _mesh():
-    devices = jax.devices()
+    # Local devices only: on several hosts each process shards its own blocks (see `run_chunks`).
+    devices = jax.local_devices()
     return jax.sharding.Mesh(np.array(devices), ("samples",)) if len(devices) > 1 else None
 
 
@@ -202,16 +203,26 @@ def run_chunks(
     progress: bool = True,
     checkpoint_dir: str | Path | None = None,
     shard: bool = True,
-) -> dict[str, np.ndarray]:
+    worker: tuple[int, int] | None = None,
+) -> dict[str, np.ndarray] | None:
     """Evaluate ``fn(args[0], states, *args[1:])`` block by block over n samples; concatenate.
 
     With ``checkpoint_dir`` each finished block is saved there and reused on a rerun, so an
     interrupted study resumes to the identical result. With several local devices (and
     ``shard``) each block is split across them with `jax.sharding`; outputs equal the
     single-device ones to rounding (XLA vectorizes the per-device shape differently).
+
+    ``worker=(index, count)`` (e.g. ``(jax.process_index(), jax.process_count())`` after
+    ``jax.distributed.initialize()``) computes only the blocks ``b % count == index`` into a
+    shared ``checkpoint_dir`` and returns None; a final call without ``worker`` on the same folder
+    assembles the full result from the checkpoints.
     """
     if n <= 0:
         raise ValueError(f"number of samples must be positive, got {n}")
+    if worker is not None:
+        index, count = worker
+        if checkpoint_dir is None or not (0 <= index < count):
+            raise ValueError(f"worker=(index, count) needs 0 <= index < count and a checkpoint_dir, got {worker}")
     mesh = _mesh() if shard else None
     ckpt = Path(checkpoint_dir) if checkpoint_dir is not None else None
     if ckpt is not None:
@@ -219,6 +230,8 @@ def run_chunks(
     bar = _Progress(n, progress)
     parts = []
     for block in range(math.ceil(n / BLOCK)):
+        if worker is not None and block % worker[1] != worker[0]:
+            continue
         size = min(BLOCK, n - block * BLOCK)
         path = ckpt / f"block_{block:06d}_{size}.npz" if ckpt is not None else None
         if path is not None and path.exists():
@@ -237,6 +250,8 @@ def run_chunks(
                 tmp.rename(path)
             parts.append(out)
         bar(block * BLOCK + size)
+    if worker is not None:
+        return None
     return {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
 
 
@@ -278,7 +293,8 @@ def separation_study(
     progress: bool = True,
     checkpoint_dir=None,
     alpha_limits_deg=(30.0, 60.0, 90.0, 150.0),
-) -> StudyResult:
+    worker: tuple[int, int] | None = None,
+) -> StudyResult | None:
     """α_max and β̄ of n random separations at altitude H (m).
 
     Args:
@@ -287,13 +303,17 @@ def separation_study(
         beta_fn: optional exact roll-averaged β(α) (m²/kg, α in rad); default: eq. (6) on
             ``satellite.ballistic_coeffs``.
         alpha_limits_deg: thresholds of the reported P(α_max > limit).
+        worker: (index, count) to compute only this worker's share of the blocks into
+            ``checkpoint_dir`` (multi-host runs; returns None) — see `run_chunks`.
 
     Summary: statistics of α_max (deg) and β̄ (m²/kg), P(α_max > limit), and the fraction not
     stabilized (α reaches 180°).
     """
     atmosphere = USSA76() if atmosphere is None else atmosphere
     args = (satellite, jnp.asarray(H, jnp.float64), atmosphere, beta_fn)
-    samples = run_chunks(separation_outputs, args, sampler, key, n, progress, checkpoint_dir)
+    samples = run_chunks(separation_outputs, args, sampler, key, n, progress, checkpoint_dir, worker=worker)
+    if samples is None:
+        return None
     summary = {
         "alpha_max": _degrees_summary(samples["alpha_max"]),
         "beta_bar": {**statistics.summarize(samples["beta_bar"]), "unit": "m^2/kg"},
@@ -324,12 +344,13 @@ def descent_study(
     checkpoint_dir=None,
     newton_iters: int = 16,
     coupling: str = "drag",
-) -> StudyResult:
+    worker: tuple[int, int] | None = None,
+) -> StudyResult | None:
     """α_max(H), β̄(H), time to each height and orbital lifetime down to H_end, for n samples.
 
     ``coupling``: "drag" (default) follows the action with its first-order drift due to the
     phase-dependent descent rate; "article" holds J fixed as the article does (see
-    `descent_outputs`).
+    `descent_outputs`). ``worker``: as in `separation_study`.
 
     Altitudes in m on the grid H0, H0 − dH, …, H_end (H_end must lie on it, as must every
     report height). Samples: ``alpha_max``, ``beta_bar``, ``time`` of shape (n, len(grid)) and
@@ -348,7 +369,9 @@ def descent_study(
         index[h] = int(i[0])
     grid = jnp.asarray(heights)
     args = (satellite, grid, atmosphere, beta_fn, newton_iters, coupling)
-    samples = run_chunks(descent_outputs, args, sampler, key, n, progress, checkpoint_dir)
+    samples = run_chunks(descent_outputs, args, sampler, key, n, progress, checkpoint_dir, worker=worker)
+    if samples is None:
+        return None
     samples["heights"] = heights
     samples["lifetime"] = samples["time"][:, -1]
     at = {}

@@ -196,3 +196,23 @@ def test_averaged_descent_matches_direct_integration_of_eqs_1_and_2():
     # Holding J constant (the article) ignores that Ḣ ∝ β(α) correlates with the phase: over these
     # 15 km it is already off by more than the 0.1° the drag-coupled invariant achieves.
     assert article_error > 0.25
+
+
+def test_multihost_workers_and_merge_equal_a_single_run(tmp_path):
+    """The examples/ script: two worker processes write disjoint blocks; a merge assembles them."""
+    from pathlib import Path
+
+    script = Path(__file__).parent.parent / "examples" / "multihost_separation.py"
+    n = str(2 * monte_carlo.BLOCK + 10)
+    ckpt = str(tmp_path / "ckpt")
+    for pid in ("0", "1"):
+        run = subprocess.run([sys.executable, str(script), "--num-processes", "2", "--process-id", pid, "--n", n, "--checkpoint", ckpt],
+                             capture_output=True, text=True, timeout=300)
+        assert run.returncode == 0, run.stderr
+    assert len(list((tmp_path / "ckpt").glob("block_*.npz"))) == 3
+    run = subprocess.run([sys.executable, str(script), "--merge", "--n", n, "--checkpoint", ckpt], capture_output=True, text=True, timeout=300)
+    assert run.returncode == 0, run.stderr
+    merged = np.load(tmp_path / "ckpt" / "beta_bar.npy")
+    smp = sampling.SeparationSampler(sampling.NormalRates.article(np.deg2rad(0.2)))
+    single = monte_carlo.separation_study(SAT, smp, jax.random.PRNGKey(0), int(n), progress=False)
+    np.testing.assert_array_equal(merged, single.samples["beta_bar"])
