@@ -39,22 +39,12 @@ import jax
 import jax.numpy as jnp
 from jaxtyping import Array, ArrayLike, Float, PRNGKeyArray
 
-from .averaging import Oscillation
+from .averaging import Oscillation, _safe_div, _safe_sqrt
 from .motion import initial_rates
 from .sampling import NormalRates, RayleighRates, SeparationSampler, SeparationStates, UniformRates
 
 _SG = jax.lax.stop_gradient
 _TINY = 1e-300
-
-
-def _safe_div(num, den):
-    ok = den != 0
-    return jnp.where(ok, num / jnp.where(ok, den, 1.0), 0.0)
-
-
-def _safe_sqrt(x):
-    ok = x > 0
-    return jnp.where(ok, jnp.sqrt(jnp.where(ok, x, 1.0)), 0.0)
 
 
 class RateNoise(eqx.Module):
