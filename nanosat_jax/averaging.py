@@ -43,17 +43,20 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, ArrayLike, Bool, Float
 
-from .elliptic import ellipj, elliprd, elliprf, elliprj
+from .elliptic import _k_e_carlson, ellipj, elliprj
 
 Scalar = Float[ArrayLike, "..."]
 
 _SG = jax.lax.stop_gradient
-_N_ROOT_ITER = 40
-"""Fixed trip count of the bracketed Newton/bisection root search (bisection alone needs ~55)."""
+_N_ROOT_ITER = 24
+"""Fixed trip count of the bracketed Newton/bisection root search. Started from the better of a
+quadratic model about the interior point and one about the nearer pole, typical states converge
+to rounding in ≤ 5 steps; 24 covers the slowest seen (near-double roots at rates ~1e5 √|a| or
+|a| ~ 1e-10 s⁻², converging only linearly until the roots separate; 40 were used before)."""
 N_GAUSS = 32
-"""Gauss–Legendre nodes on θ ∈ [0, π/2] for averages and the small-amplitude action (m < ½)."""
-N_TIME = 64
-"""Midpoint nodes in time on a half-period for averages of arbitrary β(α) at m ≥ ½."""
+"""Gauss–Legendre nodes on θ ∈ [0, π/2] for ⟨cos^i α⟩ (m < ½) and the small-amplitude action."""
+N_MAPPED = 32
+"""Gauss–Legendre nodes on each half of θ ∈ [0, π/2] (sinh-mapped) for averages of any fn(α)."""
 _A_QUAD = 0.1
 """Below this amplitude A = x2 − x1 (and m < ½) the action uses quadrature (eq. 7 cancels)."""
 
@@ -62,6 +65,11 @@ _THETA = (np.pi / 4) * (_GL_X + 1.0)
 _THETA_W = (np.pi / 4) * _GL_W
 _SIN2 = np.sin(_THETA) ** 2
 _COS2 = np.cos(_THETA) ** 2
+_GLM_X, _GLM_W = np.polynomial.legendre.leggauss(N_MAPPED)
+_T, _T_W = 0.5 * (_GLM_X + 1.0), 0.5 * _GLM_W  # Gauss–Legendre on t ∈ (0, 1)
+_B_MIN = 1e-6
+"""Smallest resolved distance (rad) of a singularity from the end of θ ∈ [0, π/2]; a closer one
+(1 − cos α_min < ~1e-12 A) leaves an error of order its distance squared."""
 
 
 def _safe_div(num, den):
@@ -83,6 +91,22 @@ def _horner(c, x):
     return p, dp
 
 
+def _pole_root(c):
+    """Smallest positive root of the quadratic part c[0] + c[1] x + c[2] x² of a pole expansion.
+
+    The distance from the pole to the nearest root when that is small (the cubic term is then
+    negligible); only a starting guess, 0 where there is none.
+    """
+    b, q = c[1], c[2]
+    sq = _safe_sqrt(b * b - 4.0 * q * c[0])
+    t = -0.5 * (b + jnp.where(b >= 0, sq, -sq))
+    r1, r2 = _safe_div(t, q), _safe_div(c[0], t)
+    # A root exactly at the pole (planar motion, R ± G = 0) is x0 or x2 itself, not the one sought.
+    r1, r2 = jnp.where(r1 > 0, r1, jnp.inf), jnp.where(r2 > 0, r2, jnp.inf)
+    r = jnp.minimum(r1, r2)
+    return jnp.where(jnp.isfinite(r), r, 0.0)
+
+
 def _implicit_newton(c, x):
     """One Newton step x − p(x)/p′(x) with p′ held constant.
 
@@ -94,14 +118,21 @@ def _implicit_newton(c, x):
     return x - _safe_div(p, _SG(dp))
 
 
-def _bracketed_root(c, lo, hi, guess, increasing):
+def _bracketed_root(c, lo, hi, guesses, increasing):
     """Root of the cubic c in [lo, hi] by Newton with bisection fallback, fixed trip count.
 
-    ``increasing``: p(lo) ≤ 0 ≤ p(hi) (else the reverse). No gradient flows through the loop.
+    ``increasing``: p(lo) ≤ 0 ≤ p(hi) (else the reverse). Newton starts from ``guesses[0]``
+    (clipped to the bracket), or from a later candidate strictly inside the bracket with a smaller
+    |p|. No gradient flows through the loop.
     """
     c = [_SG(ci) for ci in c]
-    sgn = jnp.where(increasing, 1.0, -1.0)
     lo, hi = _SG(lo), _SG(hi)
+    guess = jnp.clip(_SG(guesses[0]), lo, hi)
+    for g in guesses[1:]:
+        g = _SG(g)
+        take = (g > lo) & (g < hi) & (jnp.abs(_horner(c, g)[0]) < jnp.abs(_horner(c, guess)[0]))
+        guess = jnp.where(take, g, guess)
+    sgn = jnp.where(increasing, 1.0, -1.0)
 
     def body(_, state):
         x, lo, hi, best, pbest = state
@@ -116,8 +147,7 @@ def _bracketed_root(c, lo, hi, guess, increasing):
         inside = (xn >= lo) & (xn <= hi) & (dp != 0)
         return jnp.where(inside, xn, 0.5 * (lo + hi)), lo, hi, best, pbest
 
-    x0 = jnp.clip(_SG(guess), lo, hi)
-    init = (x0, lo, hi, x0, jnp.full_like(x0, jnp.inf))
+    init = (guess, lo, hi, guess, jnp.full_like(guess, jnp.inf))
     x, _, _, best, pbest = jax.lax.fori_loop(0, _N_ROOT_ITER, body, init)
     return jnp.where(jnp.abs(_horner(c, x)[0]) < pbest, x, best)
 
@@ -128,7 +158,9 @@ class Oscillation(eqx.Module):
     Fields (SI units, s⁻¹ and s⁻²): the constants ``R``, ``G``, ``a``; the roots ``x1``, ``x2``,
     ``x0`` and their exact differences ``amp`` = x2 − x1, ``v2`` = 1 − x2, ``w1`` = 1 + x1,
     ``d10`` = x1 − x0, ``w0`` = 1 + x0 (≤ 0); the parameter ``m`` = k², ``m1`` = 1 − m, ``eta``,
-    ``gamma`` = √(−a η), ``restoring`` (a < 0) and ``stabilized`` (a < 0 and α_max < π). Where
+    ``gamma`` = √(−a η), ``rf`` = R_F(0, m1, 1) = K(m) and ``rd`` = R_D(0, m1, 1) (computed once,
+    shared by the period, averages and action), ``restoring`` (a < 0) and ``stabilized`` (a < 0
+    and α_max < π). Where
     a ≥ 0 the other fields describe a placeholder oscillation computed with a = −1.
     """
 
@@ -147,15 +179,18 @@ class Oscillation(eqx.Module):
     m1: Float[Array, "..."]
     eta: Float[Array, "..."]
     gamma: Float[Array, "..."]
+    rf: Float[Array, "..."]
+    rd: Float[Array, "..."]
     restoring: Bool[Array, "..."]
     stabilized: Bool[Array, "..."]
 
     # ----------------------------------------------------------------- constructors
     @classmethod
-    def _from_cubic(cls, R, G, a, a_ok, Ep, Em, cdn, onemc, onepc):
+    def _from_cubic(cls, R, G, a, a_ok, Ep, Em, cdn, onemc, onepc, feasible):
         """Roots from the cubic expanded about an interior point c (coefficients ``cdn``).
 
         ``Ep`` = E − a, ``Em`` = E + a, ``onemc`` = 1 − c, ``onepc`` = 1 + c, all exact.
+        Where not ``feasible`` (f(c) ≤ 0: no motion) the oscillation has zero amplitude at c.
         """
         # Expansions about u = +1 (v = 1 − u) and u = −1 (w = 1 + u): exact constant terms.
         cv = [-((R - G) ** 2), 4.0 * Ep - 2.0 * R * G, 4.0 * a - 2.0 * Ep, -2.0 * a]
@@ -166,8 +201,13 @@ class Oscillation(eqx.Module):
         concave = F2 < 0
         g1 = jnp.where(concave, _safe_div(-F1 + disc, 2.0 * F2), -0.5 * onepc)
         g2 = jnp.where(concave, _safe_div(-F1 - disc, 2.0 * F2), 0.5 * onemc)
-        d1 = _bracketed_root(cdn, -onepc, jnp.zeros_like(onepc), g1, True)
-        d2 = _bracketed_root(cdn, jnp.zeros_like(onemc), onemc, g2, False)
+        # Near a pole the c-model misses the root: x1 and x0 (or α_min near 0) crowd u = ∓1 and
+        # Newton from afar converges only linearly until it resolves them. The quadratic part of
+        # the pole expansion gives the nearer root there directly.
+        d1 = _bracketed_root(cdn, -onepc, jnp.zeros_like(onepc), [g1, _pole_root(cw) - onepc], True)
+        d2 = _bracketed_root(cdn, jnp.zeros_like(onemc), onemc, [g2, onemc - _pole_root(cv)], False)
+        d1 = jnp.where(feasible, d1, 0.0)
+        d2 = jnp.where(feasible, d2, 0.0)
         d1 = jnp.minimum(_implicit_newton(cdn, d1), 0.0)
         d2 = jnp.maximum(_implicit_newton(cdn, d2), 0.0)
         amp = d2 - d1
@@ -196,7 +236,8 @@ class Oscillation(eqx.Module):
         eta = 0.5 * two_eta
         gamma = _safe_sqrt(-a * eta)
         stabilized = a_ok & (w1 > 0)
-        return cls(R, G, a, x1, x2, w0 - 1.0, amp, v2, w1, d10, w0, m, m1, eta, gamma, a_ok, stabilized)
+        rf, rd = _k_e_carlson(m1)
+        return cls(R, G, a, x1, x2, w0 - 1.0, amp, v2, w1, d10, w0, m, m1, eta, gamma, rf, rd, a_ok, stabilized)
 
     @classmethod
     def from_constants(cls, R: Scalar, G: Scalar, a: Scalar, E: Scalar) -> "Oscillation":
@@ -213,12 +254,16 @@ class Oscillation(eqx.Module):
         sq = _safe_sqrt(qb * qb - 4.0 * qa * qc)
         q = -0.5 * (qb + jnp.where(qb >= 0, sq, -sq))
         c = jnp.clip(jnp.maximum(_safe_div(q, qa), _safe_div(qc, q)), -1.0, 1.0)
-        c = _SG(c)  # any interior point will do; the roots carry their own (implicit) gradients
-        F0 = jnp.maximum(2.0 * (E - a * c) * (1.0 - c * c) - (R * R + G * G - 2.0 * R * G * c), 0.0)
+        fc = lambda c: 2.0 * (E - a * c) * (1.0 - c * c) - (R * R + G * G - 2.0 * R * G * c)
+        feasible = _SG(fc(c)) > 0
+        # Any interior point will do where there is motion: the roots carry their own (implicit)
+        # gradients. Where there is none the placeholder sits at c, so c keeps its gradient there.
+        c = jnp.where(feasible, _SG(c), c)
+        F0 = jnp.where(feasible, fc(c), 0.0)
         F1 = 2.0 * R * G - 2.0 * a * (1.0 - c * c) - 4.0 * c * (E - a * c)
         F2 = 6.0 * a * c - 2.0 * E
         cdn = [F0, F1, F2, 2.0 * a]
-        return cls._from_cubic(R, G, a, a_ok, E - a, E + a, cdn, 1.0 - c, 1.0 + c)
+        return cls._from_cubic(R, G, a, a_ok, E - a, E + a, cdn, 1.0 - c, 1.0 + c, feasible)
 
     @classmethod
     def from_initial_state(
@@ -229,10 +274,13 @@ class Oscillation(eqx.Module):
         G = R cos α0 + ω⊥0 sin α0 (PHYSICS.md corrected form). The cubic is expanded about
         u0 = cos α0, which lies in [x1, x2]; its coefficients come from the state directly, so
         the amplitude keeps full relative precision however small it is (E is never formed).
+        |α0| < 1e-60 rad is taken as 0 (zero gradient in α0 there): its powers underflow in the
+        root differences and their derivatives, which gave NaN gradients for states at rest.
         """
         al, ad, wp, R, a = jnp.broadcast_arrays(
             *(jnp.asarray(v, jnp.float64) for v in (alpha0, alpha_dot0, omega_perp0, R, a))
         )
+        al = jnp.where(jnp.abs(al) < 1e-60, 0.0, al)
         a_ok = a < 0
         a = jnp.where(a_ok, a, -1.0)
         s0, u0 = jnp.sin(al), jnp.cos(al)
@@ -246,7 +294,8 @@ class Oscillation(eqx.Module):
         F1 = -2.0 * a * s0 * s0 - 2.0 * u0 * tw + 2.0 * R * wp * s0
         F2 = 4.0 * a * u0 - 2.0 * kin
         cdn = [F0, F1, F2, 2.0 * a]
-        return cls._from_cubic(R, G, a, a_ok, kin - a * onemc, kin + a * onepc, cdn, onemc, onepc)
+        feasible = jnp.ones_like(a_ok)  # the initial state itself is on the libration
+        return cls._from_cubic(R, G, a, a_ok, kin - a * onemc, kin + a * onepc, cdn, onemc, onepc, feasible)
 
     @classmethod
     def from_alpha_max(cls, alpha_max: Scalar, R: Scalar, G: Scalar, a: Scalar) -> "Oscillation":
@@ -298,7 +347,7 @@ class Oscillation(eqx.Module):
     @property
     def K(self) -> Float[Array, "..."]:
         """K(m) = R_F(0, m1, 1)."""
-        return elliprf(0.0, self.m1, 1.0)
+        return self.rf
 
     @property
     def period(self) -> Float[Array, "..."]:
@@ -334,14 +383,34 @@ class Oscillation(eqx.Module):
         wt = _THETA_W / jnp.sqrt(ex(self.m1) + ex(self.m) * _COS2)
         return one_minus, one_plus, wt / jnp.sum(wt, axis=-1, keepdims=True)
 
-    def _time_nodes(self):
-        """Midpoint nodes in τ on [0, K] (one half-period): (1 − u, 1 + u), equal weights."""
+    def _mapped_nodes(self):
+        """Nodes of (1/K)∫₀^{π/2} g(α) dθ/√(1 − m sin²θ) for any fn of α: (1 − u, 1 + u, weights).
+
+        In θ the integrand has complex singularities a distance b0 ≈ √((1 − x2)/A) from θ = 0
+        (1 − u = 0: α through 0) and b1 ≈ min(√((1 + x1)/A), √(m1/m)) from θ = π/2 (α through π;
+        the weight's branch point near the separatrix). Each half of [0, π/2] is integrated in
+        t ∈ (0, 1) with φ = b sinh(μ t), μ = asinh((π/4)/b), φ the distance from the end: this
+        moves the singularity to a fixed distance π/(2μ) in t, so Gauss–Legendre converges
+        exponentially however close it is (down to b = _B_MIN); for b ≳ 1 the map is near-linear.
+        """
         ex = lambda v: jnp.asarray(v)[..., None]
-        tau = ex(self.K) * ((np.arange(N_TIME) + 0.5) / N_TIME)
-        sn, cn, dn, _ = ellipj(tau, ex(self.m), ex(self.m1))
-        one_minus = ex(self.v2) + ex(self.amp) * (cn / dn) ** 2
-        one_plus = ex(self.w1) + ex(self.amp) * ex(self.m1) * (sn / dn) ** 2
-        return one_minus, one_plus
+        A = self.amp
+        scale = lambda num, den: jnp.clip(jnp.arcsinh(_safe_sqrt(_safe_div(num, jnp.where(den > 0, den, 1.0)))), _B_MIN, 1.0)
+        b0 = jnp.where(A > 0, scale(self.v2, A), 1.0)
+        b1 = jnp.minimum(jnp.where(A > 0, scale(self.w1, A), 1.0), jnp.where(self.m > 0, scale(self.m1, self.m), 1.0))
+
+        def half(b):
+            mu = jnp.arcsinh((np.pi / 4) / ex(b))
+            phi = ex(b) * jnp.sinh(mu * _T)
+            return jnp.sin(phi) ** 2, jnp.cos(phi) ** 2, ex(b) * mu * jnp.cosh(mu * _T) * _T_W
+
+        s0, c0, j0 = half(b0)  # θ = φ0
+        s1, c1, j1 = half(b1)  # θ = π/2 − φ1: sin²θ = cos²φ1, cos²θ = sin²φ1
+        sin2, cos2 = jnp.concatenate([s0, c1], -1), jnp.concatenate([c0, s1], -1)
+        one_minus = ex(self.v2) + ex(A) * sin2
+        one_plus = ex(self.w1) + ex(A) * cos2
+        wt = jnp.concatenate([j0, j1], -1) / jnp.sqrt(ex(self.m1) + ex(self.m) * cos2)
+        return one_minus, one_plus, wt / jnp.sum(wt, axis=-1, keepdims=True)
 
     def mean_cos_powers(self, n: int) -> Float[Array, "... n+1"]:
         """N_i = ⟨cos^i α⟩ over a period, i = 0…n, stacked on a trailing axis (eq. 6).
@@ -351,7 +420,7 @@ class Oscillation(eqx.Module):
         m < ½ (recurrence unstable): Gauss–Legendre in θ with N_GAUSS nodes.
         """
         A, d10 = self.amp, self.d10
-        h = [jnp.ones_like(A), A * (1.0 - elliprd(0.0, self.m1, 1.0) / (3.0 * self.K))]
+        h = [jnp.ones_like(A), A * (1.0 - self.rd / (3.0 * self.rf))]
         for j in range(2, n + 1):
             h.append(((2 * j - 2) * (A - d10) * h[j - 1] + (2 * j - 3) * d10 * A * h[j - 2]) / (2 * j - 1))
         from math import comb
@@ -374,19 +443,20 @@ class Oscillation(eqx.Module):
     def mean_value(self, fn: Callable[[Array], Array]) -> Float[Array, "..."]:
         """Exact period average ⟨fn(α)⟩ of any elementwise function of α (rad), by quadrature.
 
-        m < ½: Gauss–Legendre in θ (N_GAUSS nodes) of (1/K)∫ fn dθ/√(1 − m sin²θ); m ≥ ½: that
-        weight peaks, so the midpoint rule in time on a half-period (N_TIME nodes; exponentially
-        convergent for this periodic analytic integrand). a ≥ 0: the isotropic (tumbling) average
-        ½∫₀^π fn(α) sin α dα.
+        (1/K)∫₀^{π/2} fn(α(θ)) dθ/√(1 − m sin²θ), cos α(θ) = x1 + A cos²θ, by 2 × N_MAPPED
+        Gauss–Legendre nodes on sinh-mapped halves (see ``_mapped_nodes``). Measured against
+        mpmath for fn analytic on [α_min, α_max]: ~1e-15 relative typically; ~1e-13 with
+        α_min ~ 1e-7 rad (G − R ~ 1e-7); ~1e-9 with both α_min < 1e-6 rad and α_max within 1e-4 rad
+        of π. A kink of fn inside the swing (e.g. |cos α| at 90° for a box) limits this, as any
+        rule not split there, to algebraic convergence (~1e-5..1e-8). a ≥ 0: the isotropic
+        (tumbling) average ½∫₀^π fn(α) sin α dα.
         """
         angle = lambda om, op: 2.0 * jnp.arctan2(_safe_sqrt(om), _safe_sqrt(op))
-        om, op, wt = self._theta_nodes()
-        gl = jnp.sum(wt * fn(angle(om, op)), axis=-1)
-        om, op = self._time_nodes()
-        tm = jnp.mean(fn(angle(om, op)), axis=-1)
+        om, op, wt = self._mapped_nodes()
+        avg = jnp.sum(wt * fn(angle(om, op)), axis=-1)
         al_iso = jnp.pi * (_GL_X + 1.0) / 2.0
         iso = jnp.sum((jnp.pi / 4) * _GL_W * jnp.sin(al_iso) * fn(al_iso))
-        return jnp.where(self.restoring, jnp.where(self.m >= 0.5, tm, gl), iso)
+        return jnp.where(self.restoring, avg, iso)
 
     def fit_error(self, fn: Callable[[Array], Array], coeffs: Float[ArrayLike, "n+1"]) -> Float[Array, "..."]:
         """Error of eq. (6) on the cos-power fit (eq. 3) of fn: β̄_series − ⟨fn(α)⟩ (same units as fn)."""
@@ -394,19 +464,19 @@ class Oscillation(eqx.Module):
 
     # ---------------------------------------------------------------------- action
     def _carlson(self):
-        rf = elliprf(0.0, self.m1, 1.0)
-        return rf, rf - (self.m / 3.0) * elliprd(0.0, self.m1, 1.0)
+        """K(m) and E(m) in Carlson form."""
+        return self.rf, self.rf - (self.m / 3.0) * self.rd
 
     def _pi1(self, rf):
         """Π_article(n1, k), n1 = A/(1 − x2) (possibly ∞): "+n" convention, n → m/n for n1 > 1."""
         A, v2, m, m1 = self.amp, self.v2, self.m, self.m1
         big = A > v2
         n1 = _safe_div(A, jnp.where(big, 1.0, v2))
-        small = rf - (n1 / 3.0) * elliprj(0.0, m1, 1.0, 1.0 + n1)
         r = _safe_div(v2, jnp.where(big, A, 1.0))  # 1/n1
-        large = 0.5 * jnp.pi * _safe_sqrt(_safe_div(r, (1.0 + r) * (1.0 + m * r))) + (m * r / 3.0) * elliprj(
-            0.0, m1, 1.0, 1.0 + m * r
-        )
+        # One R_J serves both forms: its fourth argument is 1 + n1, or 1 + m/n1 after n → m/n.
+        rj = elliprj(0.0, m1, 1.0, jnp.where(big, 1.0 + m * r, 1.0 + n1))
+        small = rf - (n1 / 3.0) * rj
+        large = 0.5 * jnp.pi * _safe_sqrt(_safe_div(r, (1.0 + r) * (1.0 + m * r))) + (m * r / 3.0) * rj
         return jnp.where(big, large, small)
 
     def _lam_pi2(self, rf):
@@ -414,9 +484,16 @@ class Oscillation(eqx.Module):
         w2 = self.amp + self.w1
         lam = _safe_div(self.w1, w2)
         ok = lam > 0
-        rj = elliprj(0.0, self.m1, 1.0, jnp.where(ok, lam, 1.0))
+        lam = jnp.where(ok, lam, 1.0)
+        # elliprj's gradient is NaN for p ≲ 1e-21 (its value is fine). There R_J is evaluated on
+        # stopped arguments, and λ R_J gets the gradient of its p → 0 form (3π/2) √(λ/m1), exact
+        # in the value and to relative O(√(λ/m1)) in the derivative.
+        tiny = lam < 1e-18
+        lam_s, m1_s = _SG(lam), _SG(self.m1)
+        rj = elliprj(0.0, jnp.where(tiny, m1_s, self.m1), 1.0, jnp.where(tiny, lam_s, lam))
+        lam_rj = jnp.where(tiny, lam_s * rj * jnp.sqrt(lam / lam_s) * jnp.sqrt(m1_s / self.m1), lam * rj)
         n2 = -_safe_div(self.amp, w2)
-        return jnp.where(ok, lam * rf - (n2 / 3.0) * lam * rj, 0.0)
+        return jnp.where(ok, lam * rf - (n2 / 3.0) * lam_rj, 0.0)
 
     def action(self) -> Float[Array, "..."]:
         """Action J = ∫_{α_min}^{α_max} α̇ dα = ∫_{x1}^{x2} √f/(1 − u²) du (eq. 7), s⁻¹; 0 where a ≥ 0.
@@ -481,12 +558,14 @@ class Oscillation(eqx.Module):
         ok = a_new < 0
         a_s = jnp.where(ok, a_new, -1.0)
         hi_al = jnp.pi * (1.0 - 1e-9)
-
-        def J_of(al, R, G, a_s):
-            return Oscillation.from_alpha_max(al, R, G, a_s).action()
+        Rs, Gs, a_ss, J0s = _SG(R), _SG(G), _SG(a_s), _SG(J0)
 
         def resid_and_slope(al):
-            return jax.jvp(lambda x: J_of(x, _SG(R), _SG(G), _SG(a_s)) - _SG(J0), (al,), (jnp.ones_like(al),))
+            # ∂J/∂E = T/2 at fixed (R, G, a), and f(x1; E) = 0 gives dE/dx1 = −f′(x1)/(2 sin²α_max)
+            # with f′(x1) = 2|a| A (x1 − x0); so dJ/dα_max = K |a| A (x1 − x0)/(γ sin α_max) ≥ 0.
+            o = Oscillation.from_alpha_max(al, Rs, Gs, a_ss)
+            slope = _safe_div(o.rf * (-a_ss) * o.amp * o.d10, o.gamma * jnp.sin(al))
+            return o.action() - J0s, slope
 
         if alpha_max_guess is None:
             guess = alpha_max_eq8(jnp.minimum(al0, hi_al), a0, a_s, variant="series")
@@ -496,20 +575,24 @@ class Oscillation(eqx.Module):
         def body(_, state):
             x, lo, hi = state
             p, dp = resid_and_slope(x)
-            below = p < 0
+            # p ≤ 0 moves lo: below the steady-coning angle J is flat at 0, so J0 = 0 converges
+            # to that angle (the zero-amplitude libration) rather than to α_max = 0.
+            below = p <= 0
             lo = jnp.where(below, x, lo)
             hi = jnp.where(below, hi, x)
             xn = x - _safe_div(p, dp)
-            inside = (xn > lo) & (xn < hi) & (dp > 0)
+            # Inclusive bounds: at convergence xn = x = lo or hi, and bisecting away from a
+            # converged root would leave the last iterate off by up to half the bracket.
+            inside = (xn >= lo) & (xn <= hi) & (dp > 0)
             return jnp.where(inside, xn, 0.5 * (lo + hi)), lo, hi
 
         x0 = jnp.clip(_SG(guess), 1e-300, hi_al)
         x, _, _ = jax.lax.fori_loop(0, n_iter, body, (x0, jnp.zeros_like(x0), jnp.full_like(x0, hi_al)))
         x = _SG(x)
-        p, dp = resid_and_slope(x)
-        p = J_of(x, R, G, a_s) - J0  # with gradients w.r.t. R, G, a_new, J0
-        x = jnp.clip(x - _safe_div(p, _SG(dp)), 0.0, hi_al)
-        tumbling = _SG(J_of(jnp.full_like(x, hi_al), R, G, a_s)) < _SG(J0)
+        _, dp = resid_and_slope(x)
+        p = Oscillation.from_alpha_max(x, R, G, a_s).action() - J0  # with gradients w.r.t. R, G, a_new, J0
+        x = jnp.clip(x - _safe_div(p, dp), 0.0, hi_al)
+        tumbling = Oscillation.from_alpha_max(jnp.full_like(x, hi_al), Rs, Gs, a_ss).action() < J0s
         new = Oscillation.from_alpha_max(x, R, G, a_s)
         stab = new.stabilized & ok & ~tumbling & self.restoring
         return eqx.tree_at(lambda o: (o.restoring, o.stabilized), new, (ok & self.restoring, stab))
@@ -518,7 +601,8 @@ class Oscillation(eqx.Module):
 # -------------------------------------------------------------------------- eq. (8)
 def _planar_invariant(m, m1):
     """E(k) − k1² K(k) = m (R_F − R_D/3), args (0, m1, 1): no cancellation at small m."""
-    return m * (elliprf(0.0, m1, 1.0) - elliprd(0.0, m1, 1.0) / 3.0)
+    rf, rd = _k_e_carlson(m1)
+    return m * (rf - rd / 3.0)
 
 
 def alpha_max_eq8(
@@ -552,7 +636,7 @@ def alpha_max_eq8(
             below = p < 0
             lo, hi = jnp.where(below, mm, lo), jnp.where(below, hi, mm)
             mn = mm - _safe_div(p, dp)
-            inside = (mn > lo) & (mn < hi)
+            inside = (mn >= lo) & (mn <= hi)  # inclusive: see Oscillation.at_altitude
             return jnp.where(inside, mn, 0.5 * (lo + hi)), lo, hi
 
         mm, _, _ = jax.lax.fori_loop(0, 30, body, (_SG(y), jnp.zeros_like(y), jnp.ones_like(y)))

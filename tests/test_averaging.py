@@ -6,7 +6,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from hypothesis import given, settings, strategies as st
+from hypothesis import example, given, settings, strategies as st
 from scipy.integrate import quad, solve_ivp
 from scipy.optimize import brentq
 
@@ -174,7 +174,6 @@ def test_tiny_amplitude_precise_paths():
     assert abs(float(o.alpha_max) / 3e-6 - 1) < 1e-12
 
 
-@pytest.mark.xfail(reason="open: branch agreement only ~1e-6..1e-7, expected 1e-10", strict=False)
 def test_mean_branches_agree():
     # recurrence (m ≥ ½) vs Gauss–Legendre (m < ½) evaluated on the same oscillation
     for al in (1.6, 2.0, 2.4):
@@ -182,9 +181,9 @@ def test_mean_branches_agree():
         gl = _powers_fine(o)
         assert np.allclose(o.mean_cos_powers(6), gl, atol=1e-11)
         beta = lambda x: 1.0 + 0.5 * jnp.cos(x) + 0.2 * jnp.cos(x) ** 2 + jnp.abs(jnp.sin(x))
-        # time-midpoint (m ≥ ½) / Gauss–Legendre (m < ½) branch vs adaptive quadrature in θ
+        # sinh-mapped Gauss–Legendre (α_min ≈ 0.03 rad here: |sin α| is near-singular) vs adaptive
         ref = _theta_average_fine(o, beta)
-        assert abs(float(o.mean_value(beta)) - ref) < 1e-6  # TODO: only 5e-7 reached; expected 1e-10
+        assert abs(float(o.mean_value(beta)) - ref) < 1e-10
 
 
 def _powers_fine(o):
@@ -212,30 +211,58 @@ def test_fit_error_of_box_drag():
 
 
 # ----------------------------------------------------------------------------- gradients
-def _fd_check(fun, x, rel=1e-6):
+_COEFFS4 = jnp.array([1.0, 0.3, -0.2, 0.1])
+_FD_NAMES = ("alpha_max", "action_integral", "mean_ballistic_coefficient", "period", "alpha_max_at_altitude")
+
+
+def _fd_outputs(v):
+    R, G, a, E = v[0], v[1], v[2], v[3]
+    return jnp.stack([
+        av.alpha_max(R, G, a, E), av.action_integral(R, G, a, E),
+        av.mean_ballistic_coefficient(R, G, a, E, _COEFFS4), av.period(R, G, a, E),
+        av.alpha_max_at_altitude(R, G, a, E, -5.0),
+    ])
+
+
+# Compiled once for all points: values of a batch of perturbed inputs, and the Jacobian (forward
+# mode: 4 inputs, and its graph compiles ~10× faster than reverse mode through the root loops).
+_fd_values = jax.jit(jax.vmap(_fd_outputs))
+_fd_jacobian = jax.jit(jax.jacfwd(_fd_outputs))
+
+
+def _fd_check(x, rel=1e-6, outputs=_FD_NAMES):
+    """Jacobian rows of ``outputs`` against central differences, step 1e-5 max(|x_i|, 0.1).
+
+    The floor 0.1 (the scale of the inputs) keeps the rounding noise ~1e-16 |f|/h of the
+    differences below 1e-6 of the derivatives also at x_i = 0 (R = 0: 1e-8 steps gave 4e-6).
+    """
     x = np.asarray(x, float)
-    fun = jax.jit(fun)
-    g = np.asarray(jax.grad(lambda v: fun(*v))(jnp.asarray(x)))
-    for i in range(len(x)):
-        h = 1e-5 * max(abs(x[i]), 1e-3)
-        xp, xm = x.copy(), x.copy()
-        xp[i] += h
-        xm[i] -= h
-        fd = (float(fun(*xp)) - float(fun(*xm))) / (2 * h)
-        assert abs(g[i] - fd) <= rel * max(abs(fd), 1e-3 * np.max(np.abs(g))), (i, g[i], fd)
+    g = np.asarray(_fd_jacobian(jnp.asarray(x)))
+    h = 1e-5 * np.maximum(np.abs(x), 0.1)
+    F = np.asarray(_fd_values(jnp.asarray(np.concatenate([x + np.diag(h), x - np.diag(h)]))))
+    fd = ((F[:4] - F[4:]) / (2 * h)[:, None]).T
+    for k, name in enumerate(_FD_NAMES):
+        if name not in outputs:
+            continue
+        for i in range(len(x)):
+            assert abs(g[k, i] - fd[k, i]) <= rel * max(abs(fd[k, i]), 1e-3 * np.max(np.abs(g[k]))), (name, i, g[k, i], fd[k, i])
 
 
-@pytest.mark.parametrize("x", [pytest.param((0.3, 0.5, -1.0, -0.579238815543), marks=pytest.mark.xfail(
-                                   reason="open: 3e-6 relative mismatch under jit", strict=False)),
-                               (0.05, 0.2, -2.0, 0.3),
-                               pytest.param((0.0, 0.1, -1.0, -0.9), marks=pytest.mark.xfail(reason="R = 0: open issue"))])
+@pytest.mark.parametrize("x", [(0.3, 0.5, -1.0, -0.579238815543), (0.05, 0.2, -2.0, 0.3), (0.0, 0.1, -1.0, -0.5)])
 def test_gradients_against_finite_differences(x):
-    coeffs = jnp.array([1.0, 0.3, -0.2, 0.1])
-    _fd_check(av.alpha_max, x)
-    _fd_check(av.action_integral, x)
-    _fd_check(lambda *v: av.mean_ballistic_coefficient(*v, coeffs), x)
-    _fd_check(av.period, x)
-    _fd_check(lambda *v: av.alpha_max_at_altitude(*v, -5.0), x)
+    # The worked example used to miss at 3e-6: the adiabatic solve bisected away from a converged
+    # root (strict bracket test), leaving ~1e-12 noise in α_max at a few inputs.
+    _fd_check(x)
+
+
+def test_gradients_without_motion():
+    # (R, G, a, E) = (0, 0.1, −1, −0.9): E lies below the minimum −0.8984 of the effective potential,
+    # so there is no motion; the placeholder (zero amplitude at the maximum of f) has consistent
+    # gradients. Its adiabatic continuation (J0 = 0: the steady-coning angle) is only finite.
+    x = (0.0, 0.1, -1.0, -0.9)
+    assert float(av.action_integral(*x)) == 0.0
+    _fd_check(x, outputs=_FD_NAMES[:4])
+    assert np.all(np.isfinite(np.asarray(_fd_jacobian(jnp.asarray(x)))))
 
 
 # ----------------------------------------------------------------------------- adiabatic invariance
@@ -259,23 +286,23 @@ def test_adiabatic_invariance():
 
 
 # ----------------------------------------------------------------------------- eq. 8
+@jax.jit
+def _eq8_variants(al):
+    exact = Oscillation.from_alpha_max(al, 0.0, 0.0, -1.0).at_altitude(-27.0).alpha_max
+    return exact, *(av.alpha_max_eq8(al, -1.0, -27.0, v) for v in ("exact", "article", "series"))
+
+
 def test_eq8_table():
     """α_max after a 27× increase of |a|, planar: printed eq. 8, exact series, exact inversion."""
-    rows = []
-    for deg in (5.0, 15.0, 30.0, 60.0, 90.0, 120.0):
-        al = np.deg2rad(deg)
-        exact = float(Oscillation.from_alpha_max(al, 0.0, 0.0, -1.0).at_altitude(-27.0).alpha_max)
-        inv = float(av.alpha_max_eq8(al, -1.0, -27.0, "exact"))
-        art = float(av.alpha_max_eq8(al, -1.0, -27.0, "article"))
-        ser = float(av.alpha_max_eq8(al, -1.0, -27.0, "series"))
-        rows.append((deg, np.rad2deg(exact), np.rad2deg(art - exact), np.rad2deg(ser - exact)))
-        assert abs(inv - exact) < 1e-9  # eq. 8 inverted exactly = the planar invariant
+    degs = np.array([5.0, 15.0, 30.0, 60.0, 90.0, 120.0])
+    exact, inv, art, ser = (np.asarray(v) for v in _eq8_variants(jnp.asarray(np.deg2rad(degs))))
+    assert np.all(np.abs(inv - exact) < 1e-9)  # eq. 8 inverted exactly = the planar invariant
+    rows = np.stack([degs, np.rad2deg(exact), np.rad2deg(art - exact), np.rad2deg(ser - exact)], axis=1)
     print("\nalpha0  exact(deg)  article-exact  series-exact")
     for r in rows:
-        print("%6.1f %10.5f %13.2e %13.2e" % r)
-    errs = np.array(rows)
-    assert np.all(np.abs(errs[:3, 3]) <= np.abs(errs[:3, 2]) + 1e-12)  # series better at small α
-    assert np.all(np.abs(errs[:, 2:]) < 2.0)
+        print("%6.1f %10.5f %13.2e %13.2e" % tuple(r))
+    assert np.all(np.abs(rows[:3, 3]) <= np.abs(rows[:3, 2]) + 1e-12)  # series better at small α
+    assert np.all(np.abs(rows[:, 2:]) < 2.0)
 
 
 def test_eq8_series_coefficient():
@@ -297,20 +324,21 @@ def _all_outputs(o):
 
 
 _state_outputs = jax.jit(lambda s: _all_outputs(Oscillation.from_initial_state(*s)))
-_state_grads = jax.jit(jax.jacrev(lambda s: _all_outputs(Oscillation.from_initial_state(*s))))
+_state_grads = jax.jit(jax.jacfwd(lambda s: _all_outputs(Oscillation.from_initial_state(*s))))
 _const_outputs = jax.jit(lambda c: _all_outputs(Oscillation.from_constants(*c)))
-_const_grads = jax.jit(jax.jacrev(lambda c: _all_outputs(Oscillation.from_constants(*c))))
+_const_grads = jax.jit(jax.jacfwd(lambda c: _all_outputs(Oscillation.from_constants(*c))))
 
 _mag = st.sampled_from([0.0, 1e-9, 1e-5, 1e-3, 0.1, 1.0, 30.0])
 _sign = st.sampled_from([-1.0, 1.0])
 
 
-@pytest.mark.xfail(reason="open: gradient not finite at exactly zero amplitude (all rates 0)", strict=False)
 @settings(max_examples=60, deadline=None)
 @given(
     st.floats(0.0, np.pi), _mag, _sign, _mag, _sign, _mag, _sign,
     st.sampled_from([-1e-10, -1e-4, -1.0, -50.0, 0.0, 1.0]),
 )
+# at rest with 1e-152 < α0 < 1e-76 powers of α0 underflowed into NaN gradients
+@example(al=3.176976602955912e-108, ad=0.0, sad=-1.0, wp=0.0, swp=-1.0, R=0.0, sR=-1.0, a=-1e-10)
 def test_domain_state_path_finite(al, ad, sad, wp, swp, R, sR, a):
     s = jnp.array([al, ad * sad, wp * swp, R * sR, a])
     out, jac = _state_outputs(s), _state_grads(s)
