@@ -16,13 +16,23 @@ from nanosat_jax.averaging import Oscillation
 
 # ----------------------------------------------------------------------------- reference
 def rigid_body_rhs(a_of_t, Jx):
-    """Non-singular reduced model: body rates ω, flow direction e_V in body axes (Jn = 1)."""
-    Jd = np.array([Jx, 1.0, 1.0])
+    """Non-singular reduced model: body rates ω, flow direction e_V in body axes (Jn = 1).
+
+    J ω̇ = (J ω) × ω − a (x̂ × e), ė = e × ω, written out in scalars (the adiabatic test needs
+    ~1e5 evaluations; np.cross made that ~20 s).
+    """
 
     def rhs(t, y):
-        w, e = y[:3], y[3:]
-        torque = -a_of_t(t) * np.cross([1.0, 0.0, 0.0], e)
-        return np.concatenate([(np.cross(Jd * w, w) + torque) / Jd, np.cross(e, w)])
+        w1, w2, w3, e1, e2, e3 = y
+        a = a_of_t(t)
+        return [
+            0.0,  # (J ω) × ω has no x component for Jy = Jz, nor has x̂ × e
+            (1.0 - Jx) * w3 * w1 + a * e3,
+            (Jx - 1.0) * w1 * w2 - a * e2,
+            e2 * w3 - e3 * w2,
+            e3 * w1 - e1 * w3,
+            e1 * w2 - e2 * w1,
+        ]
 
     return rhs
 
