@@ -1,25 +1,35 @@
-"""Benchmark: 10⁶ random initial conditions → (α_max, β̄) with nanosat_jax.averaging.
+"""Benchmark of nanosat_jax.averaging: (α_max, β̄) for 10⁶ initial conditions, and descent tracking.
 
-Compares against a scipy per-sample loop (scipy.special Carlson functions, numpy roots) on a
-subset in the same run. Prints and saves JSON (machine, library versions, samples/s, ratio).
-Usage: python benchmarks/bench_averaging.py [--n 1000000] [--n-ref 2000] [--out bench_averaging.json]
+1. Separation: random initial states → ``Oscillation.from_initial_state`` → α_max and β̄ (eq. 6),
+   against a scipy per-sample loop (numpy roots, scipy Carlson, Gauss–Legendre) on a subset.
+2. Descent: ``at_altitude`` inside a ``lax.scan`` over heights with continuation (as
+   ``monte_carlo.descent_outputs`` does), compile time and run time.
+
+``--baseline REV`` also times the ``nanosat_jax/averaging.py`` of git revision REV in the same
+process on the same inputs (e.g. ``cecf2ed``, before the performance work). Writes
+benchmarks/results/bench_averaging.json (machine and library versions included).
+Usage: python benchmarks/bench_averaging.py [--n 1000000] [--n-ref 2000] [--baseline REV]
 """
 
 import argparse
 import json
-import os
-import platform
+import subprocess
+import sys
 import time
+import types
+from pathlib import Path
 
 import nanosat_jax  # noqa: F401  (float64)
 
 import jax
 import jax.numpy as jnp
 import numpy as np
-import scipy
 from scipy.special import elliprd, elliprf
 
-from nanosat_jax.averaging import Oscillation
+from nanosat_jax import averaging
+
+sys.path.insert(0, str(Path(__file__).parent))
+from _common import write  # noqa: E402
 
 COEFFS = np.array([2.0, 0.3, -0.5, 0.1, 0.05])  # a_σ0 … a_σ4, m²/kg
 
@@ -31,10 +41,57 @@ def draw(n, seed=0):
             rng.normal(0, s / 3, n) * 0.5, -np.full(n, 1e-5) * rng.uniform(0.5, 2.0, n))
 
 
-@jax.jit
-def jax_batch(al, ad, wp, R, a):
-    o = Oscillation.from_initial_state(al, ad, wp, R, a)
-    return o.alpha_max, o.mean_ballistic_coefficient(jnp.asarray(COEFFS))
+def load_baseline(rev):
+    """The averaging module of git revision ``rev``, importable next to the current one."""
+    root = Path(__file__).resolve().parents[1]
+    src = subprocess.run(["git", "show", f"{rev}:nanosat_jax/averaging.py"], cwd=root, check=True,
+                         capture_output=True, text=True).stdout
+    name = "nanosat_jax._averaging_baseline"
+    mod = types.ModuleType(name)
+    mod.__package__ = "nanosat_jax"
+    sys.modules[name] = mod
+    exec(compile(src, f"{rev}:nanosat_jax/averaging.py", "exec"), mod.__dict__)
+    return mod
+
+
+def separation_fn(mod):
+    @jax.jit
+    def batch(al, ad, wp, R, a):
+        o = mod.Oscillation.from_initial_state(al, ad, wp, R, a)
+        return o.alpha_max, o.mean_ballistic_coefficient(jnp.asarray(COEFFS))
+
+    return batch
+
+
+def descent_fn(mod, ratios, n_iter):
+    """α_max at each a = a0·ratio (|a| grows 27× over the descent), continuation from the last."""
+
+    @jax.jit
+    def descent(al, ad, wp, R, a0):
+        o0 = mod.Oscillation.from_initial_state(al, ad, wp, R, a0)
+        J0 = o0.action()
+
+        def step(prev, r):
+            alpha = o0.at_altitude(a0 * r, n_iter=n_iter, alpha_max_guess=prev, action=J0).alpha_max
+            return alpha, alpha
+
+        return jax.lax.scan(step, o0.alpha_max, ratios)[1]
+
+    return descent
+
+
+def timed(fn, args, repeats=3):
+    """(compile s, best run s, output): compile by lower().compile(), then timed runs."""
+    t = time.perf_counter()
+    compiled = fn.lower(*args).compile()
+    t_compile = time.perf_counter() - t
+    out = jax.block_until_ready(compiled(*args))
+    runs = []
+    for _ in range(repeats):
+        t = time.perf_counter()
+        out = jax.block_until_ready(compiled(*args))
+        runs.append(time.perf_counter() - t)
+    return t_compile, min(runs), out
 
 
 def scipy_one(al, ad, wp, R, a):
@@ -53,41 +110,55 @@ def scipy_one(al, ad, wp, R, a):
     return np.arccos(np.clip(x1, -1, 1)), beta
 
 
+def run(mod, x, xd, ratios, n_iter):
+    t_c, t_run, out = timed(separation_fn(mod), x)
+    d_c, d_run, alpha = timed(descent_fn(mod, ratios, n_iter), xd, repeats=2)
+    n, nd = x[0].shape[0], xd[0].shape[0]
+    res = dict(separation=dict(n=n, compile_s=t_c, run_s=t_run, samples_per_s=n / t_run),
+               descent=dict(n=nd, heights=int(ratios.shape[0]), n_iter=n_iter, compile_s=d_c, run_s=d_run,
+                            sample_heights_per_s=nd * ratios.shape[0] / d_run))
+    return res, out, np.asarray(alpha)
+
+
 def main():
     p = argparse.ArgumentParser()
     p.add_argument("--n", type=int, default=10**6)
     p.add_argument("--n-ref", type=int, default=2000)
-    p.add_argument("--out", default="bench_averaging.json")
+    p.add_argument("--n-descent", type=int, default=2000)
+    p.add_argument("--heights", type=int, default=76)
+    p.add_argument("--n-iter", type=int, default=2)
+    p.add_argument("--baseline", default=None, help="git revision of averaging.py to time as 'before'")
     args = p.parse_args()
     x = [jnp.asarray(v) for v in draw(args.n)]
-    t = time.perf_counter()
-    jax.block_until_ready(jax_batch(*x))
-    t_first = time.perf_counter() - t
-    times = []
-    for _ in range(3):
-        t = time.perf_counter()
-        out = jax.block_until_ready(jax_batch(*x))
-        times.append(time.perf_counter() - t)
-    t_run = min(times)
-    rate = args.n / t_run
+    xd = [v[: args.n_descent] for v in x]
+    ratios = jnp.asarray(np.geomspace(1.0, 27.0, args.heights))
+    result, out, alpha = run(averaging, x, xd, ratios, args.n_iter)
+    # converged reference of the descent (40 Newton steps from the eq. 8 guess at every height)
+    o0 = averaging.Oscillation.from_initial_state(*xd)
+    conv = jax.jit(jax.vmap(lambda r: o0.at_altitude(xd[4] * r, n_iter=40).alpha_max))(ratios)
+    result["descent"]["max_abs_dev_from_converged_rad"] = float(np.max(np.abs(alpha - np.asarray(conv))))
+    if args.baseline:
+        before, out_b, alpha_b = run(load_baseline(args.baseline), x, xd, ratios, args.n_iter)
+        before["descent"]["max_abs_dev_from_converged_rad"] = float(np.max(np.abs(alpha_b - np.asarray(conv))))
+        before["separation"]["max_abs_dev_alpha_max_rad"] = float(np.max(np.abs(np.asarray(out_b[0]) - np.asarray(out[0]))))
+        result["baseline"] = dict(revision=args.baseline, **before)
+        result["speedup"] = dict(
+            separation_run=before["separation"]["run_s"] / result["separation"]["run_s"],
+            descent_run=before["descent"]["run_s"] / result["descent"]["run_s"],
+            descent_compile=before["descent"]["compile_s"] / result["descent"]["compile_s"],
+        )
     sub = [np.asarray(v[: args.n_ref]) for v in x]
     t = time.perf_counter()
     ref = np.array([scipy_one(*s) for s in zip(*sub)])
-    t_ref = time.perf_counter() - t
-    rate_ref = args.n_ref / t_ref
-    dev = np.max(np.abs(np.asarray(out[0][: args.n_ref]) - ref[:, 0]))
-    res = dict(
-        n=args.n, n_ref=args.n_ref, jax_samples_per_s=rate, compile_plus_first_run_s=t_first,
-        compile_s_estimate=t_first - t_run, scipy_samples_per_s=rate_ref, ratio=rate / rate_ref,
-        max_abs_dev_alpha_max_rad=float(dev), goal_samples_per_s=1e7,
-        machine=dict(platform=platform.platform(), processor=platform.processor(), cpus=os.cpu_count(),
-                     jax_devices=[str(d) for d in jax.devices()]),
-        versions=dict(python=platform.python_version(), jax=jax.__version__, numpy=np.__version__,
-                      scipy=scipy.__version__, nanosat_jax=nanosat_jax.__version__),
+    rate_ref = args.n_ref / (time.perf_counter() - t)
+    result["separation"].update(
+        scipy_samples_per_s=rate_ref, ratio_to_scipy=result["separation"]["samples_per_s"] / rate_ref,
+        max_abs_dev_alpha_max_vs_scipy_rad=float(np.max(np.abs(np.asarray(out[0][: args.n_ref]) - ref[:, 0]))),
+        goal_samples_per_s=1e7,
     )
-    print(json.dumps(res, indent=2))
-    with open(args.out, "w") as f:
-        json.dump(res, f, indent=2)
+    path = write("bench_averaging", result)
+    print(json.dumps(result, indent=2))
+    print(f"written to {path}")
 
 
 if __name__ == "__main__":
