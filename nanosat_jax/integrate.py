@@ -19,7 +19,6 @@ import diffrax
 import equinox as eqx
 import jax
 import jax.numpy as jnp
-import numpy as np
 from jaxtyping import Array, ArrayLike, Float
 
 from .motion import angular_acceleration, motion_constants, initial_rates

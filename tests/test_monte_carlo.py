@@ -57,7 +57,6 @@ def test_separation_alpha_max_and_beta_bar_match_direct_integration():
     smp = sampling.SeparationSampler(sampling.NormalRates.article(np.deg2rad(0.05)))
     states = monte_carlo.sample_block(smp, jax.random.PRNGKey(3), 0, 12)
     closed = monte_carlo.separation_outputs(SAT, states, 380e3, ATM)
-    a = float(SAT.restoring_coefficient(380e3, ATM))
     T = float(np.max(closed["period"]))
     ts = jnp.linspace(0.0, T, 4001)
     series = integrate.simulate_separation(SAT, states.omega, states.alpha0, states.phi0, 380e3, T, ATM, integrate.SaveSeries(ts), rtol=1e-11, atol=1e-13)

@@ -1,6 +1,5 @@
 """Every notebook in notebooks/ runs top to bottom at a reduced sample size."""
 
-import os
 from pathlib import Path
 
 import nbformat

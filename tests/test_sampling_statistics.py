@@ -1,7 +1,6 @@
 """Samplers (explicit keys, right laws) and the statistics helpers, against scipy.stats."""
 
 import jax
-import jax.numpy as jnp
 import numpy as np
 import pytest
 from scipy import stats

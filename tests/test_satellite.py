@@ -1,7 +1,6 @@
 """Satellite pytree: validation, gradients reaching every field, the box constructor, presets."""
 
 import jax
-import jax.numpy as jnp
 import numpy as np
 import pytest
 
