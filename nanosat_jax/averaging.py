@@ -410,7 +410,7 @@ class Oscillation(eqx.Module):
         one_minus = ex(self.v2) + ex(A) * sin2
         one_plus = ex(self.w1) + ex(A) * cos2
         wt = jnp.concatenate([j0, j1], -1) / jnp.sqrt(ex(self.m1) + ex(self.m) * cos2)
-        return one_minus, one_plus, wt / jnp.sum(wt, axis=-1, keepdims=True)
+        return one_minus, one_plus, wt / jnp.sum(wt, axis=-1, keepdims=True), cos2
 
     def mean_cos_powers(self, n: int) -> Float[Array, "... n+1"]:
         """N_i = ⟨cos^i α⟩ over a period, i = 0…n, stacked on a trailing axis (eq. 6).
@@ -435,6 +435,29 @@ class Oscillation(eqx.Module):
         out = jnp.where(ex(self.m) >= 0.5, rec, gl)
         return jnp.where(ex(self.restoring), out, iso)
 
+    def mean_swing_powers(self, n: int) -> Float[Array, "... n+1"]:
+        """⟨y^i⟩, i = 0…n, of the normalized swing y = (cos α − x1)/A = cn²(τ + K) ∈ [0, 1] (eq. 5).
+
+        The eq. (6) moments without the x1 offset, so they keep full relative precision at any
+        amplitude. m ≥ ½: the h recurrence of `mean_cos_powers` divided by A^j, g_j =
+        [(2j−2)(1 − m1/m) g_{j−1} + (2j−3)(m1/m) g_{j−2}]/(2j−1), g1 = 1 − R_D/(3R_F);
+        m < ½: Gauss–Legendre in θ (y = cos²θ). Placeholder (a ≥ 0): the same formulas.
+        """
+        r = self.m1 / jnp.where(self.m >= 0.5, self.m, 1.0)
+        g = [jnp.ones_like(r), 1.0 - self.rd / (3.0 * self.rf)]
+        for j in range(2, n + 1):
+            g.append(((2 * j - 2) * (1.0 - r) * g[j - 1] + (2 * j - 3) * r * g[j - 2]) / (2 * j - 1))
+        rec = jnp.stack(g[: n + 1], axis=-1)
+        _, _, wt = self._theta_nodes()
+        gl = jnp.stack([jnp.sum(wt * _COS2**i, axis=-1) for i in range(n + 1)], axis=-1)
+        return jnp.where(jnp.asarray(self.m)[..., None] >= 0.5, rec, gl)
+
+    def mean_swing_value(self, fn: Callable[[Array], Array]) -> Float[Array, "..."]:
+        """⟨fn(α) y⟩ with y = (cos α − x1)/A ∈ [0, 1], by the quadrature of `mean_value`."""
+        angle = lambda om, op: 2.0 * jnp.arctan2(_safe_sqrt(om), _safe_sqrt(op))
+        om, op, wt, y = self._mapped_nodes()
+        return jnp.sum(wt * fn(angle(om, op)) * y, axis=-1)
+
     def mean_ballistic_coefficient(self, coeffs: Float[ArrayLike, "n+1"]) -> Float[Array, "..."]:
         """β̄ = Σ a_σi N_i (eq. 6) for β(α) = Σ a_σi cos^i α (eq. 3); coeffs = (a_σ0, …, a_σn)."""
         coeffs = jnp.asarray(coeffs, jnp.float64)
@@ -452,7 +475,7 @@ class Oscillation(eqx.Module):
         (tumbling) average ½∫₀^π fn(α) sin α dα.
         """
         angle = lambda om, op: 2.0 * jnp.arctan2(_safe_sqrt(om), _safe_sqrt(op))
-        om, op, wt = self._mapped_nodes()
+        om, op, wt, _ = self._mapped_nodes()
         avg = jnp.sum(wt * fn(angle(om, op)), axis=-1)
         al_iso = jnp.pi * (_GL_X + 1.0) / 2.0
         iso = jnp.sum((jnp.pi / 4) * _GL_W * jnp.sin(al_iso) * fn(al_iso))
