@@ -59,6 +59,18 @@ class RateNoise(eqx.Module):
     noise: Float[Array, "n 3"]
     alpha0: Float[Array, " n"]
     phi0: Float[Array, " n"]
+    sin_alpha0: Float[Array, " n"]
+    sin_half_alpha0: Float[Array, " n"]
+    cos_phi0: Float[Array, " n"]
+    sin_phi0: Float[Array, " n"]
+
+    def __init__(self, noise, alpha0, phi0):
+        """From the standardized ``noise`` (n, 3), α0 and φ0 (n,) (rad); sin α0, sin(α0/2), cos φ0
+        and sin φ0 are derived here, once: they depend on no parameter, and inside a compiled
+        gradient XLA would otherwise recompute each of them in every fused loop that reads them."""
+        self.noise, self.alpha0, self.phi0 = (jnp.asarray(x, jnp.float64) for x in (noise, alpha0, phi0))
+        self.sin_alpha0, self.sin_half_alpha0 = jnp.sin(self.alpha0), jnp.sin(0.5 * self.alpha0)
+        self.cos_phi0, self.sin_phi0 = jnp.cos(self.phi0), jnp.sin(self.phi0)
 
     @classmethod
     def draw(cls, sampler: SeparationSampler, key: PRNGKeyArray, n: int) -> "RateNoise":
@@ -99,20 +111,55 @@ class RateNoise(eqx.Module):
 
     def direction(self, rates):
         """(ωx (rad/s), θ (rad), conditional CDF r ↦ P(ω_t ≤ r | θ)) of these draws."""
+        wx, c, s, cdf = self.transverse(rates)
+        if isinstance(rates, RayleighRates):
+            return wx, 2 * jnp.pi * self.noise[:, 2], cdf
+        return wx, jnp.arctan2(s, c), cdf
+
+    def transverse(self, rates):
+        """(ωx (rad/s), cos θ, sin θ, conditional CDF r ↦ P(ω_t ≤ r | θ)) of these draws.
+
+        The direction θ of (ωy, ωz) enters only through cos θ and sin θ, formed as ωy/ω_t, ωz/ω_t
+        (no arctan2, cos, sin: cheaper, and so are their derivatives). For the normal law the
+        conditional scale is cos²θ/σy² + sin²θ/σz² = (e_y² + e_z²)/ω_t² in the standard draws e.
+        """
         e = self.noise
         if isinstance(rates, RayleighRates):
             th = 2 * jnp.pi * e[:, 2]
-            s2 = rates.sigma_transverse**2
-            return rates.sigma_x * e[:, 0], th, lambda r: -jnp.expm1(-(r * r) / (2.0 * s2))
+            k = 0.5 / rates.sigma_transverse**2
+            return rates.sigma_x * e[:, 0], jnp.cos(th), jnp.sin(th), lambda r: -jnp.expm1(-k * (r * r))
         w = self.omega(rates)
-        th = jnp.arctan2(w[:, 2], w[:, 1])
-        c, s = jnp.cos(th), jnp.sin(th)
+        r2 = w[:, 1] ** 2 + w[:, 2] ** 2
+        ok = r2 > 0
+        inv_r = jnp.where(ok, jax.lax.rsqrt(jnp.where(ok, r2, 1.0)), 0.0)
+        c, s = jnp.where(ok, w[:, 1] * inv_r, 1.0), w[:, 2] * inv_r
         if isinstance(rates, NormalRates):
-            inv = c * c / rates.sigma_y**2 + s * s / rates.sigma_z**2
-            return w[:, 0], th, lambda r: -jnp.expm1(-0.5 * r * r * inv)
-        # Uniform on a rectangle: given θ the radius has density ∝ r up to the edge r_max(θ).
-        inv_rmax = jnp.maximum(jnp.abs(c) / rates.half_width_y, jnp.abs(s) / rates.half_width_z)
-        return w[:, 0], th, lambda r: jnp.clip(r * inv_rmax, 0.0, 1.0) ** 2
+            k = jnp.where(ok, (0.5 * (e[:, 1] ** 2 + e[:, 2] ** 2)) * (inv_r * inv_r), jnp.inf)
+            return w[:, 0], c, s, lambda r: -jnp.expm1(-k * (r * r))
+        # Uniform on a rectangle: given θ the radius has density ∝ r up to the edge r_max(θ),
+        # 1/r_max = max(|cos θ|/w_y, |sin θ|/w_z) = max(|e_y|, |e_z|)/ω_t.
+        inv_rmax = jnp.where(ok, jnp.maximum(jnp.abs(e[:, 1]), jnp.abs(e[:, 2])) * inv_r, jnp.inf)
+        return w[:, 0], c, s, lambda r: jnp.clip(r * inv_rmax, 0.0, 1.0) ** 2
+
+
+@jax.custom_jvp
+def _quadratic_roots(A2, A1, A0):
+    """The roots t/A2 and A0/t of A2 r² + A1 r + A0, t = −(A1 + sign(A1)√D)/2 (cancellation-free;
+    0 in place of a division by zero, and the real part where D < 0)."""
+    sq = _safe_sqrt(A1 * A1 - 4.0 * A2 * A0)
+    t = -0.5 * (A1 + jnp.where(A1 >= 0, sq, -sq))
+    return _safe_div(t, A2), _safe_div(A0, t)
+
+
+@_quadratic_roots.defjvp
+def _quadratic_roots_jvp(primals, tangents):
+    """Implicit derivatives dr = −(r² dA2 + r dA1 + dA0)/Q′(r), Q′(r) = 2 A2 r + A1 (0 at a double
+    root): a few multiplications per draw instead of the backward pass of the square root, the
+    divisions and their zero guards."""
+    A2, A1, A0 = primals
+    dA2, dA1, dA0 = tangents
+    roots = _quadratic_roots(A2, A1, A0)
+    return roots, tuple(-_safe_div((r * r) * dA2 + r * dA1 + dA0, 2.0 * A2 * r + A1) for r in roots)
 
 
 def conditional_probability(
@@ -128,27 +175,37 @@ def conditional_probability(
     α*, α0, ψ = θ − φ0 in rad, R = Jx ωx/Jn (rad/s), a (s⁻², < 0 restoring). Closed form from the
     quadratic Q(ω_t) of the module docstring; 0 where α* ≤ α0 or a ≥ 0.
     """
-    al, al0, psi, R, a = jnp.broadcast_arrays(*(jnp.asarray(v, jnp.float64) for v in (alpha_star, alpha0, psi, R, a)))
+    al0 = jnp.asarray(alpha0, jnp.float64)
+    return _conditional_probability(alpha_star, jnp.sin(al0), jnp.sin(0.5 * al0), jnp.sin(jnp.asarray(psi, jnp.float64)), R, a, cdf)
+
+
+def _conditional_probability(alpha_star, sin_al0, sin_half_al0, sin_psi, R, a, cdf):
+    """`conditional_probability` from sin α0, sin(α0/2) and sin ψ (no per-draw trigonometry)."""
+    al, sin_al0, sin_half_al0, sin_psi, R, a = (
+        jnp.asarray(v, jnp.float64) for v in (alpha_star, sin_al0, sin_half_al0, sin_psi, R, a)
+    )
     s2 = jnp.sin(al) ** 2
-    g = jnp.sin(psi) * jnp.sin(al0)
-    d = 2.0 * jnp.sin(0.5 * (al + al0)) * jnp.sin(0.5 * (al - al0))  # cos α0 − cos α*, exact
+    g = sin_psi * sin_al0
+    # cos α0 − cos α* = 2(sin²(α*/2) − sin²(α0/2)): absolute error ~1e-16, so P ~ 1e-16 accurate
+    # even where α* ≈ α0 (P → 0 there).
+    sh = jnp.sin(0.5 * al)
+    d = 2.0 * (sh - sin_half_al0) * (sh + sin_half_al0)
     absa = jnp.maximum(-a, 0.0)
     A2 = s2 - g * g
     A1 = -2.0 * R * g * d
     A0 = -d * (2.0 * absa * s2 + R * R * d)  # ≤ 0
-    sq = _safe_sqrt(A1 * A1 - 4.0 * A2 * A0)
-    # Cancellation-free roots: t = −(A1 + sign(A1)√D)/2, roots t/A2 and A0/t.
-    t = -0.5 * (A1 + jnp.where(A1 >= 0, sq, -sq))
-    ra, rb = _safe_div(t, A2), _safe_div(A0, t)
+    ra, rb = _quadratic_roots(A2, A1, A0)
     up = A2 > 0
-    # A2 > 0: exactly one non-negative root, below it Q ≤ 0.
-    w_star = jnp.maximum(jnp.maximum(ra, rb), 0.0)
-    p_up = cdf(w_star)
-    # A2 ≤ 0 (α* near 180°): Q ≤ 0 except between two positive roots, if they exist.
+    # A2 > 0: exactly one non-negative root w*, below it Q ≤ 0: P = F(w*).
+    # A2 ≤ 0 (α* near 180°): Q ≤ 0 except between two positive roots r1 < r2, if they exist:
+    # P = 1 − F(r2) + F(r1). One CDF evaluation serves F(w*) and F(r1).
     r1, r2 = jnp.minimum(ra, rb), jnp.maximum(ra, rb)
     gap = (A1 > 0) & (A1 * A1 > 4.0 * A2 * A0) & (A2 < 0)
-    p_down = jnp.where(gap, 1.0 - cdf(jnp.maximum(r2, 0.0)) + cdf(jnp.maximum(r1, 0.0)), 1.0)
-    p = jnp.where(up, p_up, p_down)
+    F1 = cdf(jnp.maximum(jnp.where(up, r2, r1), 0.0))
+    # The second CDF evaluation only if some draw is in the corner (always, under vmap).
+    corner = lambda: jnp.where(gap, 1.0 - cdf(jnp.maximum(r2, 0.0)) + F1, 1.0)  # noqa: E731
+    p_down = jax.lax.cond(jnp.any(~up), corner, lambda: jnp.ones_like(F1))
+    p = jnp.where(up, F1, p_down)
     return jnp.where((d > 0) & (a < 0), p, 0.0)
 
 
@@ -168,23 +225,34 @@ def planar_required_a(alpha_star, p_star, sigma) -> Float[Array, "..."]:
     return jnp.asarray(sigma) ** 2 * -jnp.log1p(-jnp.asarray(p_star)) / (2.0 * jnp.sin(0.5 * jnp.asarray(alpha_star)) ** 2)
 
 
+def _mean_se(v):
+    """Mean over the leading axis and its standard error std/√n (zero, not NaN, gradient at std = 0)."""
+    m = jnp.mean(v, axis=0)
+    return m, _safe_sqrt(jnp.mean((v - m) ** 2, axis=0) / v.shape[0])
+
+
+def _psi_terms(draws: RateNoise, rates):
+    """(ωx, sin ψ, conditional CDF) of the draws, ψ = θ − φ0 (sin(θ − φ0) from cos θ, sin θ)."""
+    wx, c, s, cdf = draws.transverse(rates)
+    return wx, s * draws.cos_phi0 - c * draws.sin_phi0, cdf
+
+
 def _constants(satellite, draws: RateNoise, rates, H, atmosphere):
-    wx, th, cdf = draws.direction(rates)
+    wx, sin_psi, cdf = _psi_terms(draws, rates)
     R = satellite.Jx * wx / satellite.Jn
     a = satellite.restoring_coefficient(H, atmosphere)
-    return R, th - draws.phi0, a, cdf
+    return R, sin_psi, a, cdf
 
 
 def probability_samples(satellite, draws: RateNoise, rates, alpha_star, H, atmosphere) -> Float[Array, " n"]:
     """Per-draw conditional probabilities P(α_max ≤ α* | θ, ωx, α0, φ0) at altitude H (m)."""
-    R, psi, a, cdf = _constants(satellite, draws, rates, H, atmosphere)
-    return conditional_probability(alpha_star, draws.alpha0, psi, R, a, cdf)
+    R, sin_psi, a, cdf = _constants(satellite, draws, rates, H, atmosphere)
+    return _conditional_probability(alpha_star, draws.sin_alpha0, draws.sin_half_alpha0, sin_psi, R, a, cdf)
 
 
 def probability(satellite, draws: RateNoise, rates, alpha_star, H, atmosphere) -> tuple[Array, Array]:
     """Conditional-MC estimate of P(α_max ≤ α*) at altitude H (m) and its standard error."""
-    p = probability_samples(satellite, draws, rates, alpha_star, H, atmosphere)
-    return jnp.mean(p), jnp.std(p) / jnp.sqrt(p.shape[0])
+    return _mean_se(probability_samples(satellite, draws, rates, alpha_star, H, atmosphere))
 
 
 def oscillations(satellite, draws: RateNoise, rates, H, atmosphere) -> Oscillation:
@@ -210,7 +278,7 @@ def quantile(satellite, draws: RateNoise, rates, p, H, atmosphere, n_iter: int =
     fraction ≥ 1 − p of the draws reaches 180° the quantile is π, with zero gradient.
     """
     R, psi, a, cdf = _constants(satellite, draws, rates, H, atmosphere)
-    F = lambda q, R, psi, a: jnp.mean(conditional_probability(q, draws.alpha0, psi, R, a, cdf))
+    F = lambda q, R, psi, a: jnp.mean(_conditional_probability(q, draws.sin_alpha0, draws.sin_half_alpha0, psi, R, a, cdf))
     R_, psi_, a_ = _SG(R), _SG(psi), _SG(a)
 
     def body(_, lohi):
