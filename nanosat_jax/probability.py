@@ -258,7 +258,9 @@ def probability(satellite, draws: RateNoise, rates, alpha_star, H, atmosphere) -
 def oscillations(satellite, draws: RateNoise, rates, H, atmosphere) -> Oscillation:
     """The closed-form oscillation of every draw at altitude H (m) (as `monte_carlo`)."""
     w = draws.omega(rates)
-    alpha_dot0, omega_perp0 = initial_rates(w, draws.phi0)
+    # `motion.initial_rates` with the stored cos φ0, sin φ0.
+    alpha_dot0 = w[:, 1] * draws.cos_phi0 + w[:, 2] * draws.sin_phi0
+    omega_perp0 = -w[:, 1] * draws.sin_phi0 + w[:, 2] * draws.cos_phi0
     R = satellite.Jx * w[:, 0] / satellite.Jn
     a = satellite.restoring_coefficient(H, atmosphere)
     return Oscillation.from_initial_state(draws.alpha0, alpha_dot0, omega_perp0, R, a)
