@@ -48,11 +48,13 @@ from .elliptic import _k_e_carlson, ellipj, elliprj
 Scalar = Float[ArrayLike, "..."]
 
 _SG = jax.lax.stop_gradient
-_N_ROOT_ITER = 24
-"""Fixed trip count of the bracketed Newton/bisection root search. Started from the better of a
-quadratic model about the interior point and one about the nearer pole, typical states converge
-to rounding in ≤ 5 steps; 24 covers the slowest seen (near-double roots at rates ~1e5 √|a| or
-|a| ~ 1e-10 s⁻², converging only linearly until the roots separate; 40 were used before)."""
+_N_ROOT_ITER = 6
+"""Fixed trip count of the bracketed Halley/bisection root search (see ``_bracketed_root``). From
+the best of the quadratic-model guesses, in the expansion that resolves the root, the domain
+sweeps (against mpmath, 12000 states) converge to rounding in 6 steps (4 left a few unconverged);
+24 Newton steps were used before."""
+_NONE = 1e300
+"""Marks a missing root or candidate (finite: inf arithmetic would give NaN in unused branches)."""
 N_GAUSS = 32
 """Gauss–Legendre nodes on θ ∈ [0, π/2] for ⟨cos^i α⟩ (m < ½) and the small-amplitude action."""
 N_MAPPED = 32
@@ -118,38 +120,69 @@ def _implicit_newton(c, x):
     return x - _safe_div(p, _SG(dp))
 
 
-def _bracketed_root(c, lo, hi, guesses, increasing):
-    """Root of the cubic c in [lo, hi] by Newton with bisection fallback, fixed trip count.
+def _bracketed_root(c, lo, hi, guesses, n_iter=None):
+    """Root of the cubic c in [lo, hi], p(lo) ≤ 0 ≤ p(hi), by Halley's method with bisection fallback.
 
-    ``increasing``: p(lo) ≤ 0 ≤ p(hi) (else the reverse). Newton starts from ``guesses[0]``
-    (clipped to the bracket), or from a later candidate strictly inside the bracket with a smaller
-    |p|. No gradient flows through the loop.
+    The sought root is a rising one. Starts from the best candidate of ``guesses`` (see below;
+    the middle of the bracket where none qualifies), then a fixed number ``n_iter`` of steps
+    (default ``_N_ROOT_ITER``). No gradient flows through it.
     """
-    c = [_SG(ci) for ci in c]
-    lo, hi = _SG(lo), _SG(hi)
-    guess = jnp.clip(_SG(guesses[0]), lo, hi)
-    for g in guesses[1:]:
+    c, lo, hi, guesses = jax.tree.map(_SG, (list(c), lo, hi, list(guesses)))
+    x = 0.5 * (lo + hi)
+    step = jnp.full_like(x, _NONE)
+    for g in guesses:
         g = _SG(g)
-        take = (g > lo) & (g < hi) & (jnp.abs(_horner(c, g)[0]) < jnp.abs(_horner(c, guess)[0]))
-        guess = jnp.where(take, g, guess)
-    sgn = jnp.where(increasing, 1.0, -1.0)
+        g = jnp.where(jnp.abs(g) < 1e300, g, x)  # _NONE marks a missing candidate
+        p, dp = _horner(c, g)
+        # The candidate with the smallest Newton step |p/p′| (the estimated distance to the root)
+        # on the rising side (p′ > 0) whose Newton target lies in the bracket: at its ends the
+        # step can point at a root just outside (or be 0 at a falling root exactly on the end).
+        sg = jnp.abs(_safe_div(p, dp))
+        tg = g - _safe_div(p, dp)
+        take = (g >= lo) & (g <= hi) & (tg >= lo) & (tg <= hi) & (dp > 0) & (sg < step)
+        x, step = jnp.where(take, g, x), jnp.where(take, sg, step)
 
     def body(_, state):
-        x, lo, hi, best, pbest = state
+        x, lo, hi = state
         p, dp = _horner(c, x)
-        # Keep the smallest residual seen: near a root rounding can point Newton the wrong way.
-        better = jnp.abs(p) < pbest
-        best, pbest = jnp.where(better, x, best), jnp.where(better, jnp.abs(p), pbest)
-        below = sgn * p < 0
+        below = p < 0
         lo = jnp.where(below, x, lo)
         hi = jnp.where(below, hi, x)
-        xn = x - _safe_div(p, dp)
-        inside = (xn >= lo) & (xn <= hi) & (dp != 0)
-        return jnp.where(inside, xn, 0.5 * (lo + hi)), lo, hi, best, pbest
+        # Halley's step (cubic convergence, one division like Newton's).
+        den = 2.0 * dp * dp - p * (6.0 * c[3] * x + 2.0 * c[2])
+        xn = x - _safe_div(2.0 * p * dp, den)
+        inside = (xn >= lo) & (xn <= hi) & (den != 0)
+        return jnp.where(inside, xn, 0.5 * (lo + hi)), lo, hi
 
-    init = (guess, lo, hi, guess, jnp.full_like(guess, jnp.inf))
-    x, _, _, best, pbest = jax.lax.fori_loop(0, _N_ROOT_ITER, body, init)
-    return jnp.where(jnp.abs(_horner(c, x)[0]) < pbest, x, best)
+    # A loop, not unrolled steps: its state is a hard fusion boundary. Unrolled, XLA:CPU splits the
+    # steps into kernels anyway (at each division) and recomputes their inputs in every one, from
+    # the initial state up, and rounding then differs between the copies.
+    return jax.lax.fori_loop(0, _N_ROOT_ITER if n_iter is None else n_iter, body, (x, lo, hi))[0]
+
+
+def _rising_root(c):
+    """Root of the quadratic part c[0] + c[1] x + c[2] x² where it rises (c[1] + 2 c[2] x ≥ 0), in
+    the cancellation-free form, and the other root; _NONE where there is none."""
+    disc = c[1] * c[1] - 4.0 * c[2] * c[0]
+    sq = _safe_sqrt(disc)
+    q = -0.5 * (c[1] + jnp.where(c[1] >= 0, sq, -sq))
+    ra, rb = _safe_div(q, c[2]), _safe_div(c[0], q)
+    lo_r, hi_r = jnp.minimum(ra, rb), jnp.maximum(ra, rb)
+    quad = (c[2] != 0) & (disc >= 0) & (q != 0)
+    rise = jnp.where(c[2] > 0, hi_r, lo_r)
+    other = jnp.where(c[2] > 0, lo_r, hi_r)
+    lin = (c[2] == 0) & (c[1] > 0)
+    rise = jnp.where(quad, rise, jnp.where(lin, _safe_div(-c[0], c[1]), _NONE))
+    return rise, jnp.where(quad, other, _NONE)
+
+
+def _flip(c):
+    """Coefficients of p(−x) for the cubic p."""
+    return [c[0], -c[1], c[2], -c[3]]
+
+
+def _select(cond, a, b):
+    return [jnp.where(cond, ai, bi) for ai, bi in zip(a, b)]
 
 
 class Oscillation(eqx.Module):
@@ -186,43 +219,68 @@ class Oscillation(eqx.Module):
 
     # ----------------------------------------------------------------- constructors
     @classmethod
-    def _from_cubic(cls, R, G, a, a_ok, Ep, Em, cdn, onemc, onepc, feasible):
+    def _from_cubic(cls, R, G, a, a_ok, Ep, Em, cdn, onemc, onepc, feasible, rmg=None, rpg=None, cv1=None, cw1=None):
         """Roots from the cubic expanded about an interior point c (coefficients ``cdn``).
 
         ``Ep`` = E − a, ``Em`` = E + a, ``onemc`` = 1 − c, ``onepc`` = 1 + c, all exact.
         Where not ``feasible`` (f(c) ≤ 0: no motion) the oscillation has zero amplitude at c.
+        ``rmg``, ``rpg``, ``cv1``, ``cw1``: R − G, R + G, 4Ep − 2RG and 4Em + 2RG where the caller
+        has them more accurately than from R, G, E (the initial state: G = R cos α0 + ω⊥ sin α0
+        rounds away a small R ∓ G).
         """
+        rmg = R - G if rmg is None else rmg
+        rpg = R + G if rpg is None else rpg
+        cv1 = 4.0 * Ep - 2.0 * R * G if cv1 is None else cv1
+        cw1 = 4.0 * Em + 2.0 * R * G if cw1 is None else cw1
         # Expansions about u = +1 (v = 1 − u) and u = −1 (w = 1 + u): exact constant terms.
-        cv = [-((R - G) ** 2), 4.0 * Ep - 2.0 * R * G, 4.0 * a - 2.0 * Ep, -2.0 * a]
-        cw = [-((R + G) ** 2), 4.0 * Em + 2.0 * R * G, -4.0 * a - 2.0 * Em, 2.0 * a]
-        # Quadratic model about c for the initial guesses (the cubic term is small near c).
-        F0, F1, F2 = cdn[0], cdn[1], cdn[2]
-        disc = _safe_sqrt(F1 * F1 - 4.0 * F2 * F0)
-        concave = F2 < 0
-        g1 = jnp.where(concave, _safe_div(-F1 + disc, 2.0 * F2), -0.5 * onepc)
-        g2 = jnp.where(concave, _safe_div(-F1 - disc, 2.0 * F2), 0.5 * onemc)
-        # Near a pole the c-model misses the root: x1 and x0 (or α_min near 0) crowd u = ∓1 and
-        # Newton from afar converges only linearly until it resolves them. The quadratic part of
-        # the pole expansion gives the nearer root there directly.
-        d1 = _bracketed_root(cdn, -onepc, jnp.zeros_like(onepc), [g1, _pole_root(cw) - onepc], True)
-        d2 = _bracketed_root(cdn, jnp.zeros_like(onemc), onemc, [g2, onemc - _pole_root(cv)], False)
-        d1 = jnp.where(feasible, d1, 0.0)
-        d2 = jnp.where(feasible, d2, 0.0)
-        d1 = jnp.minimum(_implicit_newton(cdn, d1), 0.0)
-        d2 = jnp.maximum(_implicit_newton(cdn, d2), 0.0)
-        amp = d2 - d1
-        # Relative precision of 1 − x2 and 1 + x1 near the poles: Newton in the local expansions,
-        # used only where the pole is nearer than the centre (elsewhere the local form is the
-        # worse-conditioned one: another root lies closer to the pole than this one).
-        v2 = jnp.clip(onemc - d2, 0.0, onemc)
-        w1 = jnp.clip(onepc + d1, 0.0, onepc)
+        cv = [-(rmg**2), cv1, 4.0 * a - 2.0 * Ep, -2.0 * a]
+        cw = [-(rpg**2), cw1, -4.0 * a - 2.0 * Em, 2.0 * a]
+        # Starting guesses (see _bracketed_root): the rising roots of the quadratic models about c
+        # (the cubic term is small near c) and about the poles (near a pole, where the c-model
+        # misses the root), and of the linear model about c.
+        F0, F1 = cdn[0], cdn[1]
+        fl = _flip(cdn)
+        pw, w0g = _rising_root(cw)
+        pv, _ = _rising_root(cv)
+        g1 = [_rising_root(cdn)[0], pw - onepc, jnp.where(F1 > 0, _safe_div(-F0, F1), _NONE)]
+        g2 = [_rising_root(fl)[0], pv - onemc, jnp.where(F1 < 0, _safe_div(F0, F1), _NONE)]
+        # Near the separatrix x1 and x0 crowd u = −1 (m1 → 0): the expansion about c cannot resolve
+        # the pair (its values there are rounding noise), the one about u = −1 can. Where the
+        # quadratic part of that expansion (convex there) puts x1 much nearer to x0 than to c, and
+        # that model holds (|c3 w| ≪ c2), x1 is sought in w = 1 + u.
+        pole1 = ((cw[2] > 0) & (w0g <= 0) & (pw >= 0) & (4.0 * (pw - w0g) < onepc - pw)
+                 & (4.0 * jnp.abs(cw[3]) * pw < cw[2]))
+        zero1, zero2 = jnp.zeros_like(onepc), jnp.zeros_like(onemc)
+        t1 = _bracketed_root(_select(pole1, cw, cdn), jnp.where(pole1, zero1, -onepc),
+                             jnp.where(pole1, onepc, zero1), 
+                             [jnp.where(pole1, onepc + g, g) for g in g1])
+        # x2 about c (as −d in the mirrored cubic: an increasing bracket), also near u = +1: the
+        # roots crowding it are x2 and x1, on both sides of c, which the expansion about c resolves.
+        t2 = _bracketed_root(_flip(cdn), -onemc, zero2, g2)
+        d1 = jnp.where(feasible, jnp.where(pole1, t1 - onepc, t1), 0.0)
+        d2 = jnp.where(feasible, -t2, 0.0)
+        # Last (implicit) Newton steps: about c for d1, d2 (A), then in the pole expansion where the
+        # pole is nearer than the centre (relative precision of 1 + x1 and 1 − x2; elsewhere the
+        # local form is the worse-conditioned one: another root lies closer to the pole than this).
+        d1 = jnp.where(pole1, d1, jnp.clip(_implicit_newton(cdn, d1), -onepc, 0.0))
+        d2 = jnp.clip(_implicit_newton(cdn, d2), 0.0, onemc)
+        v2 = onemc - d2
+        w1 = onepc + d1
         pol = lambda cc, x, hi: jnp.clip(_implicit_newton(cc, jnp.clip(_implicit_newton(cc, x), 0.0, hi)), 0.0, hi)
         v2 = jnp.where(v2 < d2, pol(cv, v2, onemc), v2)
-        w1 = jnp.where(w1 < -d1, pol(cw, w1, onepc), w1)
-        # Third root from the sum of roots in w (w0 + w1 + w2 = 2 + Em/a), then polished in w.
+        w1 = jnp.where(pole1 | (w1 < -d1), pol(cw, w1, onepc), w1)
+        d1 = jnp.where(pole1, w1 - onepc, d1)
+        amp = d2 - d1
+        # Third root: from the product of the roots in w, w0 w1 w2 = (R + G)²/(2a) (exact relative
+        # precision, no iteration); where 1 + x1 vanishes (a root at u = −1), or for the
+        # placeholder, from their sum w0 + w1 + w2 = 2 + Em/a, polished in w.
+        w2 = amp + w1
+        prod = feasible & (w1 > 1e-150)
+        w0p = _safe_div(rpg**2, 2.0 * a * jnp.where(prod, w1 * w2, 1.0))
         w0 = jnp.minimum(_safe_div(Em, a) - w1 + v2, 0.0)
         for _ in range(2):
             w0 = jnp.minimum(_implicit_newton(cw, w0), 0.0)
+        w0 = jnp.where(prod, jnp.minimum(w0p, 0.0), w0)
         return cls._assemble(R, G, a, a_ok, amp, v2, w1, w1 - w0, w0)
 
     @classmethod
@@ -283,9 +341,11 @@ class Oscillation(eqx.Module):
         al = jnp.where(jnp.abs(al) < 1e-60, 0.0, al)
         a_ok = a < 0
         a = jnp.where(a_ok, a, -1.0)
-        s0, u0 = jnp.sin(al), jnp.cos(al)
-        onemc = 2.0 * jnp.sin(0.5 * al) ** 2
-        onepc = 2.0 * jnp.cos(0.5 * al) ** 2
+        # One sine and cosine of α0/2 give all four (XLA:CPU would otherwise recompute them in
+        # every kernel that needs them: the barrier makes them computed once).
+        sh, ch = jax.lax.optimization_barrier((jnp.sin(0.5 * al), jnp.cos(0.5 * al)))
+        s0, u0 = 2.0 * sh * ch, (ch - sh) * (ch + sh)
+        onemc, onepc = 2.0 * sh * sh, 2.0 * ch * ch
         G = R * u0 + wp * s0
         kin = 0.5 * (ad * ad + wp * wp + R * R)  # = E − a cos α0
         tw = ad * ad + wp * wp
@@ -295,7 +355,13 @@ class Oscillation(eqx.Module):
         F2 = 4.0 * a * u0 - 2.0 * kin
         cdn = [F0, F1, F2, 2.0 * a]
         feasible = jnp.ones_like(a_ok)  # the initial state itself is on the libration
-        return cls._from_cubic(R, G, a, a_ok, kin - a * onemc, kin + a * onepc, cdn, onemc, onepc, feasible)
+        # R ∓ G and the linear pole coefficients 4(E ∓ a) ∓ 2RG from the state, without the
+        # cancellation of R² against R G.
+        rmg, rpg = R * onemc - wp * s0, R * onepc + wp * s0
+        cv1 = 2.0 * tw - 4.0 * a * onemc + 2.0 * R * rmg
+        cw1 = 2.0 * tw + 4.0 * a * onepc + 2.0 * R * rpg
+        return cls._from_cubic(R, G, a, a_ok, kin - a * onemc, kin + a * onepc, cdn, onemc, onepc, feasible,
+                               rmg, rpg, cv1, cw1)
 
     @classmethod
     def from_alpha_max(cls, alpha_max: Scalar, R: Scalar, G: Scalar, a: Scalar) -> "Oscillation":
