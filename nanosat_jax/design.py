@@ -394,14 +394,11 @@ def sensitivities(
     Returns {output: {"value": q, variable: ∂q/∂x, …}} in SI units (rad for angles).
     """
 
-    def with_scale(design, rates, s):
-        return quantities(design, jax.tree.map(lambda v: v * s, rates))
-
-    values = quantities(design, rates)
-    jac = eqx.filter_jit(jax.jacrev(with_scale, argnums=(0, 1, 2)))(design, rates, jnp.asarray(1.0))
+    values, jac = _value_and_jacobian(quantities, design, rates)
+    index = jax.tree.unflatten(jax.tree.structure(values), range(len(jax.tree.leaves(values))))
     out = {}
     for name, v in values.items():
-        jd, jr, js = jac[name]
+        jd, jr, js = jax.tree.map(lambda x: x[index[name]], jac)
         row = {"value": float(v)}
         row.update({f: float(getattr(jd, f)) for f in VARIABLES})
         for f in dataclasses.fields(rates):
@@ -409,3 +406,19 @@ def sensitivities(
         row["sigma_scale"] = float(js)
         out[name] = row
     return out
+
+
+@eqx.filter_jit
+def _value_and_jacobian(quantities, design, rates):
+    """The outputs of ``quantities`` and their gradients w.r.t. (design, rates, σ scale), stacked
+    on a leading output axis: one forward pass and one pullback per output, in a `lax.map` loop,
+    so the backward graph is compiled once (not batched over outputs as `jax.jacrev` would)."""
+
+    def with_scale(design, rates, s):
+        return quantities(design, jax.tree.map(lambda v: v * s, rates))
+
+    values, pullback = jax.vjp(with_scale, design, rates, jnp.asarray(1.0))
+    leaves, treedef = jax.tree.flatten(values)
+    basis = jnp.eye(len(leaves), dtype=jnp.float64)
+    rows = jax.lax.map(lambda e: pullback(jax.tree.unflatten(treedef, list(e))), basis)
+    return values, rows

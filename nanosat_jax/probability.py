@@ -27,6 +27,14 @@ parameters, and has exact gradients (no root iterations; the draws are reparamet
 **Percentiles** q_p solve F̂(q_p) = p for the smooth conditional-MC CDF F̂; the gradient is the
 implicit one, dq_p = −∂F̂/∂θ / ∂F̂/∂q (no differentiation through the bisection).
 
+**Gradient cost.** `jax.value_and_grad` of `probability` costs ~2.5× the forward estimate (10⁴
+and 10⁵ draws, CPU). On XLA:CPU the derivative pass is split into many fused loops, and each
+loop recomputes the per-draw transcendentals it reads; so the estimator keeps them out of it:
+θ enters only through cos θ = ωy/ω_t, sin θ = ωz/ω_t (no arctan2, cos, sin of θ), the draw-only
+sin α0, sin(α0/2), cos φ0, sin φ0 are stored in `RateNoise`, the roots of Q carry implicit
+derivatives (`_quadratic_roots`: no backward pass through √ and the guarded divisions), and the
+second CDF of the α* ≈ 180° corner is evaluated only when some draw is there.
+
 Altitude: everything here is evaluated at the altitude H where the rates are given (the
 separation altitude); α_max only decreases during the adiabatic descent (a grows), so H* =
 separation altitude is the conservative reading of a requirement "α_max ≤ α* at H*".

@@ -81,8 +81,9 @@ def test_planar_fast_path_is_the_planar_limit():
     rates = NormalRates(0.0, sigma, sigma)
     draws = P.RateNoise.draw(SeparationSampler(rates, alpha0=0.0), jax.random.key(1), 256)
     a = SAT.restoring_coefficient(H, ATM)
+    estimate = jax.jit(lambda alpha_star: P.probability(SAT, draws, rates, alpha_star, H, ATM))  # one compilation
     for alpha_star in (10 * DEG, 45 * DEG, 120 * DEG):
-        p, se = P.probability(SAT, draws, rates, alpha_star, H, ATM)
+        p, se = estimate(alpha_star)
         np.testing.assert_allclose(float(p), float(P.planar_probability(alpha_star, a, sigma)), rtol=1e-12)
         assert float(se) < 1e-14  # exact: nothing left to average in the planar limit
     # The design rule makes the planar law equal p*.
