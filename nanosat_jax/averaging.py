@@ -35,6 +35,7 @@ derivative, so autodiff never goes through the iterations.
 
 from __future__ import annotations
 
+import functools
 from typing import Callable, Literal
 
 import equinox as eqx
@@ -43,7 +44,7 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, ArrayLike, Bool, Float
 
-from .elliptic import _k_e_carlson, ellipj, elliprj
+from .elliptic import _k_e_agm, ellipj, elliprj
 
 Scalar = Float[ArrayLike, "..."]
 
@@ -185,6 +186,53 @@ def _select(cond, a, b):
     return [jnp.where(cond, ai, bi) for ai, bi in zip(a, b)]
 
 
+@functools.lru_cache(maxsize=None)
+def _moment_chebyshev(n: int, centred: bool) -> np.ndarray:
+    """Chebyshev coefficients in t = 4m − 1, m ∈ [0, ½], of the period averages (weight
+    1/√(1 − m sin²θ) on θ ∈ [0, π/2]) ⟨y^j⟩, y = cos²θ (``centred`` False) or ⟨z^j⟩, z = 2y − 1 =
+    cos 2θ (True), j = 1…n: rows j − 1, trailing zeros dropped.
+
+    ⟨y^j⟩ = (½)_j/j! · F(j + 1)/F(1), F(c) = ₂F₁(½, ½; c; m) = Σ_k (½)_k² m^k/((c)_k k!) (termwise
+    from the binomial series of the weight), summed in long double at Chebyshev points (positive
+    terms, ≤ 2^−k), and ⟨z^j⟩ from those by the binomial sum (its cancellation stays far below
+    double precision there). The singularity at m = 1 makes the coefficients fall by ≈ 5.8 a degree.
+    """
+    pts = 64
+    t = np.cos(np.pi * (np.arange(pts) + 0.5) / pts)
+    m = ((t + 1) / 4).astype(np.longdouble)
+
+    def hyp(c):
+        term, total = np.ones_like(m), np.ones_like(m)
+        for k in range(120):
+            term = term * (k + 0.5) ** 2 / ((c + k) * (k + 1)) * m
+            total = total + term
+        return total
+
+    f1, pref, y = hyp(1), np.longdouble(1), [np.ones_like(m)]
+    for j in range(1, n + 1):
+        pref = pref * (j - 0.5) / j
+        y.append(pref * hyp(j + 1) / f1)
+    if centred:
+        from math import comb
+
+        y = [sum(comb(j, r) * np.longdouble(2) ** r * (-1) ** (j - r) * y[r] for r in range(j + 1)) for j in range(n + 1)]
+    c = np.array([np.polynomial.chebyshev.chebfit(t, v.astype(np.float64), pts - 1) for v in y[1:]]).reshape(n, pts)
+    keep = int(np.flatnonzero(np.max(np.abs(c), axis=0) > 1e-18).max()) + 1 if n else 1
+    return c[:, :keep]
+
+
+def _moments_small_m(m, n, centred):
+    """[⟨y^1⟩ … ⟨y^n⟩] (or of z) for m ∈ [0, ½] by Clenshaw's recurrence (finite for any m)."""
+    t = jnp.clip(4.0 * m - 1.0, -1.0, 1.0)
+    out = []
+    for row in _moment_chebyshev(n, centred):
+        b1, b2 = jnp.zeros_like(t), jnp.zeros_like(t)
+        for ck in row[:0:-1]:
+            b1, b2 = float(ck) + 2.0 * t * b1 - b2, b1
+        out.append(float(row[0]) + t * b1 - b2)
+    return out
+
+
 class Oscillation(eqx.Module):
     """One libration of u = cos α between x1 = cos α_max and x2 = cos α_min (eqs. 4, 5).
 
@@ -294,7 +342,7 @@ class Oscillation(eqx.Module):
         eta = 0.5 * two_eta
         gamma = _safe_sqrt(-a * eta)
         stabilized = a_ok & (w1 > 0)
-        rf, rd = _k_e_carlson(m1)
+        rf, rd = _k_e_agm(m1)
         return cls(R, G, a, x1, x2, w0 - 1.0, amp, v2, w1, d10, w0, m, m1, eta, gamma, rf, rd, a_ok, stabilized)
 
     @classmethod
@@ -483,7 +531,8 @@ class Oscillation(eqx.Module):
 
         m ≥ ½: the printed h_{2j} recurrence, written as h_{2j} = [(2j−2)(A − (x1 − x0)) h_{2j−2}
         + (2j−3)(x1 − x0) A h_{2j−4}]/(2j−1), h2 = A(1 − R_D/(3R_F)), and the binomial sum of eq. 6.
-        m < ½ (recurrence unstable): Gauss–Legendre in θ with N_GAUSS nodes.
+        m < ½ (recurrence unstable): the binomial sum about the middle of the swing of ⟨cos^j 2θ⟩,
+        each a Chebyshev series in m (``_moment_chebyshev``, ~20 terms; no quadrature nodes).
         """
         A, d10 = self.amp, self.d10
         h = [jnp.ones_like(A), A * (1.0 - self.rd / (3.0 * self.rf))]
@@ -492,14 +541,17 @@ class Oscillation(eqx.Module):
         from math import comb
 
         rec = [sum(comb(i, r) * self.x1**r * h[i - r] for r in range(i + 1)) for i in range(n + 1)]
-        rec = jnp.stack(rec, axis=-1)
-        one_minus, _, wt = self._theta_nodes()
-        u = 1.0 - one_minus
-        gl = jnp.stack([jnp.sum(wt * u**i, axis=-1) for i in range(n + 1)], axis=-1)
+        # m < ½ (the recurrence is unstable): cos α = xc + (A/2) z about the middle xc of the swing,
+        # z = cos 2θ, with ⟨z^j⟩ from Chebyshev series in m; the binomial terms are bounded by
+        # (|xc| + A/2)^i ≤ 1, so nothing cancels (about x1 they reach 3^i).
+        z = _moments_small_m(self.m, n, True)
+        xc, half = self.x1 + 0.5 * A, 0.5 * A
+        zs = [jnp.ones_like(A)] + z
+        cen = [sum(comb(i, r) * xc ** (i - r) * half**r * zs[r] for r in range(i + 1)) for i in range(n + 1)]
+        small = self.m < 0.5
+        out = jnp.stack([jnp.where(small, c, r) for c, r in zip(cen, rec)], axis=-1)
         iso = jnp.asarray([1.0 / (i + 1) if i % 2 == 0 else 0.0 for i in range(n + 1)])
-        ex = lambda v: jnp.asarray(v)[..., None]
-        out = jnp.where(ex(self.m) >= 0.5, rec, gl)
-        return jnp.where(ex(self.restoring), out, iso)
+        return jnp.where(jnp.asarray(self.restoring)[..., None], out, iso)
 
     def mean_swing_powers(self, n: int) -> Float[Array, "... n+1"]:
         """⟨y^i⟩, i = 0…n, of the normalized swing y = (cos α − x1)/A = cn²(τ + K) ∈ [0, 1] (eq. 5).
@@ -507,16 +559,16 @@ class Oscillation(eqx.Module):
         The eq. (6) moments without the x1 offset, so they keep full relative precision at any
         amplitude. m ≥ ½: the h recurrence of `mean_cos_powers` divided by A^j, g_j =
         [(2j−2)(1 − m1/m) g_{j−1} + (2j−3)(m1/m) g_{j−2}]/(2j−1), g1 = 1 − R_D/(3R_F);
-        m < ½: Gauss–Legendre in θ (y = cos²θ). Placeholder (a ≥ 0): the same formulas.
+        m < ½: the Chebyshev series of `mean_cos_powers`. Placeholder (a ≥ 0): the same formulas.
         """
         r = self.m1 / jnp.where(self.m >= 0.5, self.m, 1.0)
         g = [jnp.ones_like(r), 1.0 - self.rd / (3.0 * self.rf)]
         for j in range(2, n + 1):
             g.append(((2 * j - 2) * (1.0 - r) * g[j - 1] + (2 * j - 3) * r * g[j - 2]) / (2 * j - 1))
-        rec = jnp.stack(g[: n + 1], axis=-1)
-        _, _, wt = self._theta_nodes()
-        gl = jnp.stack([jnp.sum(wt * _COS2**i, axis=-1) for i in range(n + 1)], axis=-1)
-        return jnp.where(jnp.asarray(self.m)[..., None] >= 0.5, rec, gl)
+        small = self.m < 0.5
+        gs = _moments_small_m(self.m, n, False)
+        g = [g[0]] + [jnp.where(small, gs[j - 1], g[j]) for j in range(1, n + 1)]
+        return jnp.stack(g[: n + 1], axis=-1)
 
     def mean_swing_value(self, fn: Callable[[Array], Array]) -> Float[Array, "..."]:
         """⟨fn(α) y⟩ with y = (cos α − x1)/A ∈ [0, 1], by the quadrature of `mean_value`."""
@@ -690,7 +742,7 @@ class Oscillation(eqx.Module):
 # -------------------------------------------------------------------------- eq. (8)
 def _planar_invariant(m, m1):
     """E(k) − k1² K(k) = m (R_F − R_D/3), args (0, m1, 1): no cancellation at small m."""
-    rf, rd = _k_e_carlson(m1)
+    rf, rd = _k_e_agm(m1)
     return m * (rf - rd / 3.0)
 
 

@@ -48,6 +48,8 @@ __all__ = [
 _N_DUPLICATION = 16
 # Landen/AGM steps for the Jacobi functions: AGM(1, √m1) with m1 = 1e-300 converges in 13.
 _N_LANDEN = 16
+# AGM steps for K and E (``_k_e_agm``): 12 reach rounding at m1 = 1e-300 (tests); 2 spare.
+_N_AGM = 14
 # |t − 1| below which R_C(1, t) is summed as a series (17 terms: error < 1e-18).
 _RC_SERIES_RADIUS = 0.1
 _RC_SERIES_TERMS = 17
@@ -199,6 +201,37 @@ def ellipk(m: Float[ArrayLike, "..."], m1: Float[ArrayLike, "..."] | None = None
 def _k_e_carlson(m1):
     """R_F(0, m1, 1) and R_D(0, m1, 1), the Carlson forms of K and E (DLMF 19.25.1)."""
     return _rf_rd(jnp.zeros_like(m1), m1, jnp.ones_like(m1))
+
+
+def _k_e_agm(m1):
+    """R_F(0, m1, 1) and R_D(0, m1, 1), the Carlson forms of K and E (DLMF 19.25.1), by the AGM.
+
+    K = R_F(0, m1, 1) = π/(2 AGM(1, √m1)) and K − E = K Σ_{n≥0} 2^{n−1} c_n² (DLMF 19.8.1, 19.8.6),
+    c_0² = m = 1 − m1, c_{n+1} = c_n²/(4 a_{n+1}). With ĉ_n = c_n/m (n ≥ 1, ĉ_1 = 1/(2(1 + √m1)))
+    R_D(0, m1, 1) = 3(K − E)/m = 3K (½ + Σ_{n≥1} 2^{n−1} m ĉ_n²): all terms positive for
+    0 ≤ m ≤ 1, no cancellation as m → 0 and no division by m. One square root and one division a
+    step against the duplication's three roots, and the same fixed-trip-count derivatives (each
+    step is an exact identity). m1 = 0 gives inf for both, as R_F(0, 0, 1) and R_D(0, 0, 1).
+    Values as ``_k_e_carlson`` to ~2e-16 relative (rd ~1e-15 for m < 0); used by the averaging
+    module. The public functions keep the duplication: its rounding is smoother near m = 1, which
+    finite-difference checks of derivatives there resolve.
+    """
+    m1 = jnp.asarray(m1, jnp.float64)
+    m = 1.0 - m1
+    b0 = jnp.sqrt(m1)
+    a, b, ch = (1.0 + b0) / 2, jnp.sqrt(b0), 1.0 / (2.0 * (1.0 + b0))
+    s = 0.5 + m * ch * ch
+
+    def step(n, carry):
+        a, b, ch, s, w = carry
+        a_next = (a + b) / 2
+        ch = m * ch * ch / (4.0 * a_next)
+        return a_next, jnp.sqrt(a * b), ch, s + w * m * ch * ch, 2.0 * w
+
+    a, _, _, s, _ = jax.lax.fori_loop(1, _N_AGM, step, (a, b, ch, s, 2.0 * jnp.ones_like(m1)))
+    ok = m1 > 0
+    rf = jnp.where(ok, jnp.pi / (2.0 * jnp.where(ok, a, 1.0)), jnp.inf)
+    return rf, 3.0 * rf * s
 
 
 def _along_unit_line(dm, dm1):

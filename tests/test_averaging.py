@@ -380,3 +380,39 @@ def test_special_points():
     # tumbling after the descent: a → a/27 from near the separatrix
     o = Oscillation.from_alpha_max(3.0, 0.0, 0.0, -1.0).at_altitude(-1.0 / 27)
     assert not bool(o.stabilized) and float(o.alpha_max) == pytest.approx(np.pi)
+
+
+def test_small_m_moments_match_quadrature():
+    """m < ½: the Chebyshev-series moments against Gauss–Legendre in θ (converged there)."""
+    th, w = np.polynomial.legendre.leggauss(80)
+    th, w = np.pi / 4 * (th + 1), np.pi / 4 * w
+    for al, R, G in [(0.3, 0.0, 0.0), (1.2, 0.3, 0.5), (1.5, 0.1, 0.15), (1e-3, 0.0, 0.0), (1.5, 0.9, -0.6)]:
+        o = Oscillation.from_alpha_max(al, R, G, -1.0)
+        m = float(o.m)
+        assert m < 0.5
+        wt = w / np.sqrt(1 - m * np.sin(th) ** 2)
+        wt /= wt.sum()
+        y = np.cos(th) ** 2
+        u = float(o.x1) + float(o.amp) * y
+        N = np.array([np.sum(wt * u**i) for i in range(7)])
+        Y = np.array([np.sum(wt * y**i) for i in range(7)])
+        np.testing.assert_allclose(np.asarray(o.mean_cos_powers(6)), N, rtol=0, atol=1e-14)
+        np.testing.assert_allclose(np.asarray(o.mean_swing_powers(6)), Y, rtol=1e-14)
+
+
+def test_roots_near_separatrix_planar():
+    """R = G = 0 just inside the separatrix: x1, x0 crowd u = −1 (found in the w = 1 + u expansion).
+
+    f = 2(E − a u)(1 − u²): x0 = −1, x2 = 1, x1 = E/a exactly, so 1 + x1 = (1 + cos α0) + α̇0²/(2a).
+    """
+    a, al = -0.4, 0.9
+    for delta in (1e-4, 1e-8, 1e-12):
+        ad = np.sqrt(-2 * a * (1 + np.cos(al))) * (1 - delta)
+        import mpmath
+
+        mpmath.mp.dps = 40
+        w1 = float(1 + mpmath.cos(mpmath.mpf(al)) + mpmath.mpf(ad) ** 2 / (2 * mpmath.mpf(a)))
+        o = Oscillation.from_initial_state(al, ad, 0.0, 0.0, a)
+        assert abs(float(o.w1) / w1 - 1) < 1e-15 / delta
+        assert abs(float(o.amp) - (2 - w1)) < 1e-15
+        assert float(o.w0) == 0.0 and float(o.v2) == 0.0 and bool(o.stabilized)

@@ -381,3 +381,20 @@ def test_broadcasting_matches_elementwise(shapes, data):
     ref = sp.ellipj(ub, mb)
     np.testing.assert_allclose(np.asarray(sn), ref[0], rtol=0, atol=1e-14)
     np.testing.assert_allclose(np.asarray(pi), pi_scipy(ub / 10, mb), rtol=1e-13)
+
+
+def test_agm_k_e_match_scipy_carlson():
+    """The AGM form of R_F(0, m1, 1), R_D(0, m1, 1) used by the averaging module, m1 from 1e-300
+    (the fixed step count) to 1e6 (m < 0), and finite first and second derivatives there."""
+    m1 = np.concatenate([np.logspace(-300, 0, 301), np.linspace(1e-6, 1, 500), 1 + np.logspace(-3, 6, 50)])
+    rf, rd = jax.jit(el._k_e_agm)(m1)
+    assert_rel(rf, sp.elliprf(0, m1, 1), rtol=RTOL)
+    assert_rel(rd, sp.elliprd(0, m1, 1), rtol=RTOL)
+    rf0, rd0 = el._k_e_carlson(m1)
+    assert_rel(rf, rf0, rtol=1e-15)
+    d2 = jax.jit(jax.vmap(jax.hessian(lambda q: jnp.stack(el._k_e_agm(q)))))(m1[m1 > 1e-150])
+    assert np.all(np.isfinite(np.asarray(d2)))
+    # dK/dm1 = −(R_F − R_D/3)/(2 m1) (DLMF 19.4.1 in the complementary parameter)
+    q = np.array([1e-12, 1e-3, 0.3, 1.0, 5.0])
+    dk = jax.vmap(jax.grad(lambda x: el._k_e_agm(x)[0]))(q)
+    assert_rel(dk, -(sp.elliprf(0, q, 1) - sp.elliprd(0, q, 1) / 3) / (2 * q), rtol=1e-13)
