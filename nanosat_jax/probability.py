@@ -287,9 +287,11 @@ def quantile(satellite, draws: RateNoise, rates, p, H, atmosphere, n_iter: int =
     gradient is −∂F̂/∂θ / F̂′(q) exactly (nothing is differentiated through the loop). Where a
     fraction ≥ 1 − p of the draws reaches 180° the quantile is π, with zero gradient.
     """
-    R, psi, a, cdf = _constants(satellite, draws, rates, H, atmosphere)
-    F = lambda q, R, psi, a: jnp.mean(_conditional_probability(q, draws.sin_alpha0, draws.sin_half_alpha0, psi, R, a, cdf))
-    R_, psi_, a_ = _SG(R), _SG(psi), _SG(a)
+    R, sin_psi, a, cdf = _constants(satellite, draws, rates, H, atmosphere)
+    F = lambda q, R, sin_psi, a: jnp.mean(  # noqa: E731
+        _conditional_probability(q, draws.sin_alpha0, draws.sin_half_alpha0, sin_psi, R, a, cdf)
+    )
+    R_, psi_, a_ = _SG(R), _SG(sin_psi), _SG(a)
 
     def body(_, lohi):
         lo, hi = lohi
@@ -303,7 +305,7 @@ def quantile(satellite, draws: RateNoise, rates, p, H, atmosphere, n_iter: int =
     top = hi >= jnp.pi
     q = jnp.where(top, 0.5 * jnp.pi, q)  # keeps the untaken branch's derivatives finite
     slope = jax.grad(F)(q, R_, psi_, a_)
-    q = q - _safe_div(F(q, R, psi, a) - p, _SG(slope))
+    q = q - _safe_div(F(q, R, sin_psi, a) - p, _SG(slope))
     return jnp.where(top, jnp.pi, q)
 
 
