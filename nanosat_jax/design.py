@@ -394,12 +394,12 @@ def sensitivities(
     Returns {output: {"value": q, variable: ∂q/∂x, …}} in SI units (rad for angles).
     """
 
-    values, jac = _value_and_jacobian(quantities, design, rates)
+    values, jac, names = _value_and_jacobian(quantities, design, rates)
     index = jax.tree.unflatten(jax.tree.structure(values), range(len(jax.tree.leaves(values))))
     out = {}
-    for name, v in values.items():
+    for name in names:  # the order of ``quantities``' dict (JAX's pytrees sort the keys)
         jd, jr, js = jax.tree.map(lambda x: x[index[name]], jac)
-        row = {"value": float(v)}
+        row = {"value": float(values[name])}
         row.update({f: float(getattr(jd, f)) for f in VARIABLES})
         for f in dataclasses.fields(rates):
             row[f.name] = float(getattr(jr, f.name))
@@ -414,11 +414,15 @@ def _value_and_jacobian(quantities, design, rates):
     on a leading output axis: one forward pass and one pullback per output, in a `lax.map` loop,
     so the backward graph is compiled once (not batched over outputs as `jax.jacrev` would)."""
 
+    names = []
+
     def with_scale(design, rates, s):
-        return quantities(design, jax.tree.map(lambda v: v * s, rates))
+        out = quantities(design, jax.tree.map(lambda v: v * s, rates))
+        names[:] = list(out)
+        return out
 
     values, pullback = jax.vjp(with_scale, design, rates, jnp.asarray(1.0))
     leaves, treedef = jax.tree.flatten(values)
     basis = jnp.eye(len(leaves), dtype=jnp.float64)
     rows = jax.lax.map(lambda e: pullback(jax.tree.unflatten(treedef, list(e))), basis)
-    return values, rows
+    return values, rows, tuple(names)  # the names: a static output
