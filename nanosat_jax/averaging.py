@@ -75,6 +75,21 @@ _B_MIN = 1e-6
 (1 − cos α_min < ~1e-12 A) leaves an error of order its distance squared."""
 
 
+def _materialize(*xs):
+    """The arrays ``xs`` unchanged, computed once: a fusion barrier that XLA:CPU keeps.
+
+    XLA fuses a cheap-looking producer into every consumer kernel, so a shared intermediate (a
+    sine, a root) is recomputed, with everything it depends on, in each of them; it also drops
+    ``lax.optimization_barrier`` on CPU. A loop's results are materialized: this passes ``xs``
+    through two trips of a loop whose body XLA cannot prove to be the identity (a select on the
+    trip index). Values and derivatives (forward and reverse) are those of the identity.
+    """
+    if not xs:
+        return xs
+    body = lambda i, c: tuple(jnp.where(i >= 0, v, -v) for v in c)
+    return jax.lax.fori_loop(0, 2, body, tuple(jnp.asarray(v) for v in xs))
+
+
 def _safe_div(num, den):
     """num/den where den ≠ 0, else 0 — with finite gradients on the untaken branch."""
     ok = den != 0
@@ -198,26 +213,34 @@ def _moment_chebyshev(n: int, centred: bool) -> np.ndarray:
     double precision there). The singularity at m = 1 makes the coefficients fall by ≈ 5.8 a degree.
     """
     pts = 64
-    t = np.cos(np.pi * (np.arange(pts) + 0.5) / pts)
-    m = ((t + 1) / 4).astype(np.longdouble)
+    pi = np.longdouble("3.14159265358979323846264338327950288")
+    theta = pi * (np.arange(pts, dtype=np.longdouble) + np.longdouble(0.5)) / pts
+    t = np.cos(theta)  # Chebyshev points of the first kind, in long double
+    m = (t + 1) / 4
 
     def hyp(c):
         term, total = np.ones_like(m), np.ones_like(m)
         for k in range(120):
-            term = term * (k + 0.5) ** 2 / ((c + k) * (k + 1)) * m
+            term = term * (k + np.longdouble(0.5)) ** 2 / ((c + k) * (k + 1)) * m
             total = total + term
         return total
 
     f1, pref, y = hyp(1), np.longdouble(1), [np.ones_like(m)]
     for j in range(1, n + 1):
-        pref = pref * (j - 0.5) / j
+        pref = pref * (j - np.longdouble(0.5)) / j
         y.append(pref * hyp(j + 1) / f1)
     if centred:
         from math import comb
 
         y = [sum(comb(j, r) * np.longdouble(2) ** r * (-1) ** (j - r) * y[r] for r in range(j + 1)) for j in range(n + 1)]
-    c = np.array([np.polynomial.chebyshev.chebfit(t, v.astype(np.float64), pts - 1) for v in y[1:]]).reshape(n, pts)
-    keep = int(np.flatnonzero(np.max(np.abs(c), axis=0) > 1e-18).max()) + 1 if n else 1
+    # Interpolation at the points by the discrete cosine transform, summed in long double: the
+    # coefficients carry ~1e-19 of noise (a float64 least-squares fit left ~1e-16, above the
+    # truncation threshold, so all 64 were kept), and those below 1e-17 are dropped (~20 remain).
+    cosk = np.cos(np.arange(pts, dtype=np.longdouble)[:, None] * theta[None, :])
+    c = np.array([(2 * (cosk @ v)) / pts for v in y[1:]]).reshape(n, pts)
+    c[:, 0] /= 2
+    c = c.astype(np.float64)
+    keep = int(np.flatnonzero(np.max(np.abs(c), axis=0) > 1e-17).max()) + 1 if n else 1
     return c[:, :keep]
 
 
@@ -329,6 +352,7 @@ class Oscillation(eqx.Module):
         for _ in range(2):
             w0 = jnp.minimum(_implicit_newton(cw, w0), 0.0)
         w0 = jnp.where(prod, jnp.minimum(w0p, 0.0), w0)
+        amp, v2, w1, w0 = _materialize(amp, v2, w1, w0)
         return cls._assemble(R, G, a, a_ok, amp, v2, w1, w1 - w0, w0)
 
     @classmethod
@@ -342,6 +366,7 @@ class Oscillation(eqx.Module):
         eta = 0.5 * two_eta
         gamma = _safe_sqrt(-a * eta)
         stabilized = a_ok & (w1 > 0)
+        x1, x2, m, m1, gamma = _materialize(x1, x2, m, m1, gamma)
         rf, rd = _k_e_agm(m1)
         return cls(R, G, a, x1, x2, w0 - 1.0, amp, v2, w1, d10, w0, m, m1, eta, gamma, rf, rd, a_ok, stabilized)
 
@@ -390,8 +415,8 @@ class Oscillation(eqx.Module):
         a_ok = a < 0
         a = jnp.where(a_ok, a, -1.0)
         # One sine and cosine of α0/2 give all four (XLA:CPU would otherwise recompute them in
-        # every kernel that needs them: the barrier makes them computed once).
-        sh, ch = jax.lax.optimization_barrier((jnp.sin(0.5 * al), jnp.cos(0.5 * al)))
+        # every kernel that needs them: _materialize makes them computed once).
+        sh, ch = _materialize(jnp.sin(0.5 * al), jnp.cos(0.5 * al))
         s0, u0 = 2.0 * sh * ch, (ch - sh) * (ch + sh)
         onemc, onepc = 2.0 * sh * sh, 2.0 * ch * ch
         G = R * u0 + wp * s0
@@ -527,7 +552,12 @@ class Oscillation(eqx.Module):
         return one_minus, one_plus, wt / jnp.sum(wt, axis=-1, keepdims=True), cos2
 
     def mean_cos_powers(self, n: int) -> Float[Array, "... n+1"]:
-        """N_i = ⟨cos^i α⟩ over a period, i = 0…n, stacked on a trailing axis (eq. 6).
+        """N_i = ⟨cos^i α⟩ over a period, i = 0…n, stacked on a trailing axis (eq. 6); see
+        ``_cos_power_list``."""
+        return jnp.stack(self._cos_power_list(n), axis=-1)
+
+    def _cos_power_list(self, n: int) -> list:
+        """[N_0, …, N_n], N_i = ⟨cos^i α⟩ over a period (eq. 6), as a list of arrays.
 
         m ≥ ½: the printed h_{2j} recurrence, written as h_{2j} = [(2j−2)(A − (x1 − x0)) h_{2j−2}
         + (2j−3)(x1 − x0) A h_{2j−4}]/(2j−1), h2 = A(1 − R_D/(3R_F)), and the binomial sum of eq. 6.
@@ -549,9 +579,8 @@ class Oscillation(eqx.Module):
         zs = [jnp.ones_like(A)] + z
         cen = [sum(comb(i, r) * xc ** (i - r) * half**r * zs[r] for r in range(i + 1)) for i in range(n + 1)]
         small = self.m < 0.5
-        out = jnp.stack([jnp.where(small, c, r) for c, r in zip(cen, rec)], axis=-1)
-        iso = jnp.asarray([1.0 / (i + 1) if i % 2 == 0 else 0.0 for i in range(n + 1)])
-        return jnp.where(jnp.asarray(self.restoring)[..., None], out, iso)
+        iso = [1.0 / (i + 1) if i % 2 == 0 else 0.0 for i in range(n + 1)]
+        return [jnp.where(self.restoring, jnp.where(small, c, r), s) for c, r, s in zip(cen, rec, iso)]
 
     def mean_swing_powers(self, n: int) -> Float[Array, "... n+1"]:
         """⟨y^i⟩, i = 0…n, of the normalized swing y = (cos α − x1)/A = cn²(τ + K) ∈ [0, 1] (eq. 5).
@@ -579,7 +608,10 @@ class Oscillation(eqx.Module):
     def mean_ballistic_coefficient(self, coeffs: Float[ArrayLike, "n+1"]) -> Float[Array, "..."]:
         """β̄ = Σ a_σi N_i (eq. 6) for β(α) = Σ a_σi cos^i α (eq. 3); coeffs = (a_σ0, …, a_σn)."""
         coeffs = jnp.asarray(coeffs, jnp.float64)
-        return jnp.sum(self.mean_cos_powers(coeffs.shape[-1] - 1) * coeffs, axis=-1)
+        # A sum of separate arrays, not the stacked moments: XLA:CPU would evaluate the whole
+        # moment computation once per column of a stacked (…, n+1) array.
+        N = self._cos_power_list(coeffs.shape[-1] - 1)
+        return functools.reduce(lambda s, i: s + coeffs[..., i] * N[i], range(1, len(N)), coeffs[..., 0] * N[0])
 
     def mean_value(self, fn: Callable[[Array], Array]) -> Float[Array, "..."]:
         """Exact period average ⟨fn(α)⟩ of any elementwise function of α (rad), by quadrature.
