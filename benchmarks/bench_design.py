@@ -1,6 +1,7 @@
 """Cost of the gradient relative to the forward estimate, at 10⁴ (and 10⁵) samples (goal ≤ 3×).
 
-For each estimator (conditional-MC P(α_max ≤ α*), pathwise E[β̄], the 90 % quantile of α_max)
+For each estimator (conditional-MC P(α_max ≤ α*) at separation and at H* = 250 km after the
+descent, pathwise E[β̄], the 90 % quantile of α_max)
 and for the full design chain (geometry → aero summary → Satellite → estimator), times the
 compiled forward value and the compiled value-and-gradient with respect to every design
 variable (all Satellite leaves, resp. all CubeSatDesign variables) and the rate σ's, as a user
@@ -58,6 +59,8 @@ def run(n, repeats):
         "quantile_90": (lambda s, r: P.quantile(s, draws, r, 0.9, H, atm), sat),
         # The whole chain: design variables → geometry → aerodynamics → estimator.
         "design_chain_probability": (lambda d, r: P.probability(d.satellite(), draws, r, alpha_star, H, atm)[0], design),
+        # At H* = 250 km after the adiabatic descent (Newton on ω_t* through a 16-height path).
+        "probability_descent_250km": (lambda s, r: P.probability(s, draws, r, alpha_star, H, atm, H_star=250e3)[0], sat),
     }
     results = {}
     for name, (f, x) in cases.items():

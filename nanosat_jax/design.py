@@ -13,8 +13,11 @@ l, m0, the eq. (3) β series, the mass and the inertias consistently (`Satellite
 **Cost and accuracy notes.** The design flow model defaults to *no* shadowing: with the smooth
 shadow test a value-and-gradient costs ~10 s instead of ~20 ms (see `aero`), which is too slow
 inside an optimizer; re-check an optimum with shadowing on (`aero.FlowModel()`), as the design
-notebook does. Requirements are evaluated at the altitude where the rates are given (H* =
-separation altitude): α_max only decreases in the adiabatic descent, so this is conservative.
+notebook does. A requirement is evaluated at the altitude where the rates are given (the
+separation altitude H) unless it names a lower H* (``Requirement.H_star``): then α_max is followed
+down the adiabatic descent from H to H* (`probability.descent_probability_samples`; the descent
+only lowers α_max, so the separation-altitude reading is the conservative one), at the cost of
+a few path evaluations per estimate.
 
 **Bounds and constraints.** Each variable lives in [lower, upper] through x = lo + (hi − lo)
 σ(z) (σ the logistic function; lo = hi fixes a variable). Inequality constraints g_i(x) ≤ 0 enter
@@ -154,10 +157,12 @@ VARIABLES = ("cm_x", "deployed_units", "feather_length", "feather_cant", "jx_sca
 
 
 class Requirement(eqx.Module):
-    """P(α_max ≤ alpha_star at altitude H) ≥ p_star for separations drawn by ``sampler``.
+    """P(α_max ≤ alpha_star at altitude H*) ≥ p_star for separations drawn by ``sampler`` at H.
 
-    alpha_star in rad, H in m (the altitude the rates are given at: H* = separation altitude),
-    ``atmosphere`` a density model.
+    alpha_star in rad, H in m (the separation altitude, where the rates are given), ``atmosphere``
+    a density model. ``H_star`` (m, ≤ H): the altitude the requirement holds at, reached by the
+    adiabatic descent (``coupling`` "drag" or "article", see `descent`); None means H* = H,
+    which is conservative (the descent only lowers α_max).
     """
 
     alpha_star: float = eqx.field(static=True, converter=float)
@@ -165,6 +170,12 @@ class Requirement(eqx.Module):
     H: float = eqx.field(static=True, converter=float)
     sampler: SeparationSampler
     atmosphere: eqx.Module
+    H_star: float | None = eqx.field(static=True, default=None)
+    coupling: str = eqx.field(static=True, default="drag")
+
+    def __check_init__(self):
+        if self.H_star is not None and not self.H_star <= self.H:
+            raise ValueError(f"H_star must lie at or below the separation altitude H, got {self.H_star} > {self.H}")
 
     @property
     def rates(self):
@@ -173,14 +184,22 @@ class Requirement(eqx.Module):
 
 # ---------------------------------------------------------------------------- quantities
 def probability_of(design: CubeSatDesign, req: Requirement, draws: RateNoise | None, path: str = "mc", rates=None):
-    """P(α_max ≤ α*) at H: ``path="mc"`` conditional MC on ``draws``, ``"planar"`` the analytic
-    planar Rayleigh law (α0 = the sampler's fixed α0, ωx ignored)."""
+    """P(α_max ≤ α*) at the requirement's H* (H if none): ``path="mc"`` conditional MC on
+    ``draws`` (through the descent where H* < H), ``"planar"`` the analytic planar Rayleigh law
+    (α0 = the sampler's fixed α0, ωx ignored). At H* < H the planar law is taken at the
+    separation angle that the exact planar invariant (J fixed: the article's coupling, whatever
+    ``req.coupling``) maps onto α* at H*; separation states over the top are counted as failing."""
     sat = design.satellite()
     rates = req.rates if rates is None else rates
     if path == "planar":
         a = sat.restoring_coefficient(req.H, req.atmosphere)
-        return probability.planar_probability(req.alpha_star, a, planar_sigma(rates), req.sampler.alpha0)
-    return probability.probability(sat, draws, rates, req.alpha_star, req.H, req.atmosphere)[0]
+        alpha_star = req.alpha_star
+        if req.H_star is not None:
+            a_star = sat.restoring_coefficient(req.H_star, req.atmosphere)
+            alpha_star = _planar_adiabatic(jnp.asarray(alpha_star), a_star, a)  # up the descent
+        return probability.planar_probability(alpha_star, a, planar_sigma(rates), req.sampler.alpha0)
+    return probability.probability(sat, draws, rates, req.alpha_star, req.H, req.atmosphere, req.H_star,
+                                   req.coupling)[0]
 
 
 def planar_sigma(rates) -> Float[Array, ""]:
@@ -219,7 +238,8 @@ def _planar_adiabatic(alpha_max0, a0, a):
     """Planar α_max (rad) after a0 → a with √|a| (E − k1²K) conserved (eq. 8 solved exactly).
 
     Bisection in m = sin²(α_max/2) (robust up to 180°, where the eq. 8 series clips), then one
-    implicit-function step for the gradient. |a| ≥ |a0| on the way down, so the target < 1.
+    implicit-function step for the gradient. |a| ≥ |a0| on the way down, so the target < 1; up
+    (|a| < |a0|) a target ≥ 1 (no libration) gives α_max → π.
     """
     m0 = jnp.minimum(jnp.sin(0.5 * alpha_max0) ** 2, 1.0 - 1e-12)
     D = _planar_invariant(m0) * jnp.sqrt(a0 / a)
@@ -377,7 +397,8 @@ def optimise_multistart(objective, constraints, starts: Sequence[CubeSatDesign],
 def confirm(design: CubeSatDesign, req: Requirement, key: PRNGKeyArray, n: int = 100_000) -> dict:
     """Independent plain Monte Carlo of an optimum: fresh samples, indicator counts (no
     conditioning, no smoothing). Returns P̂, its standard error, E[β̄] and its standard error."""
-    out = probability.plain_monte_carlo(design.satellite(), req.sampler, key, n, req.alpha_star, req.H, req.atmosphere)
+    out = probability.plain_monte_carlo(design.satellite(), req.sampler, key, n, req.alpha_star, req.H, req.atmosphere,
+                                        H_star=req.H_star, coupling=req.coupling)
     out.pop("alpha_max")
     return out
 

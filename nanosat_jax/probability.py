@@ -35,9 +35,21 @@ sin α0, sin(α0/2), cos φ0, sin φ0 are stored in `RateNoise`, the roots of Q 
 derivatives (`_quadratic_roots`: no backward pass through √ and the guarded divisions), and the
 second CDF of the α* ≈ 180° corner is evaluated only when some draw is there.
 
-Altitude: everything here is evaluated at the altitude H where the rates are given (the
-separation altitude); α_max only decreases during the adiabatic descent (a grows), so H* =
-separation altitude is the conservative reading of a requirement "α_max ≤ α* at H*".
+**Below the separation altitude** (``probability(..., H_star=H*)``,
+`descent_probability_samples`): the estimators above are evaluated at the altitude H where the
+rates are given (the separation altitude); α_max only decreases during the adiabatic descent (a
+grows), so that is the conservative reading of a requirement "α_max ≤ α* at H*". At H* < H the
+event is still ω_t ≤ ω_t* for fixed (ψ, ωx, α0), now with α_max(H*; ω_t*) = α* on the
+`descent.alpha_max_path` from H (ω_t enters α̇0, ω⊥0 and G = R cos α0 + ω⊥0 sin α0). ω_t* comes
+from a few safeguarded Newton steps (fixed trip count, slope by jvp through one scan over ~16
+heights), bracketed below by the separation threshold, and one implicit-function step, so the
+gradients stay exact. Checked numerically (normal rates, α0 ≤ 40°, α* = 40°, 300 → 250 km):
+α_max(H*) crosses α* exactly once in ω_t ∈ [0, 3ω_t*] for every draw; it is *not* monotone
+everywhere — at small ω_t and large α0 it dips by up to 0.003 rad (a small swing about a
+coning angle descends differently from a pure coning) — but only well below α*, so the
+bracket [ω_t*(H), ∞) holds one crossing. Draws in the α* ≈ 180° corner (A2 ≤ 0), where α_max
+is not monotone in ω_t at separation already, keep their separation-altitude value: a lower
+bound. The 16-height path agrees with a 2 km grid to ~3e-10 rad at the threshold there.
 """
 
 from __future__ import annotations
@@ -45,8 +57,10 @@ from __future__ import annotations
 import equinox as eqx
 import jax
 import jax.numpy as jnp
+import numpy as np
 from jaxtyping import Array, ArrayLike, Float, PRNGKeyArray
 
+from . import descent
 from .averaging import Oscillation, _safe_div, _safe_sqrt
 from .motion import initial_rates
 from .sampling import NormalRates, RayleighRates, SeparationSampler, SeparationStates, UniformRates
@@ -258,9 +272,151 @@ def probability_samples(satellite, draws: RateNoise, rates, alpha_star, H, atmos
     return _conditional_probability(alpha_star, draws.sin_alpha0, draws.sin_half_alpha0, sin_psi, R, a, cdf)
 
 
-def probability(satellite, draws: RateNoise, rates, alpha_star, H, atmosphere) -> tuple[Array, Array]:
-    """Conditional-MC estimate of P(α_max ≤ α*) at altitude H (m) and its standard error."""
-    return _mean_se(probability_samples(satellite, draws, rates, alpha_star, H, atmosphere))
+DESCENT_HEIGHTS = 16
+"""Default number of heights (H … H*, uniform in H, so nearly uniform in ln|a|) of the descent path."""
+DESCENT_NEWTON = 6
+"""Default number of safeguarded Newton steps on the threshold ω_t* at H*."""
+
+
+def _separation_root(alpha_star, sin_al0, sin_half_al0, sin_psi, R, a):
+    """(ω_t*, up): the non-negative root of Q at the separation altitude and whether the draw is
+    in the regular regime A2 = s*² − g² > 0 (α_max ≤ α* ⟺ ω_t ≤ ω_t*); ω_t* = 0 where α* ≤ α0."""
+    s2 = jnp.sin(alpha_star) ** 2
+    g = sin_psi * sin_al0
+    sh = jnp.sin(0.5 * alpha_star)
+    d = 2.0 * (sh - sin_half_al0) * (sh + sin_half_al0)
+    absa = jnp.maximum(-a, 0.0)
+    A2 = s2 - g * g
+    ra, rb = _quadratic_roots(A2, -2.0 * R * g * d, -d * (2.0 * absa * s2 + R * R * d))
+    return jnp.where(d > 0, jnp.maximum(jnp.maximum(ra, rb), 0.0), 0.0), A2 > 0
+
+
+def _alpha_max_end(wt, cos_psi, sin_psi, alpha0, R, a_path, coupling, coeffs, separatrix=True):
+    """α_max (rad) at a_path[-1] after the descent from a_path[0], per draw, for transverse-rate
+    magnitude ``wt`` (α̇0 = ω_t cos ψ, ω⊥0 = ω_t sin ψ, so G = R cos α0 + ω⊥0 sin α0 moves with it).
+
+    As `descent.track` at its last height: librating draws follow `descent.alpha_max_path`
+    (Newton-corrected on J near separatrix crossings), draws over the top at separation the
+    constant-J capture `Oscillation.at_altitude` (only evaluated when some are present).
+    ``separatrix=False``: the plain RK4 path only (no action integrals; draws over the top start
+    at α_max = π − 1e-9), the cheap form used inside the Newton iterations."""
+    osc0 = Oscillation.from_initial_state(alpha0, wt * cos_psi, wt * sin_psi, R, a_path[0])
+    if not separatrix:
+        return descent.alpha_max_path(jnp.minimum(osc0.alpha_max, jnp.pi * (1 - 1e-9)), R, osc0.G, a_path, coupling,
+                                      coeffs)[-1]
+    lib = osc0.stabilized
+    J0 = osc0.action()
+    al0 = jnp.where(lib, osc0.alpha_max, 0.5 * jnp.pi)
+    end = descent.alpha_max_path(al0, R, osc0.G, a_path, coupling, coeffs, action0=J0)[-1]
+
+    def rotating(end):
+        captured = osc0.at_altitude(a_path[-1], n_iter=40, action=J0).alpha_max
+        return jnp.where(lib, end, captured)
+
+    return jax.lax.cond(jnp.any(osc0.restoring & ~lib), rotating, lambda x: x, end)
+
+
+def descent_threshold(satellite, draws: RateNoise, rates, alpha_star, H, H_star, atmosphere, coupling="drag",
+                      n_heights: int = DESCENT_HEIGHTS, n_newton: int = DESCENT_NEWTON):
+    """Per draw the threshold ω_t* (rad/s) with α_max(H*; ω_t*) = α*, and the draw's data.
+
+    Returns (ω_t*, residual α_max(H*; ω_t*) − α* (rad, stopped), regular, p_sep, cdf): ``regular``
+    marks the draws handled by the threshold (A2 > 0 at separation and a < 0), ``p_sep`` is the
+    separation-altitude conditional probability (used for the others), ``cdf`` the conditional
+    law of ω_t. See `descent_probability_samples`.
+    """
+    coeffs = satellite.ballistic_coeffs
+    wx, c, s, cdf = draws.transverse(rates)
+    sin_psi = s * draws.cos_phi0 - c * draws.sin_phi0
+    cos_psi = c * draws.cos_phi0 + s * draws.sin_phi0
+    R = satellite.Jx * wx / satellite.Jn
+    heights = jnp.linspace(jnp.asarray(H, jnp.float64), jnp.asarray(H_star, jnp.float64), n_heights)
+    a_path = satellite.restoring_coefficient(heights, atmosphere)
+    a0, a1 = a_path[0], a_path[-1]
+    al0 = draws.alpha0
+    stable = (a0 < 0) & (a1 < 0)
+    args = (alpha_star, draws.sin_alpha0, draws.sin_half_alpha0, sin_psi, R, a0)
+    lo, up = _separation_root(*args)
+    p_sep = _conditional_probability(*args, cdf)
+    # Starting guess: the separation threshold of the angle that the small-amplitude law
+    # α_max ∝ |a|^(−1/4) maps onto α* at H* (where that lies in the regular regime).
+    ratio = _safe_div(a1, jnp.where(stable, a0, -1.0)) ** 0.25
+    al_up = jnp.minimum(jnp.asarray(alpha_star, jnp.float64) * ratio, 0.5 * (jnp.asarray(alpha_star) + jnp.pi))
+    guess, up_guess = _separation_root(al_up, *args[1:])
+    guess = jnp.where(up_guess, jnp.maximum(guess, lo), lo * ratio)
+
+    # Newton on stopped constants: nothing is differentiated through the iterations.
+    cst = _SG((cos_psi, sin_psi, al0, R, a_path))
+    h = lambda w, cp, sp, al, R, ap, full=True: _alpha_max_end(w, cp, sp, al, R, ap, coupling, coeffs, full) - alpha_star  # noqa: E731
+    # The iterations use the plain RK4 path: its action-based separatrix correction switches on
+    # for the whole batch as soon as one iterate is near a separatrix (costly, and heavy to
+    # compile under jvp); the final implicit step uses the corrected path.
+    h_sg = lambda w: h(w, *cst, full=False)  # noqa: E731
+    unit = jnp.ones_like(lo)
+    scale = 1e-3 * jnp.sqrt(jnp.maximum(-_SG(a0), _TINY))  # a rate step where x = 0 and no bracket
+
+    def body(_, state):
+        x, lo, hi = state
+        hx, dh = jax.jvp(h_sg, (x,), (unit,))
+        below = hx <= 0
+        lo, hi = jnp.where(below, x, lo), jnp.where(below, hi, x)
+        xn = x - _safe_div(hx, dh)
+        inside = (dh > 0) & (xn > lo) & (xn < hi) & jnp.isfinite(xn)
+        fallback = jnp.where(jnp.isfinite(hi), 0.5 * (lo + hi), jnp.maximum(2.0 * x, x + scale))
+        return jnp.where(inside, xn, fallback), lo, hi
+
+    lo_s = _SG(lo)
+    x, lo_n, hi_n = jax.lax.fori_loop(0, n_newton, body, (_SG(guess), lo_s, jnp.full_like(lo_s, jnp.inf)))
+    x = _SG(x)
+    # Implicit-function step: ω* = x − h(x; θ)/∂h/∂ω_t, with the slope stopped, gives
+    # dω*/dθ = −(∂h/∂θ)/(∂h/∂ω_t) exactly.
+    hx, dh = jax.jvp(lambda w: h(w, cos_psi, sin_psi, al0, R, a_path), (x,), (unit,))
+    dh = _SG(dh)
+    w_star = x - _safe_div(hx, dh)
+    # No root above a zero lower bound (α* ≤ α0 and α_max(H*) > α* already at rest): ω* = 0.
+    none = (x <= 0) & (_SG(hx) > 0)
+    w_star = jnp.where(none | ~(dh > 0), x, w_star)
+    regular = up & stable
+    return w_star, _SG(hx), regular, p_sep, cdf
+
+
+def descent_probability_samples(satellite, draws: RateNoise, rates, alpha_star, H, H_star, atmosphere,
+                                coupling="drag", n_heights: int = DESCENT_HEIGHTS,
+                                n_newton: int = DESCENT_NEWTON) -> Float[Array, " n"]:
+    """Per-draw conditional probabilities P(α_max(H*) ≤ α* | θ, ωx, α0, φ0) after the descent
+    from the separation altitude H (m) to H_star (m).
+
+    For fixed (ψ, ωx, α0) the event is again ω_t ≤ ω_t*, now with α_max(H*; ω_t*) = α* on the
+    `descent.alpha_max_path` (``coupling`` "drag" or "article"; ``n_heights`` heights uniform
+    in H from H to H*). ω_t* is found by ``n_newton`` safeguarded Newton steps (bracket
+    [ω_t*(H), ∞): the separation threshold is a lower bound, the descent lowers α_max; the slope
+    by forward-mode jvp through the path), started from the separation threshold of the angle
+    α* (a*/a0)^(1/4) (the small-amplitude law), and finished by an implicit-function step, so
+    the gradient w.r.t. satellite, rates and design is exact without differentiating through the
+    iterations. Then P = F_t(ω_t*).
+
+    Draws in the corner A2 = s*² − g² ≤ 0 at separation (α* within α0 of 180°, where α_max is
+    not monotone in ω_t) keep their separation-altitude probability: a lower bound there.
+    """
+    w_star, _, regular, p_sep, cdf = descent_threshold(satellite, draws, rates, alpha_star, H, H_star, atmosphere,
+                                                       coupling, n_heights, n_newton)
+    p = cdf(jnp.maximum(w_star, 0.0))
+    return jnp.where(regular, p, p_sep)
+
+
+def probability(satellite, draws: RateNoise, rates, alpha_star, H, atmosphere, H_star=None, coupling="drag",
+                n_heights: int = DESCENT_HEIGHTS, n_newton: int = DESCENT_NEWTON) -> tuple[Array, Array]:
+    """Conditional-MC estimate of P(α_max ≤ α*) and its standard error.
+
+    At the altitude H (m) where the rates are given (``H_star=None``), or at a lower H_star (m)
+    after the adiabatic descent from H (`descent_probability_samples`: ``coupling``,
+    ``n_heights``, ``n_newton``).
+    """
+    if H_star is None:
+        return _mean_se(probability_samples(satellite, draws, rates, alpha_star, H, atmosphere))
+    samples = descent_probability_samples(satellite, draws, rates, alpha_star, H, H_star, atmosphere, coupling,
+                                          n_heights, n_newton)
+    return _mean_se(samples)
 
 
 def oscillations(satellite, draws: RateNoise, rates, H, atmosphere) -> Oscillation:
@@ -310,15 +466,25 @@ def quantile(satellite, draws: RateNoise, rates, p, H, atmosphere, n_iter: int =
 
 
 def plain_monte_carlo(satellite, sampler: SeparationSampler, key: PRNGKeyArray, n: int, alpha_star, H, atmosphere,
-                      block: int = 50_000) -> dict:
+                      block: int = 50_000, H_star=None, coupling="drag", dH: float = 2e3) -> dict:
     """Independent plain Monte Carlo (indicator counts), in blocks: P̂(α_max ≤ α*), its standard
-    error, E[β̄] and its standard error, from n fresh samples of ``sampler`` (no conditioning)."""
+    error, E[β̄] and its standard error, from n fresh samples of ``sampler`` (no conditioning).
+
+    With ``H_star`` (m, < H) α_max and β̄ are those at H*, after `descent.track` from H on a
+    height grid of step ≤ ``dH`` (m) with ``coupling``."""
     stats = []
     block = min(block, n)
     alpha_star, H = jnp.asarray(alpha_star, jnp.float64), jnp.asarray(H, jnp.float64)
+    if H_star is not None:
+        k = max(1, int(np.ceil((float(H) - float(H_star)) / dH)))
+        heights = jnp.linspace(H, jnp.asarray(H_star, jnp.float64), k + 1)
     for i, start in enumerate(range(0, n, block)):
         # Full blocks only (one compiled shape); the last one is truncated after evaluation.
-        out = _indicator_block(satellite, sampler.sample(jax.random.fold_in(key, i), block), alpha_star, H, atmosphere)
+        states = sampler.sample(jax.random.fold_in(key, i), block)
+        if H_star is None:
+            out = _indicator_block(satellite, states, alpha_star, H, atmosphere)
+        else:
+            out = _indicator_block_descent(satellite, states, alpha_star, heights, atmosphere, coupling)
         stats.append(jax.tree.map(lambda x: x[: n - start], out))
     hit = jnp.concatenate([s[0] for s in stats])
     beta = jnp.concatenate([s[1] for s in stats])
@@ -338,3 +504,15 @@ def _indicator_block(satellite, states, alpha_star, H, atmosphere):
     osc = Oscillation.from_initial_state(states.alpha0, alpha_dot0, omega_perp0, R, a)
     amax = osc.alpha_max
     return (amax <= alpha_star).astype(jnp.float64), osc.mean_ballistic_coefficient(satellite.ballistic_coeffs), amax
+
+
+@eqx.filter_jit
+def _indicator_block_descent(satellite, states, alpha_star, heights, atmosphere, coupling):
+    alpha_dot0, omega_perp0 = initial_rates(states.omega, states.phi0)
+    R = satellite.Jx * states.omega[:, 0] / satellite.Jn
+    a = satellite.restoring_coefficient(heights, atmosphere)
+    osc0 = Oscillation.from_initial_state(states.alpha0, alpha_dot0, omega_perp0, R, a[0])
+    osc = descent.track(osc0, a, coupling, satellite.ballistic_coeffs)
+    end = jax.tree.map(lambda x: x[-1], osc)
+    amax = end.alpha_max
+    return (amax <= alpha_star).astype(jnp.float64), end.mean_ballistic_coefficient(satellite.ballistic_coeffs), amax
