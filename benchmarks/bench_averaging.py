@@ -1,7 +1,8 @@
 """Benchmark of nanosat_jax.averaging: (α_max, β̄) for 10⁶ initial conditions, and descent tracking.
 
 1. Separation: random initial states → ``Oscillation.from_initial_state`` → α_max and β̄ (eq. 6),
-   against a scipy per-sample loop (numpy roots, scipy Carlson, Gauss–Legendre) on a subset.
+   against a scipy per-sample loop (numpy roots, scipy Carlson, Gauss–Legendre) on a subset; and
+   the same outputs by ``averaging.separation_outputs`` (blockwise ``lax.map``).
 2. Descent: ``at_altitude`` inside a ``lax.scan`` over heights with continuation (as
    ``monte_carlo.descent_outputs`` does), compile time and run time.
 
@@ -63,6 +64,13 @@ def separation_fn(mod):
     return batch
 
 
+def separation_blocked_fn(mod):
+    """``averaging.separation_outputs`` (blockwise ``lax.map``); the composition where a revision lacks it."""
+    if not hasattr(mod, "separation_outputs"):
+        return separation_fn(mod)
+    return jax.jit(lambda al, ad, wp, R, a: mod.separation_outputs(al, ad, wp, R, a, jnp.asarray(COEFFS)))
+
+
 def descent_fn(mod, ratios, n_iter):
     """α_max at each a = a0·ratio (|a| grows 27× over the descent), continuation from the last."""
 
@@ -112,9 +120,13 @@ def scipy_one(al, ad, wp, R, a):
 
 def run(mod, x, xd, ratios, n_iter):
     t_c, t_run, out = timed(separation_fn(mod), x)
+    b_c, b_run, out_blk = timed(separation_blocked_fn(mod), x)
     d_c, d_run, alpha = timed(descent_fn(mod, ratios, n_iter), xd, repeats=2)
     n, nd = x[0].shape[0], xd[0].shape[0]
+    dev_blk = max(float(np.max(np.abs(np.asarray(u) - np.asarray(v)))) for u, v in zip(out, out_blk))
     res = dict(separation=dict(n=n, compile_s=t_c, run_s=t_run, samples_per_s=n / t_run),
+               separation_blocked=dict(n=n, compile_s=b_c, run_s=b_run, samples_per_s=n / b_run,
+                                       max_abs_dev_from_separation=dev_blk),
                descent=dict(n=nd, heights=int(ratios.shape[0]), n_iter=n_iter, compile_s=d_c, run_s=d_run,
                             sample_heights_per_s=nd * ratios.shape[0] / d_run))
     return res, out, np.asarray(alpha)
@@ -144,6 +156,7 @@ def main():
         result["baseline"] = dict(revision=args.baseline, **before)
         result["speedup"] = dict(
             separation_run=before["separation"]["run_s"] / result["separation"]["run_s"],
+            separation_blocked_run=before["separation"]["run_s"] / result["separation_blocked"]["run_s"],
             descent_run=before["descent"]["run_s"] / result["descent"]["run_s"],
             descent_compile=before["descent"]["compile_s"] / result["descent"]["compile_s"],
         )

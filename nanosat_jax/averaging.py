@@ -860,3 +860,42 @@ def action_integral(R: Scalar, G: Scalar, a: Scalar, E: Scalar) -> Float[Array, 
 def alpha_max_at_altitude(R: Scalar, G: Scalar, a: Scalar, E: Scalar, a_new: Scalar) -> Float[Array, "..."]:
     """α_max (rad) after a changes slowly to a_new with R, G and J fixed; π if it tumbles."""
     return Oscillation.from_constants(R, G, a, E).at_altitude(a_new).alpha_max
+
+
+SEPARATION_BLOCK = 8192
+"""Default block size of :func:`separation_outputs` (elements evaluated together)."""
+
+
+def separation_outputs(
+    alpha0: Scalar,
+    alpha_dot0: Scalar,
+    omega_perp0: Scalar,
+    R: Scalar,
+    a: Scalar,
+    coeffs: Float[ArrayLike, "n+1"],
+    block: int = SEPARATION_BLOCK,
+) -> tuple[Float[Array, "..."], Float[Array, "..."]]:
+    """(α_max, β̄) of ``Oscillation.from_initial_state(...)`` for a batch, evaluated blockwise.
+
+    The same values as ``o.alpha_max`` and ``o.mean_ballistic_coefficient(coeffs)`` (and the
+    same derivatives), but large batches are split into blocks of ``block`` elements mapped by
+    ``lax.map``: the ~80 kernels of the closed form then work on cache-resident arrays instead of
+    streaming every intermediate of the whole batch through memory (~2× faster on CPU for 10⁶
+    states). ``coeffs`` (a_σ0, …, a_σn) must not be batched.
+    """
+    coeffs = jnp.asarray(coeffs, jnp.float64)
+    xs = jnp.broadcast_arrays(*(jnp.asarray(v, jnp.float64) for v in (alpha0, alpha_dot0, omega_perp0, R, a)))
+    shape, size = xs[0].shape, xs[0].size
+
+    def one(al, ad, wp, R_, a_):
+        o = Oscillation.from_initial_state(al, ad, wp, R_, a_)
+        return o.alpha_max, o.mean_ballistic_coefficient(coeffs)
+
+    if size <= block:
+        return one(*xs)
+    nb = -(-size // block)
+    pad = nb * block - size
+    # Padding repeats the first state (a valid one: no placeholder branches are exercised).
+    flat = [jnp.concatenate([v.ravel(), jnp.broadcast_to(v.ravel()[:1], (pad,))]) if pad else v.ravel() for v in xs]
+    out = jax.lax.map(lambda t: one(*t), tuple(v.reshape(nb, block) for v in flat))
+    return tuple(o.reshape(-1)[:size].reshape(shape) for o in out)

@@ -228,7 +228,8 @@ def _k_e_agm(m1):
         ch = m * ch * ch / (4.0 * a_next)
         return a_next, jnp.sqrt(a * b), ch, s + w * m * ch * ch, 2.0 * w
 
-    a, _, _, s, _ = jax.lax.fori_loop(1, _N_AGM, step, (a, b, ch, s, 2.0 * jnp.ones_like(m1)))
+    # The weight 2^(n−1) is a scalar carry (the same for every element).
+    a, _, _, s, _ = jax.lax.fori_loop(1, _N_AGM, step, (a, b, ch, s, jnp.asarray(2.0, m1.dtype)))
     ok = m1 > 0
     rf = jnp.where(ok, jnp.pi / (2.0 * jnp.where(ok, a, 1.0)), jnp.inf)
     return rf, 3.0 * rf * s

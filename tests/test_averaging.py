@@ -416,3 +416,22 @@ def test_roots_near_separatrix_planar():
         assert abs(float(o.w1) / w1 - 1) < 1e-15 / delta
         assert abs(float(o.amp) - (2 - w1)) < 1e-15
         assert float(o.w0) == 0.0 and float(o.v2) == 0.0 and bool(o.stabilized)
+
+
+def test_separation_outputs_blockwise():
+    """The blockwise entry point gives the composition's values, with padding and any shape."""
+    rng = np.random.default_rng(7)
+    n = 3 * 16 + 5
+    s = np.deg2rad(0.2)
+    x = (rng.uniform(0.0, 3.0, n), rng.normal(0, s, n), rng.normal(0, s, n), rng.normal(0, s, n),
+         -rng.uniform(0.5e-5, 2e-5, n))
+    coeffs = jnp.asarray([2.0, 0.3, -0.5, 0.1, 0.05])
+    o = Oscillation.from_initial_state(*x)
+    ref = (o.alpha_max, o.mean_ballistic_coefficient(coeffs))
+    for block in (16, 1000):
+        got = jax.jit(lambda *v: av.separation_outputs(*v, coeffs, block=block))(*x)
+        for g, r in zip(got, ref):
+            np.testing.assert_allclose(np.asarray(g), np.asarray(r), rtol=1e-14, atol=1e-15)
+    got = av.separation_outputs(*(np.asarray(v)[:48].reshape(6, 8) for v in x), coeffs, block=16)
+    assert got[0].shape == (6, 8)
+    np.testing.assert_allclose(np.asarray(got[1]).ravel(), np.asarray(ref[1])[:48], rtol=1e-14)
