@@ -412,7 +412,8 @@ def probability(satellite, draws: RateNoise, rates, alpha_star, H, atmosphere, H
     after the adiabatic descent from H (`descent_probability_samples`: ``coupling``,
     ``n_heights``, ``n_newton``).
     """
-    if H_star is None:
+    if H_star is None or (not isinstance(H_star, jax.core.Tracer) and not isinstance(H, jax.core.Tracer)
+                          and float(H_star) == float(H)):
         return _mean_se(probability_samples(satellite, draws, rates, alpha_star, H, atmosphere))
     samples = descent_probability_samples(satellite, draws, rates, alpha_star, H, H_star, atmosphere, coupling,
                                           n_heights, n_newton)
