@@ -1,9 +1,15 @@
 """Benchmark: Monte Carlo studies by the closed-form core vs brute-force integration.
 
-1. separation: samples/s for 10⁶ separations (α_max and β̄), compile excluded;
+1. separation: samples/s for 10⁶ separations (α_max and β̄), compile excluded (a warm-up run of
+   the same size compiles every block shape first);
 2. descent: wall time of 10⁴ samples 380 → 330 km on a 2 km grid (after compile);
 3. the same descent by direct integration of eqs. (1)+(2) for a subset (this project's diffrax
-   integrator, vmapped), extrapolated to 10⁴ samples, and its α_max(330 km) difference.
+   integrator, vmapped), at several tolerances, extrapolated to 10⁴ samples. "Matched accuracy":
+   α_max at the end is measured on the last three periods of each integration and compared with
+   the tightest run (the reference). The averaged path differs from the reference by the
+   adiabatic theory's own error; the ratio is taken against the loosest tolerance whose own
+   error is no larger than that — the cheapest brute-force run as accurate as the averaged one.
+   heyoka's ensemble propagation would be the other engine; it is not a dependency here.
 Writes benchmarks/results/bench_monte_carlo.json.
 
     python benchmarks/bench_monte_carlo.py [--separation 1000000] [--descent 10000] [--subset 4]
@@ -21,11 +27,30 @@ from nanosat_jax import integrate, monte_carlo, motion, sampling
 from nanosat_jax.presets import samsat_qb50_like
 from _common import write
 
+H0, H1, DH = 380e3, 330e3, 2e3
+TOLERANCES = (1e-6, 1e-7, 1e-8, 1e-9)
+REFERENCE_RTOL = 1e-11
+
 
 def timed(fn):
     start = time.perf_counter()
     out = jax.block_until_ready(fn())
     return out, time.perf_counter() - start
+
+
+def brute_force(sat, atm, states, t1, window, rtol):
+    """α_max over the last ``window`` seconds (rad), the height there (m), and the wall time (s)."""
+    alpha_dot0, omega_perp0 = motion.initial_rates(states.omega, states.phi0)
+    R = sat.Jx * states.omega[:, 0] / sat.Jn
+    G = R * jnp.cos(states.alpha0) + omega_perp0 * jnp.sin(states.alpha0)
+    ts = jnp.linspace(t1 - window, t1, 4001)
+    run = lambda: integrate.simulate_descent(sat, atm, R, G, states.alpha0, alpha_dot0, H0, t1, integrate.SaveSeries(ts),
+                                             rtol=rtol, atol=rtol * 1e-2, max_steps=50_000_000)  # fmt: skip
+    timed(run)  # compile
+    y, t = timed(run)
+    alpha, H = np.abs(np.asarray(y[0])), np.asarray(y[2])
+    k = np.argmax(alpha, axis=1)
+    return alpha.max(axis=1), H[np.arange(len(k)), k], t
 
 
 def main():
@@ -39,31 +64,45 @@ def main():
     key = jax.random.PRNGKey(0)
     result = {}
 
-    monte_carlo.separation_study(sat, smp, key, 1000, progress=False)  # compile
-    _, t = timed(lambda: monte_carlo.separation_study(sat, smp, key, args.separation, progress=False).samples["beta_bar"])
+    sep = lambda: monte_carlo.separation_study(sat, smp, key, args.separation, progress=False).samples["beta_bar"]  # noqa: E731
+    timed(sep)  # compiles every block shape of this n
+    _, t = timed(sep)
     result["separation"] = {"samples": args.separation, "seconds": t, "samples_per_s": args.separation / t}
     print(f"separation: {args.separation} samples in {t:.2f} s ({args.separation / t:,.0f}/s)")
 
-    kw = dict(H0=380e3, H_end=330e3, dH=2e3, report_heights=(380e3, 330e3), progress=False)
-    monte_carlo.descent_study(sat, smp, key, 100, **kw)  # compile (same block shape class)
-    res, t = timed(lambda: monte_carlo.descent_study(sat, smp, key, args.descent, **kw).samples["lifetime"])
-    result["descent"] = {"samples": args.descent, "seconds": t, "grid_points": 26}
-    print(f"descent 380 → 330 km: {args.descent} samples in {t:.2f} s")
+    kw = dict(H0=H0, H_end=H1, dH=DH, report_heights=(H0, H1), progress=False)
+    desc = lambda: monte_carlo.descent_study(sat, smp, key, args.descent, **kw).samples["lifetime"]  # noqa: E731
+    _, t_first = timed(desc)
+    _, t = timed(desc)
+    result["descent"] = {"samples": args.descent, "seconds": t, "first_call_seconds": t_first, "grid_points": round((H0 - H1) / DH) + 1}
+    print(f"descent {H0 / 1e3:g} → {H1 / 1e3:g} km: {args.descent} samples in {t:.2f} s (first call, with compile, {t_first:.1f} s)")
 
     m = args.subset
-    states = monte_carlo.sample_block(smp, key, 0, m)
-    avg = monte_carlo.descent_outputs(sat, states, jnp.asarray(380e3 - 2e3 * np.arange(26)), atm)
-    alpha_dot0, omega_perp0 = motion.initial_rates(states.omega, states.phi0)
-    R = sat.Jx * states.omega[:, 0] / sat.Jn
-    G = R * jnp.cos(states.alpha0) + omega_perp0 * jnp.sin(states.alpha0)
+    states = monte_carlo.sample_block(smp, key, 1, m)  # a block of its own: independent of the study
+    heights = jnp.asarray(H0 - DH * np.arange(result["descent"]["grid_points"]))
+    avg = monte_carlo.descent_outputs(sat, states, heights, atm)
+    osc_end = monte_carlo.oscillation_at_separation(sat, states, H1, atm)
     t1 = float(np.max(avg["time"][:, -1]))
-    run = lambda: integrate.simulate_descent(sat, atm, R, G, states.alpha0, alpha_dot0, 380e3, t1, integrate.SaveFinal(), rtol=1e-9, atol=1e-11, max_steps=10_000_000)
-    timed(run)  # compile
-    final, t = timed(run)
-    brute = t * args.descent / m
-    result["brute_force"] = {"subset": m, "seconds_subset": t, "extrapolated_seconds": brute, "simulated_time_s": t1, "rtol": 1e-9}
-    result["speedup_descent"] = brute / result["descent"]["seconds"]
-    print(f"brute-force (1)+(2): {t:.1f} s for {m} samples → {brute:,.0f} s extrapolated; ratio {result['speedup_descent']:,.0f}×")
+    window = 3.0 * float(np.max(np.where(np.isfinite(osc_end.period), osc_end.period, 0.0)))
+    ref, H_ref, t_ref = brute_force(sat, atm, states, t1, window, REFERENCE_RTOL)
+    averaged = np.array([np.interp(-h, -np.asarray(heights), np.asarray(avg["alpha_max"][i])) for i, h in enumerate(H_ref)])
+    avg_err = float(np.max(np.abs(averaged - ref)))
+    runs = []
+    for rtol in TOLERANCES:
+        alpha, _, t = brute_force(sat, atm, states, t1, window, rtol)
+        runs.append({"rtol": rtol, "seconds_subset": t, "max_abs_alpha_max_error_rad": float(np.max(np.abs(alpha - ref)))})
+        print(f"brute force rtol {rtol:g}: {t:.1f} s for {m} samples, α_max error {np.rad2deg(runs[-1]['max_abs_alpha_max_error_rad']):.2e}°")
+    matched = [r for r in runs if r["max_abs_alpha_max_error_rad"] <= avg_err]
+    pick = max(matched, key=lambda r: r["rtol"]) if matched else min(runs, key=lambda r: r["rtol"])
+    brute = pick["seconds_subset"] * args.descent / m
+    result["brute_force"] = {
+        "subset": m, "simulated_time_s": t1, "reference_rtol": REFERENCE_RTOL, "reference_seconds_subset": t_ref,
+        "averaged_max_abs_alpha_max_error_rad": avg_err, "runs": runs, "matched_rtol": pick["rtol"],
+        "matched": bool(matched), "extrapolated_seconds": brute,
+    }  # fmt: skip
+    result["speedup_descent_at_matched_accuracy"] = brute / result["descent"]["seconds"]
+    print(f"averaged path vs reference: {np.rad2deg(avg_err):.3f}°; brute force as accurate at rtol {pick['rtol']:g}: "
+          f"{brute:,.0f} s extrapolated to {args.descent} → ratio {result['speedup_descent_at_matched_accuracy']:,.0f}×")
     print(f"wrote {write('bench_monte_carlo', result)}")
 
 

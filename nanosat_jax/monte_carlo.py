@@ -1,8 +1,9 @@
-"""Monte Carlo studies of α_max and β̄ at separation and during descent — no ODE integration.
+"""Monte Carlo studies of α_max and β̄ at separation and during descent — the motion is never integrated.
 
 Each sample's motion constants come from its separation state; the closed-form core
-(`averaging.Oscillation`) gives α_max and β̄ at separation, and the adiabatic invariant J gives
-them at any lower altitude (R, G fixed, a(H) growing). The averaged descent, eq. (2) with β̄(H):
+(`averaging.Oscillation`) gives α_max and β̄ at separation, and the averaged drift equation of
+`descent` (the adiabatic invariant J in differential form, R and G fixed, a(H) growing) gives them
+at any lower altitude: one scalar equation per sample on the altitude grid. The averaged descent, eq. (2) with β̄(H):
 
     dH/dt = −2 β̄(H) q(H) V(H) / g(H),   t(H) = ∫_H^{H0} dH' / |dH/dt|,
 
@@ -29,7 +30,7 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Float, PRNGKeyArray
 
-from . import provenance, statistics
+from . import descent, provenance, statistics
 from .atmosphere import USSA76
 from .averaging import Oscillation
 from .motion import initial_rates
@@ -83,68 +84,28 @@ def _log_mean(x, y):
     return jnp.where(close, x * (1.0 + 0.5 * (r - 1.0)), x * (safe - 1.0) / jnp.log(safe))
 
 
-def _beta_moments(osc: Oscillation, satellite, beta_fn):
-    """(⟨β⟩, ⟨β cos α⟩, ⟨cos α⟩) over the oscillation: eq. (6) sums, or quadrature of beta_fn."""
-    if beta_fn is None:
-        c = satellite.ballistic_coeffs
-        N = osc.mean_cos_powers(c.shape[-1])
-        return jnp.sum(N[..., :-1] * c, -1), jnp.sum(N[..., 1:] * c, -1), N[..., 1]
-    return osc.mean_value(beta_fn), osc.mean_value(lambda al: beta_fn(al) * jnp.cos(al)), osc.mean_value(jnp.cos)
-
-
 def descent_outputs(
     satellite,
     states: SeparationStates,
     heights: Float[Array, " h"],
     atmosphere,
     beta_fn=None,
-    newton_iters: int = 16,
+    substeps: int = 1,
     coupling: str = "drag",
 ) -> dict:
     """α_max(H), β̄(H) and the time t(H) (s) to descend from heights[0] to each height (m).
 
     ``heights`` must be decreasing, heights[0] the separation altitude. Shapes (n, h).
-
-    ``coupling="article"``: J is held fixed (the article's adiabatic invariant). That neglects
-    that the descent rate itself depends on the phase of the oscillation (Ḣ ∝ β(α)), so a(t)
-    changes faster when α is large: with Ė = ȧ cos α, ∂J/∂E = T/2 and ∂J/∂a = −(T/2)⟨cos α⟩,
-    averaging over a period gives the first-order drift
-
-        dJ/dH = (T/2) (da/dH) (⟨β cos α⟩/⟨β⟩ − ⟨cos α⟩),
-
-    of the same order as the change of a itself. ``coupling="drag"`` (default) integrates it
-    (Heun's rule on the height grid); the direct integration of eqs. (1)+(2) in the tests agrees
-    with it and not with a constant J. Each adiabatic solve starts from the previous height's
-    α_max (continuation).
+    α_max(H) follows the adiabatic drift equation of `descent` (RK4 in ln|a| with ``substeps``
+    steps per grid interval, Newton-corrected on the action near separatrix crossings).
+    ``coupling="drag"`` (default) accounts for the descent rate depending on the phase of the
+    oscillation (Ḣ ∝ β(α)), which makes J drift at first order; ``"article"`` holds J fixed as
+    the article does. The direct integration of eqs. (1)+(2) in the tests agrees with the first
+    and not with the second.
     """
-    if coupling not in ("drag", "article"):
-        raise ValueError(f"coupling must be 'drag' or 'article', got {coupling!r}")
     osc0 = oscillation_at_separation(satellite, states, heights[0], atmosphere)
-    a_of = lambda H: satellite.restoring_coefficient(H, atmosphere)
-    a = a_of(heights)
-    da_dH = jax.vmap(jax.grad(a_of))(heights)
-
-    def solve(J, a_h, guess):
-        return osc0.at_altitude(a_h, n_iter=newton_iters, alpha_max_guess=guess, action=J)
-
-    def slope(osc, da):
-        if coupling == "article":
-            return jnp.zeros_like(osc.R)
-        beta, beta_cos, cos = _beta_moments(osc, satellite, beta_fn)
-        return 0.5 * osc.period * da * (beta_cos / beta - cos)
-
-    def step(carry, inputs):
-        J, osc = carry
-        a_next, da_now, da_next, dH = inputs
-        k1 = slope(osc, da_now)
-        predictor = solve(J + dH * k1, a_next, osc.alpha_max)
-        J_next = J + 0.5 * dH * (k1 + slope(predictor, da_next))
-        new = solve(J_next, a_next, predictor.alpha_max) if coupling == "drag" else predictor
-        return (J_next, new), new
-
-    inputs = (a[1:], da_dH[:-1], da_dH[1:], jnp.diff(heights))
-    _, path = jax.lax.scan(step, (osc0.action(), osc0), inputs)
-    osc = jax.tree.map(lambda x0, xs: jnp.concatenate([x0[None], xs]), osc0, path)
+    a = satellite.restoring_coefficient(heights, atmosphere)
+    osc = descent.track(osc0, a, coupling, satellite.ballistic_coeffs, beta_fn, substeps)
     alpha_max, beta, stabilized = osc.alpha_max, mean_beta(osc, satellite, beta_fn), osc.stabilized
     rate = 2.0 * beta * (dynamic_pressure(heights, atmosphere) * circular_velocity(heights) / gravity(heights))[:, None]
     inv = 1.0 / rate
@@ -342,7 +303,7 @@ def descent_study(
     beta_fn: Callable | None = None,
     progress: bool = True,
     checkpoint_dir=None,
-    newton_iters: int = 16,
+    substeps: int = 1,
     coupling: str = "drag",
     worker: tuple[int, int] | None = None,
 ) -> StudyResult | None:
@@ -350,13 +311,16 @@ def descent_study(
 
     ``coupling``: "drag" (default) follows the action with its first-order drift due to the
     phase-dependent descent rate; "article" holds J fixed as the article does (see
-    `descent_outputs`). ``worker``: as in `separation_study`.
+    `descent_outputs`). ``substeps``: RK4 steps per grid interval of the drift equation.
+    ``worker``: as in `separation_study`.
 
     Altitudes in m on the grid H0, H0 − dH, …, H_end (H_end must lie on it, as must every
     report height). Samples: ``alpha_max``, ``beta_bar``, ``time`` of shape (n, len(grid)) and
     the grid ``heights``; ``lifetime`` = time to H_end, s.
     """
     atmosphere = USSA76() if atmosphere is None else atmosphere
+    if coupling not in ("drag", "article") or substeps < 1:
+        raise ValueError(f"need coupling 'drag' or 'article' and substeps >= 1, got {coupling!r}, {substeps}")
     steps = (H0 - H_end) / dH
     if not (H0 > H_end and dH > 0 and abs(steps - round(steps)) < 1e-9):
         raise ValueError(f"need H0 > H_end and (H0 − H_end)/dH an integer, got H0={H0}, H_end={H_end}, dH={dH}")
@@ -368,7 +332,7 @@ def descent_study(
             raise ValueError(f"report height {h} m is not on the grid {H0}…{H_end} step {dH}")
         index[h] = int(i[0])
     grid = jnp.asarray(heights)
-    args = (satellite, grid, atmosphere, beta_fn, newton_iters, coupling)
+    args = (satellite, grid, atmosphere, beta_fn, substeps, coupling)
     samples = run_chunks(descent_outputs, args, sampler, key, n, progress, checkpoint_dir, worker=worker)
     if samples is None:
         return None
@@ -390,6 +354,6 @@ def descent_study(
         study="descent", n=n, key=np.asarray(jax.random.key_data(key)).tolist(), H0_m=H0, H_end_m=H_end, dH_m=dH,
         satellite=satellite.describe(), sampler=sampler.describe(), atmosphere=atmosphere.describe(),
         beta="exact quadrature of beta_fn" if beta_fn is not None else "eq. (6) on the cos-series",
-        newton_iters=newton_iters, coupling=coupling, block=BLOCK,
+        substeps=substeps, coupling=coupling, block=BLOCK,
     )
     return StudyResult(samples, summary, prov)

@@ -1,0 +1,231 @@
+"""α_max along a slow descent: the adiabatic drift equation, integrated in ln|a|.
+
+With R and G fixed, the energy of eq. (4) changes only through a: along the trajectory
+dE/dt = ȧ cos α exactly, i.e. dE = cos α da pointwise. Over one period, a changes by da:
+
+- ``coupling="article"`` takes ȧ constant over the period, dE = ⟨cos α⟩ da. That is the article's
+  adiabatic invariant: ∂J/∂E = T/2 and ∂J/∂a = −(T/2)⟨cos α⟩ give dJ = 0 (eqs. 7–8).
+- ``coupling="drag"`` (default) accounts for a depending on the height, which falls at the rate
+  Ḣ ∝ β(α) (eq. 2): the period's da is accumulated fastest where β is large, so
+  dE = (⟨β cos α⟩/⟨β⟩) da and J drifts at first order, dJ/dH = (T/2)(da/dH)(⟨β cos α⟩/⟨β⟩ −
+  ⟨cos α⟩). Direct integration of eqs. (1)+(2) follows this and not a constant J
+  (tests/test_monte_carlo.py).
+
+The turning point x1 = cos α_max stays a root of f (eq. 4 with u̇ = 0): f′(x1) dx1 +
+2(1 − x1²)(dE − x1 da) = 0 with f′(x1) = 2|a| A (x1 − x0) and dE − x1 da = A μ da, where
+μ = ⟨w (cos α − x1)/A⟩/⟨w⟩ ∈ [0, 1] is the mean normalized swing (weight w = 1 or β). With
+L = ln|a| the amplitude A cancels:
+
+    dα_max/dL = −sin α_max · μ / (x1 − x0),
+
+a smooth equation at every amplitude (planar small-amplitude limit: α_max ∝ |a|^(−1/4)) whose
+right side needs only the oscillation built from α_max (`Oscillation.from_alpha_max`: no root
+search, no action integral, no R_J). It is integrated by classical RK4 in L.
+
+Samples that are not librating at the start (α reaches 180°: planar rotation over the top) have
+no α_max to follow; they are handed to the constant-J solve `Oscillation.at_altitude`, which
+captures them into libration once the separatrix action exceeds theirs.
+"""
+
+from __future__ import annotations
+
+from math import comb
+from typing import Callable, Literal
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jaxtyping import Array, ArrayLike, Float
+
+from .averaging import Oscillation, _safe_div, _safe_sqrt
+
+_M_NEAR = 0.5
+"""Newton-correct an interval's α_max on J when some sample ends with m above this."""
+Coupling = Literal["drag", "article"]
+
+
+def _check_coupling(coupling):
+    if coupling not in ("drag", "article"):
+        raise ValueError(f"coupling must be 'drag' or 'article', got {coupling!r}")
+
+
+def _swing_means(osc, coupling, coeffs, beta_fn):
+    """(μ_w, μ_1): μ of `mean_swing` for the coupling's weight and for w = 1."""
+    _check_coupling(coupling)
+    if coupling == "article":
+        mu1 = osc.mean_swing_powers(1)[..., 1]
+        return mu1, mu1
+    if beta_fn is not None:
+        return osc.mean_swing_value(beta_fn) / osc.mean_value(beta_fn), osc.mean_swing_powers(1)[..., 1]
+    if coeffs is None:
+        raise ValueError("coupling='drag' needs the β series coeffs or beta_fn")
+    c = jnp.asarray(coeffs, jnp.float64)
+    n = c.shape[-1] - 1
+    g = osc.mean_swing_powers(n + 1)
+    # β(x1 + A y) = Σ_r b_r y^r with b_r = A^r Σ_i C(i, r) x1^(i−r) c_i; then ⟨β⟩ = Σ b_r ⟨y^r⟩
+    # and ⟨β y⟩ = Σ b_r ⟨y^(r+1)⟩. Written as a few array ops (compiles small, also backwards).
+    k = np.arange(n + 1)
+    shift = np.array([[comb(i, r) if i >= r else 0 for i in k] for r in k], dtype=np.float64)
+    x1p = jnp.stack([osc.x1**j for j in k], axis=-1)
+    Ap = jnp.stack([osc.amp**j for j in k], axis=-1)
+    b = Ap * jnp.einsum("ri,...ri->...r", shift * c, x1p[..., np.clip(k[None, :] - k[:, None], 0, n)])
+    beta, beta_y = jnp.sum(b * g[..., :-1], axis=-1), jnp.sum(b * g[..., 1:], axis=-1)
+    return beta_y / beta, g[..., 1]
+
+
+def mean_swing(
+    osc: Oscillation,
+    coupling: Coupling = "drag",
+    coeffs: Float[ArrayLike, " n+1"] | None = None,
+    beta_fn: Callable[[Array], Array] | None = None,
+) -> Float[Array, "..."]:
+    """μ = ⟨w y⟩/⟨w⟩, y = (cos α − x1)/A ∈ [0, 1]: w = 1 ("article") or w = β(α) ("drag").
+
+    β from ``beta_fn(α)`` (m²/kg, α in rad; exact quadrature) or else from the eq. (3) series
+    ``coeffs`` = (a_σ0, …, a_σn) through the offset-free moments ⟨y^j⟩ (eq. 6).
+    """
+    return _swing_means(osc, coupling, coeffs, beta_fn)[0]
+
+
+def drift_rate(osc: Oscillation, mu: Float[ArrayLike, "..."]) -> Float[Array, "..."]:
+    """dα_max/d ln|a| = −sin α_max · μ / (x1 − x0) (dimensionless; module docstring)."""
+    sin_al = _safe_sqrt((osc.amp + osc.v2) * osc.w1)  # √((1 − x1)(1 + x1)), from root differences
+    return -_safe_div(sin_al * mu, osc.d10)
+
+
+def _rates(al, L, R, G, coupling, coeffs, beta_fn):
+    """(dα_max/dL, dJ/dL) at α_max = al, L = ln|a|."""
+    a = -jnp.exp(L)
+    osc = Oscillation.from_alpha_max(al, R, G, a)
+    mu, mu1 = _swing_means(osc, coupling, coeffs, beta_fn)
+    # dJ = (T/2)(dE − ⟨cos α⟩ da) with dE = (⟨w cos α⟩/⟨w⟩) da, da/dL = a, T/2 = K/γ.
+    dJ = jnp.zeros_like(al) if coupling == "article" else _safe_div(osc.rf, osc.gamma) * a * osc.amp * (mu - mu1)
+    return drift_rate(osc, mu), dJ
+
+
+def alpha_max_path(
+    alpha_max0: Float[ArrayLike, "..."],
+    R: Float[ArrayLike, "..."],
+    G: Float[ArrayLike, "..."],
+    a: Float[ArrayLike, "h ..."],
+    coupling: Coupling = "drag",
+    coeffs: Float[ArrayLike, " n+1"] | None = None,
+    beta_fn: Callable[[Array], Array] | None = None,
+    substeps: int = 1,
+    action0: Float[ArrayLike, "..."] | None = None,
+    newton: int = 2,
+) -> Float[Array, "h ..."]:
+    """α_max (rad) at each restoring coefficient a[k] (s⁻², < 0), starting from α_max0 at a[0].
+
+    R, G (rad/s) are fixed; ``a`` runs along the leading axis (e.g. a(H) on a descending height
+    grid; |a| need not be monotone). Classical RK4 in L = ln|a| with ``substeps`` steps per
+    interval, for α_max and for the action J (its drift; zero for ``coupling="article"``).
+
+    Where the motion crosses a separatrix (m → 1, e.g. from a near-180° swing into libration)
+    dα_max/dL is unbounded and α_max jumps, while J(L) stays smooth. Given ``action0`` (J at
+    a[0], rad/s; e.g. ``Oscillation.action()``), each interval in which some sample ends with
+    m > ½ therefore ends with ``newton`` Newton steps on J(α_max; a) = J(L), each kept only
+    where it lowers the residual: the jump is solved rather than integrated. Without it the
+    path is the plain RK4 solution (errors near a separatrix crossing up to ~0.05 rad on a 2 km
+    grid). Differentiable by plain autodiff through the fixed RK4 steps; the corrections enter
+    as constants (exact where they vanish, i.e. away from separatrix crossings, whose α_max jump
+    has no meaningful derivative).
+    """
+    if substeps < 1 or newton < 0:
+        raise ValueError(f"need substeps >= 1 and newton >= 0, got {substeps}, {newton}")
+    _check_coupling(coupling)
+    a = jnp.asarray(a, jnp.float64)
+    al0, R, G = jnp.broadcast_arrays(*(jnp.asarray(v, jnp.float64) for v in (alpha_max0, R, G)))
+    L = jnp.log(jnp.maximum(jnp.abs(a), 1e-300))
+    correct = action0 is not None and newton > 0
+    J0 = jnp.broadcast_to(jnp.asarray(action0 if correct else 0.0, jnp.float64), al0.shape)
+    rates = lambda al, Lk: _rates(al, Lk, R, G, coupling, coeffs, beta_fn)
+    hi_al = jnp.pi * (1.0 - 1e-9)
+
+    Rs, Gs = jax.lax.stop_gradient((R, G))
+
+    def residual(al, a1, J1):
+        osc = Oscillation.from_alpha_max(al, Rs, Gs, a1)
+        # dJ/dα_max at fixed (R, G, a) = K |a| A (x1 − x0)/(γ sin α_max) (Oscillation.at_altitude).
+        slope = _safe_div(-osc.rf * a1 * osc.amp * osc.d10, osc.gamma * jnp.sin(al))
+        return osc.action() - J1, slope
+
+    def newton_steps(al, a1, J1):
+        r, slope = residual(al, a1, J1)
+        for _ in range(newton):
+            trial = jnp.clip(al - _safe_div(r, slope), 0.0, hi_al)
+            r_trial, s_trial = residual(trial, a1, J1)
+            better = jnp.abs(r_trial) < jnp.abs(r)
+            al = jnp.where(better, trial, al)
+            r, slope = jnp.where(better, r_trial, r), jnp.where(better, s_trial, slope)
+        return al
+
+    def interval(carry, ends):
+        al, J = carry
+        L0, L1 = ends
+        h = (L1 - L0) / substeps
+
+        def rk4(j, state):
+            al, J = state
+            Lj = L0 + j * h
+
+            # The four stages as a loop over (c_s, w_s): one copy of the right side to compile.
+            def stage(s, acc):
+                ka, kj, sa, sj = acc
+                c = jnp.where(s == 0, 0.0, jnp.where(s == 3, 1.0, 0.5))
+                w = jnp.where((s == 0) | (s == 3), 1.0, 2.0) / 6.0
+                ka, kj = rates(al + c * h * ka, Lj + c * h)
+                return ka, kj, sa + w * ka, sj + w * kj
+
+            zero = jnp.zeros_like(al)
+            _, _, sa, sj = jax.lax.fori_loop(0, 4, stage, (zero, zero, zero, zero))
+            return jnp.clip(al + h * sa, 0.0, hi_al), J + h * sj
+
+        al, J = jax.lax.fori_loop(0, substeps, rk4, (al, J))
+        if correct:
+            a_end = -jnp.exp(L1)
+            # Away from a separatrix the RK4 step is already accurate: skip the action integrals
+            # (the costly part) unless some sample is near one.
+            # The correction carries no derivative: gradients are those of the RK4 path, exact
+            # wherever the correction vanishes and spared the action's backward pass.
+            al_s, a_s, J_s = jax.lax.stop_gradient((al, a_end, J))
+            near = jnp.any(Oscillation.from_alpha_max(al_s, Rs, Gs, a_s).m > _M_NEAR)
+            fixed = jax.lax.cond(near, newton_steps, lambda al, *_: al, al_s, a_s, J_s)
+            al = al + jax.lax.stop_gradient(fixed - al_s)
+        return (al, J), al
+
+    _, path = jax.lax.scan(interval, (al0, J0), (L[:-1], L[1:]))
+    return jnp.concatenate([al0[None], path])
+
+
+def track(
+    osc0: Oscillation,
+    a: Float[ArrayLike, "h ..."],
+    coupling: Coupling = "drag",
+    coeffs: Float[ArrayLike, " n+1"] | None = None,
+    beta_fn: Callable[[Array], Array] | None = None,
+    substeps: int = 1,
+) -> Oscillation:
+    """The oscillations at each a[k] (leading axis) descending from ``osc0`` at a[0].
+
+    Librating samples follow `alpha_max_path`; samples that reach 180° at the start (planar
+    rotation over the top) follow the constant-J solve `Oscillation.at_altitude` (evaluated only
+    when some are present). Unstable satellites (a ≥ 0) stay unstabilized.
+    """
+    a = jnp.asarray(a, jnp.float64)
+    if a.ndim == 1:  # one a per step, shared by every sample
+        a = a.reshape(a.shape + (1,) * jnp.ndim(osc0.R))
+    librating = osc0.stabilized
+    al0 = jnp.where(librating, osc0.alpha_max, 0.5 * jnp.pi)  # keeps the unused paths finite
+    J0 = osc0.action()
+    alpha = alpha_max_path(al0, osc0.R, osc0.G, a, coupling, coeffs, beta_fn, substeps, J0)
+
+    def rotating(alpha):
+        captured = jax.vmap(lambda ak: osc0.at_altitude(ak, n_iter=40, action=J0).alpha_max)(a)
+        return jnp.where(librating, alpha, captured)
+
+    alpha = jax.lax.cond(jnp.any(osc0.restoring & ~librating), rotating, lambda x: x, alpha)
+    osc = Oscillation.from_alpha_max(alpha, osc0.R, osc0.G, a)
+    # at_altitude reports a still-rotating sample as α_max = π exactly.
+    return eqx.tree_at(lambda o: o.stabilized, osc, osc.stabilized & (alpha < jnp.pi))

@@ -1,0 +1,111 @@
+"""The adiabatic drift equation of nanosat_jax.descent against the action solve, eq. (8) and limits."""
+
+import functools
+
+import nanosat_jax  # noqa: F401  (enables float64 first)
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from nanosat_jax import descent, monte_carlo, sampling
+from nanosat_jax.atmosphere import USSA76
+from nanosat_jax.averaging import Oscillation, alpha_max_eq8
+from nanosat_jax.presets import samsat_qb50_like
+
+SAT, ATM = samsat_qb50_like(), USSA76()
+A_PATH = -1e-5 * jnp.geomspace(1.0, 27.0, 41)  # |a| grows 27× (as from 380 to ~230 km)
+
+
+@jax.jit
+def _article_paths(al0, R, G):
+    osc0 = Oscillation.from_alpha_max(al0, R, G, A_PATH[0])
+    ode = descent.track(osc0, A_PATH, "article").alpha_max
+    J0 = osc0.action()
+    solve = jax.vmap(lambda ak: osc0.at_altitude(ak, n_iter=40, action=J0).alpha_max)(A_PATH)
+    return ode, solve
+
+
+def test_planar_path_matches_exact_eq8_and_quarter_power_law():
+    """R = G = 0: the exact planar invariant (eq. 8 solved exactly) at every amplitude."""
+    al0 = jnp.asarray([1e-6, 1e-3, 0.3, 1.5, 2.5, 3.0])
+    ode, solve = _article_paths(al0, jnp.zeros(6), jnp.zeros(6))
+    exact = alpha_max_eq8(al0[None, :], A_PATH[0], A_PATH[:, None], variant="exact")
+    np.testing.assert_allclose(ode, exact, rtol=1e-8, atol=0)
+    np.testing.assert_allclose(ode, solve, rtol=1e-8, atol=0)
+    # Small amplitude: the harmonic oscillator's α_max ∝ |a|^(−1/4); for dα/dL = −α/4 RK4 errs
+    # by (h/4)⁵/120 per step, h = ln 27/40: ~1.2e-9 over the path (the anharmonic term is 1e-13).
+    np.testing.assert_allclose(ode[:, 0], 1e-6 * (A_PATH / A_PATH[0]) ** -0.25, rtol=2e-9)
+
+
+def test_spatial_paths_match_the_action_solve_including_separatrix_crossings():
+    """Random separation states of the article (σ = 0.2°/s at 380 km): many start near 180° and
+    cross the separatrix into libration, where α_max jumps and the RK4 step alone is off by up to
+    ~0.05 rad; with the Newton correction on J the path follows J = J0."""
+    smp = sampling.SeparationSampler(sampling.NormalRates.article(np.deg2rad(0.2)))
+    states = monte_carlo.sample_block(smp, jax.random.PRNGKey(0), 0, 512)
+    osc = monte_carlo.oscillation_at_separation(SAT, states, 380e3, ATM)
+    ode, solve = _article_paths(osc.alpha_max, osc.R, osc.G)
+    err = np.abs(np.asarray(ode - solve))
+    # The crossings spend m > 0.99 within one interval of the grid; they are why max ≠ p99.
+    m_start = np.asarray(Oscillation.from_alpha_max(solve, osc.R, osc.G, A_PATH[:, None]).m)
+    assert np.sum(np.any(m_start > 0.99, axis=0)) > 10
+    # Transient error within the interval of a crossing (this grid's Δ ln|a| = 0.08 is ~2× the
+    # 2 km grid's); once past it the corrected path is back on J = J0 to rounding.
+    assert np.percentile(err.max(axis=0), 90) < 1e-8
+    assert err.max() < 2e-3
+    assert np.max(err[-1]) < 1e-12
+
+
+@functools.partial(jax.jit, static_argnums=3)
+def _drag_path(al0, R, G, substeps):
+    osc0 = Oscillation.from_alpha_max(al0, R, G, A_PATH[0])
+    return descent.alpha_max_path(al0, R, G, A_PATH, "drag", SAT.ballistic_coeffs, substeps=substeps, action0=osc0.action())
+
+
+def test_drag_coupled_path_converges_and_differs_from_constant_J():
+    al0 = jnp.asarray([0.05, 0.4, 1.2, 2.0])
+    R, G = jnp.asarray([0.0, 1e-3, -2e-3, 5e-4]), jnp.asarray([0.0, 1.2e-3, 1e-3, -5e-4])
+    coarse, fine = _drag_path(al0, R, G, 1), _drag_path(al0, R, G, 4)
+    np.testing.assert_allclose(coarse, fine, rtol=1e-6)
+    article, _ = _article_paths(al0, R, G)
+    # Where β(α) grows over the whole swing (α ≤ 1.2 rad here), the period's da is gathered
+    # mostly at large α (small cos α): dE = (⟨β cos α⟩/⟨β⟩) da loses less energy than the
+    # article's ⟨cos α⟩ da (da < 0), so α_max stays larger than with J fixed.
+    assert np.all(np.diff(np.asarray(SAT.ballistic_coefficient(jnp.linspace(0.0, 1.2, 200)))) > 0)
+    assert np.all(np.asarray(coarse[-1, :3] - article[-1, :3]) > 1e-3 * np.asarray(article[-1, :3]))
+
+
+def test_gradients_match_finite_differences():
+    """d α_max(end)/d(α_max0, R, G) through the RK4 path (forward mode), against central differences."""
+    f = jax.jit(lambda x: _drag_path.__wrapped__(x[0], x[1], x[2], 1)[-1])
+    jac = jax.jit(jax.jacfwd(f))
+    for x in (jnp.asarray([0.6, 1e-3, 1.3e-3]), jnp.asarray([1.4, -1e-3, 2e-3])):
+        g = np.asarray(jac(x))
+        h = np.asarray([1e-6, 1e-9, 1e-9])
+        fd = [(float(f(x + h[i] * np.eye(3)[i])) - float(f(x - h[i] * np.eye(3)[i]))) / (2 * h[i]) for i in range(3)]
+        np.testing.assert_allclose(g, fd, rtol=1e-5)
+
+
+def test_rotation_over_the_top_is_captured_as_the_action_says():
+    """Planar rotation over the top (R = G = 0, E > |a|): no α_max to follow; captured once the
+    separatrix action at the larger |a| exceeds the rotation's."""
+    a0 = A_PATH[0]
+    states = Oscillation.from_initial_state(jnp.asarray([0.1, 0.3]), jnp.asarray([2.3, 0.001]) * jnp.sqrt(-a0), 0.0, 0.0, a0)
+    assert not bool(states.stabilized[0]) and bool(states.stabilized[1])
+    path = jax.jit(lambda o: descent.track(o, A_PATH, "article"))(states)
+    J0 = states.action()
+    solve = jax.vmap(lambda ak: states.at_altitude(ak, n_iter=40, action=J0).alpha_max)(A_PATH)
+    np.testing.assert_allclose(path.alpha_max, solve, rtol=1e-8)
+    assert not bool(path.stabilized[0, 0]) and bool(path.stabilized[-1, 0])
+
+
+def test_bad_arguments_raise():
+    osc = Oscillation.from_alpha_max(0.5, 0.0, 0.0, -1e-5)
+    with pytest.raises(ValueError, match="coupling"):
+        descent.mean_swing(osc, "constant")
+    with pytest.raises(ValueError, match="coeffs"):
+        descent.mean_swing(osc, "drag")
+    with pytest.raises(ValueError, match="substeps"):
+        descent.alpha_max_path(0.5, 0.0, 0.0, A_PATH, "article", substeps=0)
