@@ -370,8 +370,10 @@ def descent_threshold(satellite, draws: RateNoise, rates, alpha_star, H, H_star,
     x = _SG(x)
     # Implicit-function step: ω* = x − h(x; θ)/∂h/∂ω_t, with the slope stopped, gives
     # dω*/dθ = −(∂h/∂θ)/(∂h/∂ω_t) exactly.
-    hx, dh = jax.jvp(lambda w: h(w, cos_psi, sin_psi, al0, R, a_path), (x,), (unit,))
-    dh = _SG(dh)
+    # The slope comes from the plain path (the same away from separatrix crossings); forming
+    # it on the corrected path would put a jvp of the action solves into every compilation.
+    hx = h(x, cos_psi, sin_psi, al0, R, a_path)
+    dh = _SG(jax.jvp(h_sg, (x,), (unit,))[1])
     w_star = x - _safe_div(hx, dh)
     # No root above a zero lower bound (α* ≤ α0 and α_max(H*) > α* already at rest): ω* = 0.
     none = (x <= 0) & (_SG(hx) > 0)
