@@ -82,7 +82,8 @@ def main():
     heights = jnp.asarray(H0 - DH * np.arange(result["descent"]["grid_points"]))
     avg = monte_carlo.descent_outputs(sat, states, heights, atm)
     osc_end = monte_carlo.oscillation_at_separation(sat, states, H1, atm)
-    t1 = float(np.max(avg["time"][:, -1]))
+    # Stop when the fastest sample reaches H1: every sample then ends within the averaged grid.
+    t1 = float(np.min(avg["time"][:, -1]))
     window = 3.0 * float(np.max(np.where(np.isfinite(osc_end.period), osc_end.period, 0.0)))
     ref, H_ref, t_ref = brute_force(sat, atm, states, t1, window, REFERENCE_RTOL)
     averaged = np.array([np.interp(-h, -np.asarray(heights), np.asarray(avg["alpha_max"][i])) for i, h in enumerate(H_ref)])
