@@ -201,8 +201,8 @@ def conditional_probability(
     return _conditional_probability(alpha_star, jnp.sin(al0), jnp.sin(0.5 * al0), jnp.sin(jnp.asarray(psi, jnp.float64)), R, a, cdf)
 
 
-def _conditional_probability(alpha_star, sin_al0, sin_half_al0, sin_psi, R, a, cdf):
-    """`conditional_probability` from sin α0, sin(α0/2) and sin ψ (no per-draw trigonometry)."""
+def _threshold_quadratic(alpha_star, sin_al0, sin_half_al0, sin_psi, R, a):
+    """Coefficients (A2, A1, A0) of Q(ω_t) (module docstring) and d = cos α0 − cos α*."""
     al, sin_al0, sin_half_al0, sin_psi, R, a = (
         jnp.asarray(v, jnp.float64) for v in (alpha_star, sin_al0, sin_half_al0, sin_psi, R, a)
     )
@@ -213,9 +213,12 @@ def _conditional_probability(alpha_star, sin_al0, sin_half_al0, sin_psi, R, a, c
     sh = jnp.sin(0.5 * al)
     d = 2.0 * (sh - sin_half_al0) * (sh + sin_half_al0)
     absa = jnp.maximum(-a, 0.0)
-    A2 = s2 - g * g
-    A1 = -2.0 * R * g * d
-    A0 = -d * (2.0 * absa * s2 + R * R * d)  # ≤ 0
+    return s2 - g * g, -2.0 * R * g * d, -d * (2.0 * absa * s2 + R * R * d), d  # A0 ≤ 0
+
+
+def _conditional_probability(alpha_star, sin_al0, sin_half_al0, sin_psi, R, a, cdf):
+    """`conditional_probability` from sin α0, sin(α0/2) and sin ψ (no per-draw trigonometry)."""
+    A2, A1, A0, d = _threshold_quadratic(alpha_star, sin_al0, sin_half_al0, sin_psi, R, a)
     ra, rb = _quadratic_roots(A2, A1, A0)
     up = A2 > 0
     # A2 > 0: exactly one non-negative root w*, below it Q ≤ 0: P = F(w*).
@@ -281,13 +284,8 @@ DESCENT_NEWTON = 6
 def _separation_root(alpha_star, sin_al0, sin_half_al0, sin_psi, R, a):
     """(ω_t*, up): the non-negative root of Q at the separation altitude and whether the draw is
     in the regular regime A2 = s*² − g² > 0 (α_max ≤ α* ⟺ ω_t ≤ ω_t*); ω_t* = 0 where α* ≤ α0."""
-    s2 = jnp.sin(alpha_star) ** 2
-    g = sin_psi * sin_al0
-    sh = jnp.sin(0.5 * alpha_star)
-    d = 2.0 * (sh - sin_half_al0) * (sh + sin_half_al0)
-    absa = jnp.maximum(-a, 0.0)
-    A2 = s2 - g * g
-    ra, rb = _quadratic_roots(A2, -2.0 * R * g * d, -d * (2.0 * absa * s2 + R * R * d))
+    A2, A1, A0, d = _threshold_quadratic(alpha_star, sin_al0, sin_half_al0, sin_psi, R, a)
+    ra, rb = _quadratic_roots(A2, A1, A0)
     return jnp.where(d > 0, jnp.maximum(jnp.maximum(ra, rb), 0.0), 0.0), A2 > 0
 
 
