@@ -49,8 +49,13 @@ def brute_force(sat, atm, states, t1, window, rtol):
     timed(run)  # compile
     y, t = timed(run)
     alpha, H = np.abs(np.asarray(y[0])), np.asarray(y[2])
-    k = np.argmax(alpha, axis=1)
-    return alpha.max(axis=1), H[np.arange(len(k)), k], t
+    i = np.arange(alpha.shape[0])
+    k = np.clip(np.argmax(alpha, axis=1), 1, alpha.shape[1] - 2)
+    # Parabola through the sampled maximum and its neighbours: the sampled peak alone is low by
+    # ~α (π Δt/T)² ~ 1e-5 α, more than the integration errors compared here.
+    ym, y0, yp = alpha[i, k - 1], alpha[i, k], alpha[i, k + 1]
+    delta = 0.5 * (ym - yp) / (ym - 2.0 * y0 + yp)
+    return y0 - 0.25 * (ym - yp) * delta, H[i, k], t
 
 
 def main():
