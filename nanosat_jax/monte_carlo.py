@@ -122,9 +122,12 @@ def _mesh():
 
 
 def _padded_size(n: int, multiple: int) -> int:
-    """Batch size compiled for n samples: a power of two (≥ 1024, ≤ BLOCK), so a study compiles
-    for at most a few shapes, rounded up to a multiple of the device count."""
-    size = min(BLOCK, max(1024, 1 << (n - 1).bit_length()))
+    """Batch size compiled for n samples: the next of 2^k·(1, 1.25, 1.5, 1.75) (≥ 1024, ≤ BLOCK),
+    so a study compiles for at most a few shapes and pads by under 25 %, rounded up to a multiple
+    of the device count."""
+    octave = 1 << max(n - 1, 1).bit_length() - 1  # largest power of two below n
+    size = next(octave * q // 4 for q in (4, 5, 6, 7, 8) if octave * q // 4 >= n)
+    size = min(BLOCK, max(1024, size))
     return -(-size // multiple) * multiple
 
 
