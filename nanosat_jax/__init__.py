@@ -3,7 +3,7 @@
 Importing the package enables float64 in JAX (``jax_enable_x64``): the physics needs it.
 The data path runs geometry (`geometry`) → aerodynamics (`aero`) → `Satellite` → environment
 (`atmosphere`, `orbit`) → equations of motion (`motion`, `rigid_body`) → direct integration
-(`integrate`) or closed-form averaging (`elliptic`, `averaging`) → Monte Carlo (`sampling`,
+(`integrate`) or closed-form averaging (`elliptic`, `averaging`, `descent`) → Monte Carlo (`sampling`,
 `monte_carlo`, `statistics`) → design (`probability`, `design`).
 """
 
@@ -16,6 +16,7 @@ from . import (  # noqa: E402
     atmosphere,
     averaging,
     constants,
+    descent,
     design,
     elliptic,
     geometry,
