@@ -322,8 +322,9 @@ def descent_study(
     the grid ``heights``; ``lifetime`` = time to H_end, s.
     """
     atmosphere = USSA76() if atmosphere is None else atmosphere
-    if coupling not in ("drag", "article") or substeps < 1:
-        raise ValueError(f"need coupling 'drag' or 'article' and substeps >= 1, got {coupling!r}, {substeps}")
+    descent._check_coupling(coupling)
+    if substeps < 1:
+        raise ValueError(f"substeps must be >= 1, got {substeps}")
     steps = (H0 - H_end) / dH
     if not (H0 > H_end and dH > 0 and abs(steps - round(steps)) < 1e-9):
         raise ValueError(f"need H0 > H_end and (H0 − H_end)/dH an integer, got H0={H0}, H_end={H_end}, dH={dH}")
