@@ -3,19 +3,27 @@
 1. separation: samples/s for 10⁶ separations (α_max and β̄), compile excluded (a warm-up run of
    the same size compiles every block shape first);
 2. descent: wall time of 10⁴ samples 380 → 330 km on a 2 km grid (after compile);
-3. the same descent by direct integration of eqs. (1)+(2) for a subset (this project's diffrax
-   integrator, vmapped), at several tolerances, extrapolated to 10⁴ samples. "Matched accuracy":
-   α_max at the end is measured on the last three periods of each integration and compared with
-   the tightest run (the reference). The averaged path differs from the reference by the
-   adiabatic theory's own error; the ratio is taken against the loosest tolerance whose own
-   error is no larger than that — the cheapest brute-force run as accurate as the averaged one.
-   heyoka's ensemble propagation would be the other engine; it is not a dependency here.
+3. the same descent by direct integration of eqs. (1)+(2) for a subset, extrapolated to 10⁴
+   samples, with two engines at several tolerances: this project's diffrax integrator (vmapped)
+   and heyoka's thread-parallel ensemble of Taylor integrators (`_heyoka.py`, the same model;
+   skipped if heyoka does not import: ``pip install heyoka``). "Matched accuracy": α_max(H) at
+   the end, measured at the highest peak of α within the last three periods (parabola through the
+   sampled maximum), is compared with the tightest diffrax run (the reference) *at the same
+   height*: a run whose H drifted by δH is compared with α_ref + (dα_max/dH) δH (slope from the
+   averaged path), since the question is α_max as a function of H, and at equal times the runs
+   differ in H by up to ~0.5 m, which moves α_max by as much as the errors compared here. The averaged path differs from the
+   reference by the adiabatic theory's own error; the ratio is taken against the loosest
+   tolerance whose own error, and that of every tighter one, is no larger — the cheapest
+   brute-force run as accurate as the averaged one. heyoka's tightest run checks the reference
+   itself (two engines, one model). heyoka runs one thread per sample (both cores), diffrax's
+   vmapped solve one XLA computation.
 Writes benchmarks/results/bench_monte_carlo.json.
 
     python benchmarks/bench_monte_carlo.py [--separation 1000000] [--descent 10000] [--subset 4]
 """
 
 import argparse
+import itertools
 import time
 
 import jax
@@ -25,10 +33,11 @@ import numpy as np
 import nanosat_jax as nj
 from nanosat_jax import integrate, monte_carlo, motion, sampling
 from nanosat_jax.presets import samsat_qb50_like
+import _heyoka
 from _common import write
 
 H0, H1, DH = 380e3, 330e3, 2e3
-TOLERANCES = (1e-6, 1e-7, 1e-8, 1e-9)
+TOLERANCES = {"diffrax": (1e-6, 1e-7, 1e-8, 1e-9), "heyoka": (1e-9, 1e-10, 1e-11, 1e-12, 1e-13, 1e-14)}
 REFERENCE_RTOL = 1e-11
 
 
@@ -38,24 +47,41 @@ def timed(fn):
     return out, time.perf_counter() - start
 
 
-def brute_force(sat, atm, states, t1, window, rtol):
-    """α_max over the last ``window`` seconds (rad), the height there (m), and the wall time (s)."""
+def peak(alpha, H):
+    """α at the sampled maximum of |α| per row, refined by a parabola through it and its
+    neighbours (the sampled peak alone is low by ~α (π Δt/T)² ~ 1e-5 α, more than the
+    integration errors compared here), and H there."""
+    alpha = np.abs(alpha)
+    i = np.arange(alpha.shape[0])
+    k = np.clip(np.argmax(alpha, axis=1), 1, alpha.shape[1] - 2)
+    ym, y0, yp = alpha[i, k - 1], alpha[i, k], alpha[i, k + 1]
+    delta = 0.5 * (ym - yp) / (ym - 2.0 * y0 + yp)
+    return y0 - 0.25 * (ym - yp) * delta, H[i, k]
+
+
+def brute_force(sat, atm, states, ts, rtol):
+    """diffrax: α_max over the sampled window ``ts`` (rad), the height there (m), the wall time (s)."""
     alpha_dot0, omega_perp0 = motion.initial_rates(states.omega, states.phi0)
     R = sat.Jx * states.omega[:, 0] / sat.Jn
     G = R * jnp.cos(states.alpha0) + omega_perp0 * jnp.sin(states.alpha0)
-    ts = jnp.linspace(t1 - window, t1, 4001)
-    run = lambda: integrate.simulate_descent(sat, atm, R, G, states.alpha0, alpha_dot0, H0, t1, integrate.SaveSeries(ts),
+    run = lambda: integrate.simulate_descent(sat, atm, R, G, states.alpha0, alpha_dot0, H0, float(ts[-1]), integrate.SaveSeries(ts),
                                              rtol=rtol, atol=rtol * 1e-2, max_steps=50_000_000)  # fmt: skip
     timed(run)  # compile
     y, t = timed(run)
-    alpha, H = np.abs(np.asarray(y[0])), np.asarray(y[2])
-    i = np.arange(alpha.shape[0])
-    k = np.clip(np.argmax(alpha, axis=1), 1, alpha.shape[1] - 2)
-    # Parabola through the sampled maximum and its neighbours: the sampled peak alone is low by
-    # ~α (π Δt/T)² ~ 1e-5 α, more than the integration errors compared here.
-    ym, y0, yp = alpha[i, k - 1], alpha[i, k], alpha[i, k + 1]
-    delta = 0.5 * (ym - yp) / (ym - 2.0 * y0 + yp)
-    return y0 - 0.25 * (ym - yp) * delta, H[i, k], t
+    return (*peak(np.asarray(y[0]), np.asarray(y[2])), t)
+
+
+def brute_force_heyoka(sat, states, ts, tol, H_low):
+    """heyoka's ensemble: as `brute_force`; the LLVM compile (integrator construction) excluded."""
+    alpha_dot0, omega_perp0 = motion.initial_rates(states.omega, states.phi0)
+    R = sat.Jx * states.omega[:, 0] / sat.Jn
+    G = R * jnp.cos(states.alpha0) + omega_perp0 * jnp.sin(states.alpha0)
+    ta = _heyoka.descent_integrator(sat, H_low, H0, tol)
+    grid = np.concatenate([[0.0], np.asarray(ts)])
+    start = time.perf_counter()
+    alpha, H = _heyoka.ensemble_grid(ta, R, G, states.alpha0, alpha_dot0, H0, grid)
+    t = time.perf_counter() - start
+    return (*peak(alpha[:, 1:], H[:, 1:]), t)
 
 
 def main():
@@ -90,25 +116,39 @@ def main():
     # Stop when the fastest sample reaches H1: every sample then ends within the averaged grid.
     t1 = float(np.min(avg["time"][:, -1]))
     window = 3.0 * float(np.max(np.where(np.isfinite(osc_end.period), osc_end.period, 0.0)))
-    ref, H_ref, t_ref = brute_force(sat, atm, states, t1, window, REFERENCE_RTOL)
-    averaged = np.array([np.interp(-h, -np.asarray(heights), np.asarray(avg["alpha_max"][i])) for i, h in enumerate(H_ref)])
+    ts = jnp.linspace(t1 - window, t1, 4001)
+    ref, H_ref, t_ref = brute_force(sat, atm, states, ts, REFERENCE_RTOL)
+    grid_h, grid_alpha = -np.asarray(heights), np.asarray(avg["alpha_max"])
+    averaged = np.array([np.interp(-h, grid_h, grid_alpha[i]) for i, h in enumerate(H_ref)])
+    slope = np.array([np.interp(-h, grid_h, np.gradient(grid_alpha[i], np.asarray(heights))) for i, h in enumerate(H_ref)])
     avg_err = float(np.max(np.abs(averaged - ref)))
-    runs = []
-    for rtol in TOLERANCES:
-        alpha, _, t = brute_force(sat, atm, states, t1, window, rtol)
-        runs.append({"rtol": rtol, "seconds_subset": t, "max_abs_alpha_max_error_rad": float(np.max(np.abs(alpha - ref)))})
-        print(f"brute force rtol {rtol:g}: {t:.1f} s for {m} samples, α_max error {np.rad2deg(runs[-1]['max_abs_alpha_max_error_rad']):.2e}°")
-    matched = [r for r in runs if r["max_abs_alpha_max_error_rad"] <= avg_err]
-    pick = max(matched, key=lambda r: r["rtol"]) if matched else min(runs, key=lambda r: r["rtol"])
-    brute = pick["seconds_subset"] * args.descent / m
-    result["brute_force"] = {
-        "subset": m, "simulated_time_s": t1, "reference_rtol": REFERENCE_RTOL, "reference_seconds_subset": t_ref,
-        "averaged_max_abs_alpha_max_error_rad": avg_err, "runs": runs, "matched_rtol": pick["rtol"],
-        "matched": bool(matched), "extrapolated_seconds": brute,
-    }  # fmt: skip
-    result["speedup_descent_at_matched_accuracy"] = brute / result["descent"]["seconds"]
-    print(f"averaged path vs reference: {np.rad2deg(avg_err):.3f}°; brute force as accurate at rtol {pick['rtol']:g}: "
-          f"{brute:,.0f} s extrapolated to {args.descent} → ratio {result['speedup_descent_at_matched_accuracy']:,.0f}×")
+    error = lambda alpha, H: float(np.max(np.abs(alpha - ref - slope * (H - H_ref))))  # noqa: E731
+    print(f"averaged path vs reference (diffrax rtol {REFERENCE_RTOL:g}): {avg_err:.2e} rad")
+    H_low = float(np.min(H_ref)) - 5e3
+    engines = {"diffrax": lambda tol: brute_force(sat, atm, states, ts, tol)}
+    if _heyoka.available():
+        engines["heyoka"] = lambda tol: brute_force_heyoka(sat, states, ts, tol, H_low)
+    else:
+        print("heyoka is not installed: its ensemble is skipped (pip install heyoka)")
+    result["brute_force"] = {"subset": m, "simulated_time_s": t1, "reference_rtol": REFERENCE_RTOL,
+                             "reference_seconds_subset": t_ref, "averaged_max_abs_alpha_max_error_rad": avg_err}
+    for name, run in engines.items():
+        runs = []
+        for tol in TOLERANCES[name]:
+            alpha, H, t = run(tol)
+            runs.append({"tol": tol, "seconds_subset": t, "max_abs_alpha_max_error_rad": error(alpha, H)})
+            print(f"{name} tol {tol:g}: {t:.1f} s for {m} samples, α_max(H) error {runs[-1]['max_abs_alpha_max_error_rad']:.2e} rad")
+        # Errors at loose tolerances are not monotone (cancellations): a tolerance counts as
+        # matched only if every tighter one is matched too.
+        matched = list(itertools.takewhile(lambda r: r["max_abs_alpha_max_error_rad"] <= avg_err,
+                                           sorted(runs, key=lambda r: r["tol"])))
+        pick = matched[-1] if matched else min(runs, key=lambda r: r["tol"])
+        brute = pick["seconds_subset"] * args.descent / m
+        ratio = brute / result["descent"]["seconds"]
+        result["brute_force"][name] = {"runs": runs, "matched_tol": pick["tol"], "matched": bool(matched),
+                                       "extrapolated_seconds": brute, "speedup_descent_at_matched_accuracy": ratio}
+        print(f"{name}: {'as accurate as the averaged path' if matched else 'never as accurate; tightest'} at tol "
+              f"{pick['tol']:g}: {brute:,.0f} s extrapolated to {args.descent} → ratio {ratio:,.0f}×")
     print(f"wrote {write('bench_monte_carlo', result)}")
 
 
