@@ -14,6 +14,7 @@ per-call cost inside every number.
 """
 
 import argparse
+import os
 import time
 
 import equinox as eqx
@@ -79,8 +80,12 @@ def main():
     parser.add_argument("--n", type=int, nargs="+", default=[10_000, 100_000])
     parser.add_argument("--repeats", type=int, default=20)
     args = parser.parse_args()
+    load_start = os.getloadavg()[0]
     results = {str(n): run(n, args.repeats) for n in args.n}
-    path = write("bench_design", {"n": args.n, "repeats": args.repeats, "results": results})
+    # Other work on the machine inflates all times; the ratios are measured in one process.
+    load = {"start": load_start, "end": os.getloadavg()[0]}
+    print(f"1-minute load average {load['start']:.1f} (start), {load['end']:.1f} (end)")
+    path = write("bench_design", {"n": args.n, "repeats": args.repeats, "load_average": load, "results": results})
     print(f"wrote {path}")
 
 

@@ -314,13 +314,59 @@ def coefficients(
     return jax.tree.map(lambda x: x.reshape(alpha.shape + x.shape[1:]), out)
 
 
+_ALPHA_BLOCK = 256
+"""Angles per batch of `_unshadowed_roll_tables` (bounds its memory: batch × roll nodes × panels)."""
+
+
+def _unshadowed_roll_tables(geometry: Geometry, alpha: Float[Array, " n"], flow: FlowModel):
+    """`_roll_tables` without shadowing, summed in closed form on the (α, φ, panel) grid.
+
+    With j = (0, −sin φ, cos φ) and b = n·j, a panel's c = n·e_V = n_x cos α + b sin α. The
+    traction −p n − τ(e_V − c n) = (τc − p) n − τ e_V, so with r the panel centre relative to the
+    centre of mass (e_V × k = (−sin α, −cos α sin φ, cos α cos φ), e_V·j = sin α), per panel:
+    C_xa S = A [p c + τ(1 − c²)], m S l = A [(τc − p)(r × n)·k + τ(r_x sin α + (r_y sin φ −
+    r_z cos φ) cos α)] and ∂m/∂x_cm S l = A [(τc − p) b − τ sin α]. The geometry enters through
+    (φ, panel) tables and per-panel scalars only, so the forward and the reverse pass are a few
+    fused loops over the grid; the per-direction path (`_direction_loads`, many small ops per
+    direction) costs ~6× its forward in reverse mode, which dominated design gradients.
+    """
+    panels = geometry.panels
+    phi, weight = flow.roll.rule()
+    cos_phi, sin_phi = np.cos(phi)[:, None], np.sin(phi)[:, None]
+    cos_a, sin_a = jnp.cos(alpha)[:, None, None], jnp.sin(alpha)[:, None, None]
+    n, r, area = panels.normals, panels.centres - geometry.cm, panels.areas
+    r_cross_n = jnp.cross(r, n)
+    b = n[:, 2] * cos_phi - n[:, 1] * sin_phi  # (φ, panel)
+    c = n[:, 0] * cos_a + b * sin_a  # (α, φ, panel)
+    p, tau = flow.surface.pressure_shear(c)
+    along_normal = tau * c - p
+    moment_arm = r[:, 0] * sin_a + (r[:, 1] * sin_phi - r[:, 2] * cos_phi) * cos_a
+    pitch_axis = r_cross_n[:, 1] * cos_phi + r_cross_n[:, 2] * sin_phi
+    integrands = (
+        p * c + tau * (1.0 - c**2),
+        along_normal * pitch_axis + tau * moment_arm,
+        along_normal * b - tau * sin_a,
+    )
+    # The weighted sums over (φ, panel) as matrix-vector products: cheaper than reductions on CPU.
+    area_weight = (area * weight[:, None]).ravel()
+    drag, pitch, pitch_cm = (x.reshape(alpha.size, -1) @ area_weight for x in integrands)
+    return drag / geometry.ref_area, pitch / (geometry.ref_area * geometry.ref_length), pitch_cm / (
+        geometry.ref_area * geometry.ref_length
+    )
+
+
 def _roll_tables(geometry: Geometry, alpha: Float[Array, " n"], flow: FlowModel):
     """φ-averages of C_xa, m and ∂m/∂x_cm (1/m) at the angles ``alpha`` (1-D).
 
-    Evaluated α by α (``lax.map`` with rematerialisation), so reverse-mode gradients
-    over large α grids with shadowing keep a small memory footprint. Moving the centre of mass
-    by dx along the axis adds −dx x × F to the moment, hence ∂m/∂x_cm = (C_z cos φ − C_y sin φ)/l.
+    Without shadowing in closed form (`_unshadowed_roll_tables`, ``_ALPHA_BLOCK`` angles at a
+    time). With shadowing evaluated α by α (``lax.map`` with rematerialisation), so
+    reverse-mode gradients over large α grids keep a small memory footprint. Moving the centre
+    of mass by dx along the axis adds −dx x × F to the moment, hence ∂m/∂x_cm = (C_z cos φ −
+    C_y sin φ)/l.
     """
+    if flow.shadowing is None or not _occluder_mask(geometry.panels).any():
+        one = lambda a: jnp.stack(_unshadowed_roll_tables(geometry, a[None], flow))[:, 0]  # noqa: E731
+        return tuple(jax.lax.map(one, alpha, batch_size=_ALPHA_BLOCK).T)
     phi, weight = flow.roll.rule()
     phi = jnp.asarray(phi)
 

@@ -1,5 +1,6 @@
 """Panel aerodynamics: box closed forms, symmetry, shadowing, Sentman, gradients, stability flip."""
 
+import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -107,6 +108,21 @@ def test_shuttlecock_margin_sign_flips_behind_centre_of_pressure():
     Satellite.from_geometry(shuttlecock(cm_x=x_cp + 0.02), degree=4, flow=FAST, num=61)
     with pytest.raises(ValueError, match="m0"):
         Satellite.from_geometry(shuttlecock(cm_x=x_cp - 0.02), degree=4, flow=FAST, num=61)
+
+
+def test_unshadowed_roll_tables_match_averaged_direction_loads():
+    # The closed-form unshadowed tables against the rule-weighted average of the per-direction
+    # loads, for both surface models, a canted shuttlecock and an off-axis centre of mass.
+    geo = eqx.tree_at(lambda g: g.cm, shuttlecock(), jnp.array([-0.02, 0.004, -0.003]))
+    alpha = np.array([0.0, 1e-5, 0.3, 1.2, 2.0, np.pi])
+    for surface in (aero.Inelastic(), aero.Diffuse.from_conditions(accommodation=0.9)):
+        flow = aero.FlowModel(surface=surface, shadowing=None, roll=aero.RollQuadrature(4, 3))
+        phi, weight = flow.roll.rule()
+        out = aero.coefficients(geo, alpha[:, None], phi[None, :], flow)
+        slope = (out.force[..., 2] * np.cos(phi) - out.force[..., 1] * np.sin(phi)) / geo.ref_length
+        tables = aero._roll_tables(geo, jnp.asarray(alpha), flow)
+        for table, direct in zip(tables, (out.drag @ weight, out.pitch @ weight, slope @ weight)):
+            np.testing.assert_allclose(table, direct, rtol=1e-13, atol=1e-15)
 
 
 def _box_with_plate(plate_width):
