@@ -17,7 +17,10 @@ notebook does. A requirement is evaluated at the altitude where the rates are gi
 separation altitude H) unless it names a lower H* (``Requirement.H_star``): then α_max is followed
 down the adiabatic descent from H to H* (`probability.descent_probability_samples`; the descent
 only lowers α_max, so the separation-altitude reading is the conservative one), at the cost of
-a few path evaluations per estimate.
+a few path evaluations per estimate. `expected_beta` and `alpha_max_quantile` follow the same H*
+(each draw carried down the descent, `probability.descent_oscillations`). `sensitivities` takes
+any ``quantities`` callable, so quantities at H* are whatever that callable evaluates; its
+reverse-mode pass compiles slowly through the descent path (~60 s), forward mode is faster there.
 
 **Bounds and constraints.** Each variable lives in [lower, upper] through x = lo + (hi − lo)
 σ(z) (σ the logistic function; lo = hi fixes a variable). Inequality constraints g_i(x) ≤ 0 enter
@@ -217,9 +220,19 @@ def restoring_magnitude(design: CubeSatDesign, req: Requirement) -> Float[Array,
 
 
 def expected_beta(design: CubeSatDesign, req: Requirement, draws: RateNoise, rates=None) -> Float[Array, ""]:
-    """E[β̄] at H (m²/kg), pathwise Monte Carlo on ``draws``."""
+    """E[β̄] (m²/kg) at the requirement's H* (H if none), pathwise Monte Carlo on ``draws``
+    (through the descent with ``req.coupling`` where H* < H: `probability.expected_beta`)."""
     rates = req.rates if rates is None else rates
-    return probability.expected_beta(design.satellite(), draws, rates, req.H, req.atmosphere)[0]
+    return probability.expected_beta(design.satellite(), draws, rates, req.H, req.atmosphere, req.H_star,
+                                     req.coupling)[0]
+
+
+def alpha_max_quantile(design: CubeSatDesign, req: Requirement, draws: RateNoise, p, rates=None) -> Float[Array, ""]:
+    """p-quantile of α_max (rad) at the requirement's H* (H if none) on ``draws``
+    (`probability.quantile`: the conditional-CDF root at H, a kernel quantile through the descent)."""
+    rates = req.rates if rates is None else rates
+    return probability.quantile(design.satellite(), draws, rates, p, req.H, req.atmosphere, H_star=req.H_star,
+                                coupling=req.coupling)
 
 
 def probability_constraint(p, p_star) -> Float[Array, ""]:

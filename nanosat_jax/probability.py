@@ -1,4 +1,4 @@
-"""Differentiable estimators of P(α_max ≤ α*), E[β̄] and percentiles of α_max at separation.
+"""Differentiable estimators of P(α_max ≤ α*), E[β̄] and percentiles of α_max, at separation and below.
 
 **Conditional Monte Carlo.** Write the transverse rate as ω_t (cos θ, sin θ). With ψ = θ − φ0,
 α̇0 = ω_t cos ψ and ω⊥0 = ω_t sin ψ (`motion.initial_rates`). α_max ≤ α* (α* > α0) holds exactly
@@ -25,7 +25,8 @@ parameters, and has exact gradients (no root iterations; the draws are reparamet
 
 **E[β̄]** is a plain pathwise (reparametrized) Monte Carlo mean — β̄ is continuous in the rates.
 **Percentiles** q_p solve F̂(q_p) = p for the smooth conditional-MC CDF F̂; the gradient is the
-implicit one, dq_p = −∂F̂/∂θ / ∂F̂/∂q (no differentiation through the bisection).
+implicit one, dq_p = −∂F̂/∂θ / ∂F̂/∂q (no differentiation through the bisection). Below the
+separation altitude both work on the descended draws (the last section).
 
 **Gradient cost.** `jax.value_and_grad` of `probability` costs ~2.5× the forward estimate (10⁴
 and 10⁵ draws, CPU). On XLA:CPU the derivative pass is split into many fused loops, and each
@@ -50,6 +51,40 @@ coning angle descends differently from a pure coning) — but only well below α
 bracket [ω_t*(H), ∞) holds one crossing. Draws in the α* ≈ 180° corner (A2 ≤ 0), where α_max
 is not monotone in ω_t at separation already, keep their separation-altitude value: a lower
 bound. The 16-height path agrees with a 2 km grid to ~3e-10 rad at the threshold there.
+
+**E[β̄] and percentiles at H* < H** (``expected_beta(..., H_star=H*)``, ``quantile(...,
+H_star=H*)``) use the draws themselves carried down to H* (`descent_oscillations`): α_max(H*)
+per draw by the plain RK4 drift path of `descent.alpha_max_path` on ``n_heights`` heights, then
+β̄(H*) of eq. (6) at that amplitude. Draws over the top at H, or librating within m1 < 1e-3 of a
+separatrix (where the drift equation's first RK4 step overshoots), take the constant-J capture
+(`Oscillation.at_altitude`), as `descent.track` does for the former; still over the top at H*
+means α_max = π, ``stabilized`` False, and an unstable design (a ≥ 0) gives π and the
+isotropic-tumbling β̄: no NaN. The path is *not* the action-corrected one of `descent.track`:
+that correction enters `alpha_max_path` as a constant, so its derivative misses it (checked: up
+to 25 % per draw, 0.8 % in E[β̄] for draws swinging to m ≈ 0.95–0.99); the plain path is
+differentiated exactly. It costs a bias against the corrected path only for draws that come
+near a separatrix on the way down: for normal rates σ = (2, 6, 6) mrad/s, α0 ≤ 40°, 300 → 250 km,
+−1.2e-6 m²/kg in E[β̄] (1 % of its standard error at 4096 draws) and 4.5e-4 rad at the 90th
+percentile (α_max ≈ 153°), none at the median.
+
+- E[β̄](H*): pathwise mean of β̄(H*) over the draws — unbiased for the discretized descent,
+  standard error std/√n, gradient exact (forward mode: reverse mode through the path's scan
+  compiles several times slower).
+- Percentiles at H*: the conditional CDF F̂(q; H*) of `descent_probability_samples` would need a
+  Newton solve through the descent per draw for every bisection step, so instead `kernel_quantile`
+  of the per-draw α_max(H*): the root of the Gaussian-kernel-smoothed empirical CDF, bandwidth
+  h = s n^(−1/3) (s the spread of the α_max), bisection and one implicit step. Consistent (h → 0,
+  nh → ∞) with bias O(h²) = O(n^(−2/3)) from the smoothing, below the O(n^(−1/2)) sampling error
+  (at n = 2000 below 0.1 of it for a density varying on the scale s). The raw order statistic
+  would be as consistent in value, but its pathwise derivative is that of the one draw at rank
+  ⌈np⌉: asymptotically unbiased for dq_p/dθ = E[∂α_max/∂θ | α_max = q_p] yet not consistent
+  (its variance does not fall with n; Hong 2009, "Estimating quantile sensitivities", Oper. Res.
+  57(1), who batches for that reason), and it has kinks at rank swaps. The smoothed quantile's
+  implicit derivative is the kernel-weighted mean of the pathwise derivatives of the ~n h f(q)
+  draws near q (Liu & Hong 2009, "Kernel estimation of quantile sensitivities", Naval Res.
+  Logist. 56(6)), consistent, smooth in the parameters, and exact for the estimator. At H* = H it
+  is a different estimator of the same percentile than the separation-altitude conditional-CDF
+  root (which has lower variance): the two agree within the sampling error, not to rounding.
 """
 
 from __future__ import annotations
@@ -293,25 +328,50 @@ def _alpha_max_end(wt, cos_psi, sin_psi, alpha0, R, a_path, coupling, coeffs, se
     """α_max (rad) at a_path[-1] after the descent from a_path[0], per draw, for transverse-rate
     magnitude ``wt`` (α̇0 = ω_t cos ψ, ω⊥0 = ω_t sin ψ, so G = R cos α0 + ω⊥0 sin α0 moves with it).
 
-    As `descent.track` at its last height: librating draws follow `descent.alpha_max_path`
-    (Newton-corrected on J near separatrix crossings), draws over the top at separation the
-    constant-J capture `Oscillation.at_altitude` (only evaluated when some are present).
-    ``separatrix=False``: the plain RK4 path only (no action integrals; draws over the top start
-    at α_max = π − 1e-9), the cheap form used inside the Newton iterations."""
+    ``separatrix=True``: as `descent.track` at its last height (`_descend`, Newton-corrected on J
+    near separatrix crossings, draws over the top captured). ``separatrix=False``: the plain RK4
+    path only (no action integrals; draws over the top start at α_max = π − 1e-9), the cheap form
+    used inside the Newton iterations."""
     osc0 = Oscillation.from_initial_state(alpha0, wt * cos_psi, wt * sin_psi, R, a_path[0])
     if not separatrix:
         return descent.alpha_max_path(jnp.minimum(osc0.alpha_max, jnp.pi * (1 - 1e-9)), R, osc0.G, a_path, coupling,
                                       coeffs)[-1]
-    lib = osc0.stabilized
-    J0 = osc0.action()
-    al0 = jnp.where(lib, osc0.alpha_max, 0.5 * jnp.pi)
-    end = descent.alpha_max_path(al0, R, osc0.G, a_path, coupling, coeffs, action0=J0)[-1]
+    return _descend(osc0, a_path, coupling, coeffs)
 
-    def rotating(end):
+
+_M1_DRIFT = 1e-3
+"""Without the action correction, draws librating within m1 = 1 − m < this of a separatrix at
+separation take the constant-J capture: from there the first RK4 step of the drift equation
+overshoots (planar α_max = π − 1e-3, 300 → 250 km on 16 or 26 heights, ends at α_max = 0, with
+NaN derivatives; m1 = 4e-4 (α_max = 3.1) is already off by 0.014 rad)."""
+
+
+def _descend(osc0: Oscillation, a_path, coupling, coeffs, correct=True):
+    """α_max (rad) at a_path[-1] (s⁻²) after the descent from ``osc0`` at a_path[0], per draw.
+
+    ``correct``: as `descent.track` at its last height, librating draws on `descent.alpha_max_path`
+    Newton-corrected on J near separatrix crossings (the corrections carry no derivative). Else
+    the plain RK4 path, whose autodiff derivative is exact, for draws librating with m1 ≥
+    `_M1_DRIFT`. The others (over the top at separation, or librating closer to a separatrix)
+    take the constant-J capture `Oscillation.at_altitude` (implicit derivative; evaluated only
+    when some are present; π where still over the top), as over-the-top draws in `descent.track`."""
+    R, G = osc0.R, osc0.G
+    lib = osc0.stabilized if correct else osc0.stabilized & (osc0.m1 >= _M1_DRIFT)
+    al0 = jnp.where(lib, osc0.alpha_max, 0.5 * jnp.pi)
+    J0 = osc0.action()
+    end = descent.alpha_max_path(al0, R, G, a_path, coupling, coeffs, action0=J0 if correct else None)[-1]
+
+    def capture(end):
         captured = osc0.at_altitude(a_path[-1], n_iter=40, action=J0).alpha_max
         return jnp.where(lib, end, captured)
 
-    return jax.lax.cond(jnp.any(osc0.restoring & ~lib), rotating, lambda x: x, end)
+    return jax.lax.cond(jnp.any(osc0.restoring & ~lib), capture, lambda x: x, end)
+
+
+def _restoring_path(satellite, H, H_star, atmosphere, n_heights):
+    """a (s⁻²) on ``n_heights`` heights uniform in H from H to H_star (m)."""
+    heights = jnp.linspace(jnp.asarray(H, jnp.float64), jnp.asarray(H_star, jnp.float64), n_heights)
+    return satellite.restoring_coefficient(heights, atmosphere)
 
 
 def descent_threshold(satellite, draws: RateNoise, rates, alpha_star, H, H_star, atmosphere, coupling="drag",
@@ -328,8 +388,7 @@ def descent_threshold(satellite, draws: RateNoise, rates, alpha_star, H, H_star,
     sin_psi = s * draws.cos_phi0 - c * draws.sin_phi0
     cos_psi = c * draws.cos_phi0 + s * draws.sin_phi0
     R = satellite.Jx * wx / satellite.Jn
-    heights = jnp.linspace(jnp.asarray(H, jnp.float64), jnp.asarray(H_star, jnp.float64), n_heights)
-    a_path = satellite.restoring_coefficient(heights, atmosphere)
+    a_path = _restoring_path(satellite, H, H_star, atmosphere, n_heights)
     a0, a1 = a_path[0], a_path[-1]
     al0 = draws.alpha0
     stable = (a0 < 0) & (a1 < 0)
@@ -404,6 +463,13 @@ def descent_probability_samples(satellite, draws: RateNoise, rates, alpha_star, 
     return jnp.where(regular, p, p_sep)
 
 
+def _at_separation(H, H_star) -> bool:
+    """Whether the estimate is the separation-altitude one: no H_star, or H_star == H as plain
+    numbers (a traced H_star always goes down the descent path, so one compilation serves all)."""
+    return H_star is None or (not isinstance(H_star, jax.core.Tracer) and not isinstance(H, jax.core.Tracer)
+                              and float(H_star) == float(H))
+
+
 def probability(satellite, draws: RateNoise, rates, alpha_star, H, atmosphere, H_star=None, coupling="drag",
                 n_heights: int = DESCENT_HEIGHTS, n_newton: int = DESCENT_NEWTON) -> tuple[Array, Array]:
     """Conditional-MC estimate of P(α_max ≤ α*) and its standard error.
@@ -412,38 +478,80 @@ def probability(satellite, draws: RateNoise, rates, alpha_star, H, atmosphere, H
     after the adiabatic descent from H (`descent_probability_samples`: ``coupling``,
     ``n_heights``, ``n_newton``).
     """
-    if H_star is None or (not isinstance(H_star, jax.core.Tracer) and not isinstance(H, jax.core.Tracer)
-                          and float(H_star) == float(H)):
+    if _at_separation(H, H_star):
         return _mean_se(probability_samples(satellite, draws, rates, alpha_star, H, atmosphere))
     samples = descent_probability_samples(satellite, draws, rates, alpha_star, H, H_star, atmosphere, coupling,
                                           n_heights, n_newton)
     return _mean_se(samples)
 
 
-def oscillations(satellite, draws: RateNoise, rates, H, atmosphere) -> Oscillation:
-    """The closed-form oscillation of every draw at altitude H (m) (as `monte_carlo`)."""
+def _initial_oscillations(satellite, draws: RateNoise, rates, a) -> Oscillation:
     w = draws.omega(rates)
     # `motion.initial_rates` with the stored cos φ0, sin φ0.
     alpha_dot0 = w[:, 1] * draws.cos_phi0 + w[:, 2] * draws.sin_phi0
     omega_perp0 = -w[:, 1] * draws.sin_phi0 + w[:, 2] * draws.cos_phi0
     R = satellite.Jx * w[:, 0] / satellite.Jn
-    a = satellite.restoring_coefficient(H, atmosphere)
     return Oscillation.from_initial_state(draws.alpha0, alpha_dot0, omega_perp0, R, a)
 
 
-def expected_beta(satellite, draws: RateNoise, rates, H, atmosphere) -> tuple[Array, Array]:
-    """Pathwise MC estimate of E[β̄] (eq. 6 on the satellite's series, m²/kg) and its standard error."""
-    b = oscillations(satellite, draws, rates, H, atmosphere).mean_ballistic_coefficient(satellite.ballistic_coeffs)
-    return jnp.mean(b), jnp.std(b) / jnp.sqrt(b.shape[0])
+def oscillations(satellite, draws: RateNoise, rates, H, atmosphere) -> Oscillation:
+    """The closed-form oscillation of every draw at altitude H (m) (as `monte_carlo`)."""
+    return _initial_oscillations(satellite, draws, rates, satellite.restoring_coefficient(H, atmosphere))
 
 
-def quantile(satellite, draws: RateNoise, rates, p, H, atmosphere, n_iter: int = 60) -> Float[Array, ""]:
-    """p-quantile of α_max (rad): the root of F̂(q) = p, F̂ the conditional-MC CDF.
+def descent_oscillations(satellite, draws: RateNoise, rates, H, H_star, atmosphere, coupling="drag",
+                         n_heights: int = DESCENT_HEIGHTS) -> Oscillation:
+    """The oscillation of every draw at H_star (m) after the adiabatic descent from the separation
+    altitude H (m): `descent.track` evaluated at its last height only.
 
-    Bisection on [max α0, π] with a fixed trip count, then one implicit-function step, so the
-    gradient is −∂F̂/∂θ / F̂′(q) exactly (nothing is differentiated through the loop). Where a
-    fraction ≥ 1 − p of the draws reaches 180° the quantile is π, with zero gradient.
+    α_max follows `descent.alpha_max_path` (``coupling`` "drag" or "article") on ``n_heights``
+    heights uniform in H (Newton-corrected on the action at separatrix crossings); draws over
+    the top at H are captured by the constant-J solve, and those still over the top at H* keep
+    α_max = π with ``stabilized`` False (as for a ≥ 0): finite everywhere. R and G stay fixed.
+    Differentiable (forward mode compiles several times faster than reverse mode through the
+    path's scan): exact derivatives of the RK4 path, the separatrix corrections entering as
+    constants (`descent.alpha_max_path`).
     """
+    a_path = _restoring_path(satellite, H, H_star, atmosphere, n_heights)
+    osc0 = _initial_oscillations(satellite, draws, rates, a_path[0])
+    end = _descend(osc0, a_path, coupling, satellite.ballistic_coeffs, correct=False)
+    osc = Oscillation.from_alpha_max(end, osc0.R, osc0.G, a_path[-1])
+    return eqx.tree_at(lambda o: o.stabilized, osc, osc.stabilized & (end < jnp.pi))
+
+
+def expected_beta(satellite, draws: RateNoise, rates, H, atmosphere, H_star=None, coupling="drag",
+                  n_heights: int = DESCENT_HEIGHTS) -> tuple[Array, Array]:
+    """Pathwise MC estimate of E[β̄] (eq. 6 on the satellite's series, m²/kg) and its standard error.
+
+    At the altitude H (m) where the rates are given (``H_star=None``), or at a lower H_star (m),
+    each draw carried down the adiabatic descent (`descent_oscillations`: ``coupling``,
+    ``n_heights``). Unbiased for the β̄ of the discretized descent; rotating or unstable draws
+    enter with the β̄ that `descent.track` gives them.
+    """
+    if _at_separation(H, H_star):
+        osc = oscillations(satellite, draws, rates, H, atmosphere)
+    else:
+        osc = descent_oscillations(satellite, draws, rates, H, H_star, atmosphere, coupling, n_heights)
+    return _mean_se(osc.mean_ballistic_coefficient(satellite.ballistic_coeffs))
+
+
+def quantile(satellite, draws: RateNoise, rates, p, H, atmosphere, n_iter: int = 60, H_star=None, coupling="drag",
+             n_heights: int = DESCENT_HEIGHTS) -> Float[Array, ""]:
+    """p-quantile of α_max (rad).
+
+    At the separation altitude H (m) (``H_star=None``): the root of F̂(q) = p, F̂ the
+    conditional-MC CDF. Bisection on [max α0, π] with a fixed trip count, then one
+    implicit-function step, so the gradient is −∂F̂/∂θ / F̂′(q) exactly (nothing is
+    differentiated through the loop). Where a fraction ≥ 1 − p of the draws reaches 180° the
+    quantile is π, with zero gradient.
+
+    At a lower H_star (m): `kernel_quantile` of the per-draw α_max(H*) of
+    `descent_oscillations` (``coupling``, ``n_heights``); see the module docstring for its bias
+    and why it is not the conditional CDF's root.
+    """
+    if not _at_separation(H, H_star):
+        osc = descent_oscillations(satellite, draws, rates, H, H_star, atmosphere, coupling, n_heights)
+        return kernel_quantile(osc.alpha_max, p, osc.stabilized, n_iter)
     R, sin_psi, a, cdf = _constants(satellite, draws, rates, H, atmosphere)
     F = lambda q, R, sin_psi, a: jnp.mean(  # noqa: E731
         _conditional_probability(q, draws.sin_alpha0, draws.sin_half_alpha0, sin_psi, R, a, cdf)
@@ -463,6 +571,48 @@ def quantile(satellite, draws: RateNoise, rates, p, H, atmosphere, n_iter: int =
     q = jnp.where(top, 0.5 * jnp.pi, q)  # keeps the untaken branch's derivatives finite
     slope = jax.grad(F)(q, R_, psi_, a_)
     q = q - _safe_div(F(q, R, sin_psi, a) - p, _SG(slope))
+    return jnp.where(top, jnp.pi, q)
+
+
+def kernel_quantile(alpha_max: Float[ArrayLike, " n"], p, stabilized=None, n_iter: int = 60) -> Float[Array, ""]:
+    """p-quantile (rad) of the kernel-smoothed empirical distribution of per-draw α_max (rad).
+
+    F̃(q) = mean_i F_i(q): for a librating draw (``stabilized``, default all) the Gaussian kernel
+    CDF of bandwidth h reflected at π, F_i = Φ((q − α_i)/h) + 1 − Φ((2π − q − α_i)/h), so F_i(π) = 1;
+    a draw over the top (α_max = π) is a point mass at π. h = s n^(−1/3), s the standard
+    deviation of the librating α_i (at least 1e-9 rad). The root of F̃(q) = p is found by
+    bisection on [0, π] (fixed trip count) and one implicit-function step, so the gradient is
+    exactly that of the estimator (h included): dq = Σ_i F_i′ dα_i / Σ_i F_i′ + (h term), a
+    kernel-weighted mean of the pathwise derivatives of the draws near the quantile. Where the
+    librating fraction is ≤ p the quantile is π, with zero gradient.
+    """
+    x = jnp.asarray(alpha_max, jnp.float64)
+    w = jnp.ones(x.shape, jnp.float64) if stabilized is None else jnp.asarray(stabilized).astype(jnp.float64)
+    n = x.shape[0]
+    count = jnp.maximum(jnp.sum(w), 1.0)
+    mean = jnp.sum(w * x) / count
+    s = _safe_sqrt(jnp.sum(w * (x - mean) ** 2) / count)
+    h = jnp.maximum(s, 1e-9) * n ** (-1.0 / 3.0)
+    xl = jnp.where(w > 0, x, 0.0)  # the point masses' α_max enter F̃ through w only
+
+    def F(q, xl, h):
+        ndtr = jax.scipy.special.ndtr
+        return jnp.sum(w * (ndtr((q - xl) / h) + ndtr((q + xl - 2 * jnp.pi) / h))) / n
+
+    xs, hs = _SG(xl), _SG(h)
+
+    def body(_, lohi):
+        lo, hi = lohi
+        mid = 0.5 * (lo + hi)
+        below = F(mid, xs, hs) < p
+        return jnp.where(below, mid, lo), jnp.where(below, hi, mid)
+
+    lo, hi = jax.lax.fori_loop(0, n_iter, body, (jnp.asarray(0.0), jnp.asarray(jnp.pi)))
+    q = _SG(0.5 * (lo + hi))
+    top = hi >= jnp.pi
+    q = jnp.where(top, 0.5 * jnp.pi, q)
+    slope = jax.grad(F)(q, xs, hs)
+    q = q - _safe_div(F(q, xl, h) - p, _SG(slope))
     return jnp.where(top, jnp.pi, q)
 
 

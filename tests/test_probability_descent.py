@@ -1,13 +1,16 @@
-"""P(α_max(H*) ≤ α*) below the separation altitude: conditional MC through the adiabatic descent
-against plain Monte Carlo on `descent.track`, its H* = H limit, its gradients, and the descent
-only helping."""
+"""Estimators below the separation altitude against plain Monte Carlo on `descent.track`:
+P(α_max(H*) ≤ α*) by conditional MC through the adiabatic descent, E[β̄](H*) and the α_max
+percentiles at H* on the descended draws; their H* = H limits, their gradients against finite
+differences, the descent only helping, and a design requirement at H* confirmed by plain MC."""
 
 import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
+import pytest
 
 import nanosat_jax  # noqa: F401  (float64)
+from nanosat_jax import design as D
 from nanosat_jax import probability as P
 from nanosat_jax.atmosphere import USSA76
 from nanosat_jax.presets import samsat_qb50_like
@@ -37,12 +40,19 @@ def _value_and_jacobian(x, H_star):
 
 
 X0 = jnp.array([float(SAT.m0), 1.0])
+N_MC = 20_000
 
 
-def test_descent_estimate_matches_plain_monte_carlo_and_separation_limit():
+@pytest.fixture(scope="module")
+def plain_mc():
+    """Independent plain Monte Carlo at H* (fresh samples, `descent.track` on a 2 km grid)."""
+    return P.plain_monte_carlo(SAT, SAMPLER, jax.random.key(22), N_MC, ALPHA_STAR, H, ATM, block=N_MC, H_star=H_STAR)
+
+
+def test_descent_estimate_matches_plain_monte_carlo_and_separation_limit(plain_mc):
     p_star_h, jac, samples = _value_and_jacobian(X0, H_STAR)
     se = float(jnp.std(samples) / np.sqrt(samples.size))
-    mc = P.plain_monte_carlo(SAT, SAMPLER, jax.random.key(22), 20_000, ALPHA_STAR, H, ATM, block=20_000, H_star=H_STAR)
+    mc = plain_mc
     assert 0.05 < mc["p"] < 0.95
     assert abs(float(p_star_h) - mc["p"]) < 2 * np.hypot(se, mc["p_se"]), (float(p_star_h), se, mc)
     # H* = H (traced) reproduces the separation-altitude closed form draw by draw, to the
@@ -67,3 +77,112 @@ def test_descent_gradient_matches_finite_differences():
         fd = (float(_value_and_jacobian(X0 + e, H_STAR)[0]) - float(_value_and_jacobian(X0 - e, H_STAR)[0])) / (2 * h)
         np.testing.assert_allclose(jac[i], fd, rtol=1e-5)
     assert jac[0] < 0 and jac[1] < 0  # more restoring torque (m0 more negative) helps, faster rates hurt
+
+
+PS = (0.5, 0.9)
+
+
+@jax.jit
+def _statistics(x, H_star, draws):
+    """(E[β̄] (m²/kg), the PS-quantiles of α_max (rad)) at H_star for m0 = x[0] and rates σ · x[1],
+    their Jacobian w.r.t. x (forward mode) and the per-draw β̄(H*), α_max(H*): one compilation
+    (H_star and the draws traced) serves every test below."""
+
+    def f(x):
+        sat = eqx.tree_at(lambda t: t.m0, SAT, x[0])
+        rates = NormalRates(*(s * x[1] for s in SIGMA))
+        osc = P.descent_oscillations(sat, draws, rates, H, H_star, ATM)
+        beta = osc.mean_ballistic_coefficient(sat.ballistic_coeffs)
+        v = jnp.stack([jnp.mean(beta)] + [P.kernel_quantile(osc.alpha_max, p, osc.stabilized) for p in PS])
+        return v, (v, beta, osc.alpha_max, osc.stabilized)
+
+    jac, aux = jax.jacfwd(f, has_aux=True)(x)
+    return aux, jac
+
+
+def _rank_band(p, n_est, n_mc, k=3.0):
+    """k σ band of the plain-MC ECDF at an estimated p-quantile: both the estimate (n_est draws)
+    and the plain sample (n_mc) carry a binomial rank error p(1 − p)/n."""
+    return k * np.sqrt(p * (1 - p) * (1 / n_est + 1 / n_mc))
+
+
+def test_beta_and_percentiles_at_h_star_match_plain_monte_carlo(plain_mc):
+    (v, beta, amax, _), _ = _statistics(X0, H_STAR, DRAWS)
+    n = beta.shape[0]
+    se = float(jnp.std(beta)) / np.sqrt(n)
+    assert abs(float(v[0]) - plain_mc["beta"]) < 3 * np.hypot(se, plain_mc["beta_se"]), (float(v[0]), se, plain_mc)
+    mc_amax = np.asarray(plain_mc["alpha_max"])
+    for p, q in zip(PS, np.asarray(v[1:])):
+        rank = np.mean(mc_amax <= q)
+        assert abs(rank - p) < _rank_band(p, n, mc_amax.size), (p, q, rank)
+    # The descent lowers α_max (and with it β̄) markedly against the separation altitude.
+    sep = P.oscillations(SAT, DRAWS, SAMPLER.rates, H, ATM)
+    assert np.all(np.asarray(amax) <= np.asarray(sep.alpha_max) + 1e-12)
+    assert float(v[1]) < float(P.quantile(SAT, DRAWS, SAMPLER.rates, PS[0], H, ATM)) - 0.1
+
+
+def test_beta_and_percentiles_at_h_star_equal_to_h_are_the_separation_ones():
+    """Traced H* = H: the descended draws are the separation oscillations, so E[β̄] is the
+    separation estimator to rounding and the kernel quantile lies within the sampling error of
+    the separation conditional-CDF quantile (a different estimator of the same percentile)."""
+    (v, beta, amax, stabilized), _ = _statistics(X0, H, DRAWS)
+    sep = P.oscillations(SAT, DRAWS, SAMPLER.rates, H, ATM)
+    np.testing.assert_allclose(amax, sep.alpha_max, rtol=1e-12, atol=1e-12)
+    np.testing.assert_allclose(beta, sep.mean_ballistic_coefficient(SAT.ballistic_coeffs), rtol=1e-10)
+    np.testing.assert_allclose(float(v[0]), float(P.expected_beta(SAT, DRAWS, SAMPLER.rates, H, ATM)[0]), rtol=1e-10)
+    np.testing.assert_array_equal(stabilized, sep.stabilized)
+    n = beta.shape[0]
+    for p, q in zip(PS, np.asarray(v[1:])):
+        q_sep = P.quantile(SAT, DRAWS, SAMPLER.rates, p, H, ATM)
+        F_sep = float(P.probability(SAT, DRAWS, SAMPLER.rates, q, H, ATM)[0])  # the smooth CDF at q
+        assert abs(F_sep - p) < _rank_band(p, n, n), (p, q, float(q_sep), F_sep)
+
+
+def test_beta_and_percentile_gradients_match_finite_differences():
+    """d(E[β̄], q50, q90)(H*)/d(m0, σ scale) vs central differences of the same estimators on the
+    same draws."""
+    _, jac = _statistics(X0, H_STAR, DRAWS)
+    jac = np.asarray(jac)
+    for i, h in enumerate((1e-5 * abs(float(SAT.m0)), 1e-5)):
+        e = jnp.zeros(2).at[i].set(h)
+        fd = (np.asarray(_statistics(X0 + e, H_STAR, DRAWS)[0][0]) - np.asarray(_statistics(X0 - e, H_STAR, DRAWS)[0][0]))
+        np.testing.assert_allclose(jac[:, i], fd / (2 * h), rtol=1e-5)
+    # More restoring torque (m0 more negative) and slower rates lower α_max and β̄.
+    assert np.all(jac > 0)
+
+
+def test_rotating_and_unstable_draws_stay_finite():
+    """Planar separations fast enough to rotate over the top at H (captured on the way down or
+    still rotating at H*), and an unstable satellite (m0 > 0): finite values and gradients."""
+    # Planar: ωx = 0 and α0 = 0 (R = G = 0), transverse σ = 12 mrad/s (x[1] = 2).
+    planar = P.RateNoise(DRAWS.noise.at[:, 0].set(0.0), jnp.zeros_like(DRAWS.alpha0), DRAWS.phi0)
+    x = jnp.array([float(SAT.m0), 2.0])
+    over = ~np.asarray(P.oscillations(SAT, planar, NormalRates(*(2 * s for s in SIGMA)), H, ATM).stabilized)
+    (v, beta, amax, stabilized), jac = _statistics(x, H_STAR, planar)
+    stabilized = np.asarray(stabilized)
+    assert over.sum() > 50 and np.any(over & stabilized) and np.any(~stabilized)  # captured, and not
+    assert np.all(np.isfinite(np.asarray(beta))) and np.all(np.isfinite(np.asarray(jac)))
+    np.testing.assert_array_equal(np.asarray(amax)[~stabilized], np.pi)
+    # Unstable: no α_max (π) and the isotropic-tumbling β̄ Σ a_σi ⟨cos^i⟩, ⟨cos^i⟩ = 1/(i + 1) (i even).
+    (v, beta, amax, stabilized), jac = _statistics(jnp.array([-float(SAT.m0), 1.0]), H_STAR, DRAWS)
+    c = np.asarray(SAT.ballistic_coeffs)
+    iso = sum(c[i] / (i + 1) for i in range(0, c.size, 2))
+    np.testing.assert_allclose(beta, iso, rtol=1e-12)
+    assert not np.any(np.asarray(stabilized)) and np.all(np.asarray(v[1:]) == np.pi)
+    assert np.all(np.isfinite(np.asarray(jac)))
+
+
+def test_design_requirement_at_h_star_agrees_with_confirm(plain_mc):
+    """`design.probability_of` and `design.expected_beta` with a `Requirement(H_star=...)` against
+    the independent plain Monte Carlo of `design.confirm` at H*."""
+    d = D.CubeSatDesign(cm_x=0.04, feather_count=0, num=31)
+    req = D.Requirement(ALPHA_STAR, 0.5, H, SAMPLER, ATM, H_star=H_STAR)
+    p, beta = eqx.filter_jit(lambda d: (D.probability_of(d, req, DRAWS), D.expected_beta(d, req, DRAWS)))(d)
+    mc = D.confirm(d, req, jax.random.key(24), n=N_MC)
+    n = DRAWS.alpha0.shape[0]
+    assert 0.05 < mc["p"] < 0.95
+    # Conditional MC is never noisier than the indicator (variance ≤ p(1 − p)); β̄(H*) per draw
+    # has the plain sample's spread.
+    assert abs(float(p) - mc["p"]) < 3 * np.hypot(np.sqrt(mc["p"] * (1 - mc["p"]) / n), mc["p_se"]), (float(p), mc)
+    beta_se = mc["beta_se"] * np.sqrt(N_MC / n)
+    assert abs(float(beta) - mc["beta"]) < 3 * np.hypot(beta_se, mc["beta_se"]), (float(beta), mc)
