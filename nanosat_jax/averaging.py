@@ -44,7 +44,7 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, ArrayLike, Bool, Float
 
-from .elliptic import _k_e_agm, ellipj, elliprj
+from .elliptic import _k_e_series, ellipj, elliprj
 
 Scalar = Float[ArrayLike, "..."]
 
@@ -88,6 +88,77 @@ def _materialize(*xs):
         return xs
     body = lambda i, c: tuple(jnp.where(i >= 0, v, -v) for v in c)
     return jax.lax.fori_loop(0, 2, body, tuple(jnp.asarray(v) for v in xs))
+
+
+# Sine and cosine (Cephes sin.c: minimax on |r| ≤ π/4, ~1e-16 relative) and arctangent (Cephes
+# atan.c: rational on |x| ≤ 0.66) by polynomials in jnp operations: XLA:CPU evaluates its own sin,
+# cos and atan2 by scalar libm calls (~20–70 ns a sample), these vectorize (~3 ns).
+_SIN_P = (1.58962301576546568060e-10, -2.50507477628578072866e-8, 2.75573136213857245213e-6,
+          -1.98412698295895385996e-4, 8.33333333332211858878e-3, -1.66666666666666307295e-1)
+_COS_P = (-1.13585365213876817300e-11, 2.08757008419747316778e-9, -2.75573141792967388112e-7,
+          2.48015872888517045348e-5, -1.38888888888730564116e-3, 4.16666666666665929218e-2)
+# π/2 = _PIO2_1 + _PIO2_2 + _PIO2_3 (Cephes' π/4 split, doubled: j · _PIO2_1 is exact for j < 2^29).
+_PIO2_1, _PIO2_2, _PIO2_3 = 1.57079625129699707031, 7.54978941586159635336e-8, 5.39030285815811905290e-15
+_ATAN_P = (-8.750608600031904122785e-1, -1.615753718733365076637e1, -7.500855792314704667340e1,
+           -1.228866684490136173410e2, -6.485021904942025371773e1)
+_ATAN_Q = (1.0, 2.485846490142306297962e1, 1.650270098316988542046e2, 4.328810604912902668951e2,
+           4.853903996359136964868e2, 1.945506571482613964425e2)
+_MOREBITS = 6.123233995736765886130e-17  # π/2 − fl(π/2)
+_TAN_PI8 = 0.41421356237309504880
+
+
+def _polyval(c, z):
+    """c[0] z^(n−1) + … + c[n−1] (Horner)."""
+    p = jnp.full_like(z, c[0])
+    for ck in c[1:]:
+        p = p * z + ck
+    return p
+
+
+@jax.custom_jvp
+def _sincos(x):
+    """(sin x, cos x) by Cody–Waite reduction to |r| ≤ π/4 and Cephes' polynomials, vectorizable.
+
+    ~1 ulp for |x| < 1e8 (the reduction loses digits beyond, as the argument's own rounding
+    does); finite for every finite x. Derivatives: (cos, −sin) exactly.
+    """
+    x = jnp.asarray(x, jnp.float64)
+    j = jnp.round(x * (2.0 / np.pi))
+    r = ((x - j * _PIO2_1) - j * _PIO2_2) - j * _PIO2_3
+    r = jnp.clip(r, -0.8, 0.8)  # only ever active where |x| is too large to reduce (finite output)
+    z = r * r
+    s = r + r * z * _polyval(_SIN_P, z)
+    c = 1.0 - 0.5 * z + z * z * _polyval(_COS_P, z)
+    q = j - 4.0 * jnp.floor(0.25 * j)  # quadrant 0…3
+    odd, neg_s = (q == 1.0) | (q == 3.0), q >= 2.0
+    neg_c = (q == 1.0) | (q == 2.0)
+    sin = jnp.where(odd, c, s)
+    cos = jnp.where(odd, s, c)
+    return jnp.where(neg_s, -sin, sin), jnp.where(neg_c, -cos, cos)
+
+
+@_sincos.defjvp
+def _sincos_jvp(primals, tangents):
+    (x,), (dx,) = primals, tangents
+    s, c = _sincos(x)
+    return (s, c), (c * dx, -s * dx)
+
+
+def _half_angle(om, op):
+    """2 arctan2(√om, √op) for om, op ≥ 0 (the angle α from 1 − cos α and 1 + cos α), in [0, π].
+
+    Reduced to |x| ≤ tan(π/8) (one division) and Cephes' rational arctangent (another): ~1 ulp,
+    vectorizable, unlike jnp.arctan2 on XLA:CPU.
+    """
+    s, c = _safe_sqrt(om), _safe_sqrt(op)
+    swap = s > c  # θ = π/2 − arctan(c/s)
+    lo, hi = jnp.where(swap, c, s), jnp.where(swap, s, c)  # selects, not min/max: exact ties
+    mid = lo > _TAN_PI8 * hi  # arctan(lo/hi) = π/4 + arctan((lo − hi)/(lo + hi))
+    x = _safe_div(jnp.where(mid, lo - hi, lo), jnp.where(mid, lo + hi, hi))
+    z = x * x
+    t = x + x * (z * _polyval(_ATAN_P, z) / _polyval(_ATAN_Q, z))
+    t = jnp.where(mid, (np.pi / 4 + 0.5 * _MOREBITS) + t, t)
+    return 2.0 * jnp.where(swap, (np.pi / 2 - t) + _MOREBITS, t)
 
 
 def _safe_div(num, den):
@@ -244,15 +315,29 @@ def _moment_chebyshev(n: int, centred: bool) -> np.ndarray:
     return c[:, :keep]
 
 
+@functools.lru_cache(maxsize=None)
+def _moment_monomial(n: int, centred: bool) -> tuple:
+    """The rows of ``_moment_chebyshev`` as monomial coefficients in t, highest power first.
+
+    Converted in long double; the monomial coefficients' absolute sum equals the Chebyshev one to
+    1 % (the series decay by ≈ 5.8 a degree), so Horner's rule is as well conditioned as
+    Clenshaw's recurrence, at two operations a term instead of three.
+    """
+    from numpy.polynomial import chebyshev
+
+    rows = _moment_chebyshev(n, centred)
+    return tuple(tuple(float(v) for v in chebyshev.cheb2poly(r.astype(np.longdouble))[::-1]) for r in rows)
+
+
 def _moments_small_m(m, n, centred):
-    """[⟨y^1⟩ … ⟨y^n⟩] (or of z) for m ∈ [0, ½] by Clenshaw's recurrence (finite for any m)."""
+    """[⟨y^1⟩ … ⟨y^n⟩] (or of z) for m ∈ [0, ½] by Horner's rule in t = 4m − 1 (finite for any m)."""
     t = jnp.clip(4.0 * m - 1.0, -1.0, 1.0)
     out = []
-    for row in _moment_chebyshev(n, centred):
-        b1, b2 = jnp.zeros_like(t), jnp.zeros_like(t)
-        for ck in row[:0:-1]:
-            b1, b2 = float(ck) + 2.0 * t * b1 - b2, b1
-        out.append(float(row[0]) + t * b1 - b2)
+    for row in _moment_monomial(n, centred):
+        p = jnp.full_like(t, row[0])
+        for ck in row[1:]:
+            p = p * t + ck
+        out.append(p)
     return out
 
 
@@ -367,7 +452,7 @@ class Oscillation(eqx.Module):
         gamma = _safe_sqrt(-a * eta)
         stabilized = a_ok & (w1 > 0)
         x1, x2, m, m1, gamma = _materialize(x1, x2, m, m1, gamma)
-        rf, rd = _k_e_agm(m1)
+        rf, rd = _k_e_series(m1)
         return cls(R, G, a, x1, x2, w0 - 1.0, amp, v2, w1, d10, w0, m, m1, eta, gamma, rf, rd, a_ok, stabilized)
 
     @classmethod
@@ -416,7 +501,7 @@ class Oscillation(eqx.Module):
         a = jnp.where(a_ok, a, -1.0)
         # One sine and cosine of α0/2 give all four (XLA:CPU would otherwise recompute them in
         # every kernel that needs them: _materialize makes them computed once).
-        sh, ch = _materialize(jnp.sin(0.5 * al), jnp.cos(0.5 * al))
+        sh, ch = _materialize(*_sincos(0.5 * al))
         s0, u0 = 2.0 * sh * ch, (ch - sh) * (ch + sh)
         onemc, onepc = 2.0 * sh * sh, 2.0 * ch * ch
         G = R * u0 + wp * s0
@@ -447,8 +532,8 @@ class Oscillation(eqx.Module):
         al, R, G, a = jnp.broadcast_arrays(*(jnp.asarray(v, jnp.float64) for v in (alpha_max, R, G, a)))
         a_ok = a < 0
         a = jnp.where(a_ok, a, -1.0)
-        v1 = 2.0 * jnp.sin(0.5 * al) ** 2
-        w1 = 2.0 * jnp.cos(0.5 * al) ** 2
+        sh, ch = _sincos(0.5 * al)
+        v1, w1 = 2.0 * sh * sh, 2.0 * ch * ch
         near0 = v1 <= w1
         s2 = jnp.maximum(v1 * w1, 1e-300)
         RG = R * G
@@ -463,7 +548,8 @@ class Oscillation(eqx.Module):
         t = -0.5 * (q1 + jnp.where(q1 >= 0, sq, -sq))
         r1, r2 = _safe_div(t, a), _safe_div(q0, t)
         amp = jnp.maximum(jnp.maximum(r1, r2), 0.0)
-        d10 = jnp.maximum(-jnp.minimum(r1, r2), 0.0)
+        # x0 ≤ −1 (d10 ≥ 1 + x1 = w1); rounding of the quadratic's root can put it a few ulp above.
+        d10 = jnp.maximum(-jnp.minimum(r1, r2), w1)
         Ep = -a * v1 + half_p
         cv = [-((R - G) ** 2), 4.0 * Ep - 2.0 * RG, 4.0 * a - 2.0 * Ep, -2.0 * a]
         v2 = jnp.clip(v1 - amp, 0.0, v1)
@@ -475,13 +561,13 @@ class Oscillation(eqx.Module):
     def alpha_max(self) -> Float[Array, "..."]:
         """α_max (rad); π where not stabilized."""
         v1 = self.amp + self.v2
-        al = 2.0 * jnp.arctan2(_safe_sqrt(v1), _safe_sqrt(self.w1))
+        al = _half_angle(v1, self.w1)
         return jnp.where(self.stabilized, al, jnp.pi)
 
     @property
     def alpha_min(self) -> Float[Array, "..."]:
         """α_min (rad)."""
-        return 2.0 * jnp.arctan2(_safe_sqrt(self.v2), _safe_sqrt(self.amp + self.w1))
+        return _half_angle(self.v2, self.amp + self.w1)
 
     @property
     def K(self) -> Float[Array, "..."]:
@@ -511,7 +597,7 @@ class Oscillation(eqx.Module):
         sn, cn, dn = self._jacobi(t, t0)
         one_minus = self.v2 + self.amp * (cn / dn) ** 2
         one_plus = self.w1 + self.amp * self.m1 * (sn / dn) ** 2
-        return 2.0 * jnp.arctan2(_safe_sqrt(one_minus), _safe_sqrt(one_plus))
+        return _half_angle(one_minus, one_plus)
 
     # --------------------------------------------------------------------- averages
     def _theta_nodes(self):
@@ -541,7 +627,8 @@ class Oscillation(eqx.Module):
         def half(b):
             mu = jnp.arcsinh((np.pi / 4) / ex(b))
             phi = ex(b) * jnp.sinh(mu * _T)
-            return jnp.sin(phi) ** 2, jnp.cos(phi) ** 2, ex(b) * mu * jnp.cosh(mu * _T) * _T_W
+            sp, cp = _sincos(phi)
+            return sp * sp, cp * cp, ex(b) * mu * jnp.cosh(mu * _T) * _T_W
 
         s0, c0, j0 = half(b0)  # θ = φ0
         s1, c1, j1 = half(b1)  # θ = π/2 − φ1: sin²θ = cos²φ1, cos²θ = sin²φ1
@@ -601,9 +688,8 @@ class Oscillation(eqx.Module):
 
     def mean_swing_value(self, fn: Callable[[Array], Array]) -> Float[Array, "..."]:
         """⟨fn(α) y⟩ with y = (cos α − x1)/A ∈ [0, 1], by the quadrature of `mean_value`."""
-        angle = lambda om, op: 2.0 * jnp.arctan2(_safe_sqrt(om), _safe_sqrt(op))
         om, op, wt, y = self._mapped_nodes()
-        return jnp.sum(wt * fn(angle(om, op)) * y, axis=-1)
+        return jnp.sum(wt * fn(_half_angle(om, op)) * y, axis=-1)
 
     def mean_ballistic_coefficient(self, coeffs: Float[ArrayLike, "n+1"]) -> Float[Array, "..."]:
         """β̄ = Σ a_σi N_i (eq. 6) for β(α) = Σ a_σi cos^i α (eq. 3); coeffs = (a_σ0, …, a_σn)."""
@@ -624,9 +710,8 @@ class Oscillation(eqx.Module):
         rule not split there, to algebraic convergence (~1e-5..1e-8). a ≥ 0: the isotropic
         (tumbling) average ½∫₀^π fn(α) sin α dα.
         """
-        angle = lambda om, op: 2.0 * jnp.arctan2(_safe_sqrt(om), _safe_sqrt(op))
         om, op, wt, _ = self._mapped_nodes()
-        avg = jnp.sum(wt * fn(angle(om, op)), axis=-1)
+        avg = jnp.sum(wt * fn(_half_angle(om, op)), axis=-1)
         al_iso = jnp.pi * (_GL_X + 1.0) / 2.0
         iso = jnp.sum((jnp.pi / 4) * _GL_W * jnp.sin(al_iso) * fn(al_iso))
         return jnp.where(self.restoring, avg, iso)
@@ -737,7 +822,7 @@ class Oscillation(eqx.Module):
             # ∂J/∂E = T/2 at fixed (R, G, a), and f(x1; E) = 0 gives dE/dx1 = −f′(x1)/(2 sin²α_max)
             # with f′(x1) = 2|a| A (x1 − x0); so dJ/dα_max = K |a| A (x1 − x0)/(γ sin α_max) ≥ 0.
             o = Oscillation.from_alpha_max(al, Rs, Gs, a_ss)
-            slope = _safe_div(o.rf * (-a_ss) * o.amp * o.d10, o.gamma * jnp.sin(al))
+            slope = _safe_div(o.rf * (-a_ss) * o.amp * o.d10, o.gamma * _sincos(al)[0])
             return o.action() - J0s, slope
 
         if alpha_max_guess is None:
@@ -774,7 +859,7 @@ class Oscillation(eqx.Module):
 # -------------------------------------------------------------------------- eq. (8)
 def _planar_invariant(m, m1):
     """E(k) − k1² K(k) = m (R_F − R_D/3), args (0, m1, 1): no cancellation at small m."""
-    rf, rd = _k_e_agm(m1)
+    rf, rd = _k_e_series(m1)
     return m * (rf - rd / 3.0)
 
 
@@ -793,8 +878,8 @@ def alpha_max_eq8(
     (over the top) gives π.
     """
     al0, a0, a_new = jnp.broadcast_arrays(*(jnp.asarray(v, jnp.float64) for v in (alpha_max0, a0, a_new)))
-    m0 = jnp.sin(0.5 * al0) ** 2
-    D = _planar_invariant(m0, jnp.cos(0.5 * al0) ** 2) * _safe_sqrt(_safe_div(a0, a_new))
+    sh, ch = _sincos(0.5 * al0)
+    D = _planar_invariant(sh * sh, ch * ch) * _safe_sqrt(_safe_div(a0, a_new))
     x = D / jnp.pi
     c4 = 2.5 if variant == "article" else 1.25
     y = jnp.clip(4.0 * x - 2.0 * x**2 - x**3 - c4 * x**4, 0.0, 1.0)
@@ -862,8 +947,10 @@ def alpha_max_at_altitude(R: Scalar, G: Scalar, a: Scalar, E: Scalar, a_new: Sca
     return Oscillation.from_constants(R, G, a, E).at_altitude(a_new).alpha_max
 
 
-SEPARATION_BLOCK = 8192
-"""Default block size of :func:`separation_outputs` (elements evaluated together)."""
+SEPARATION_BLOCK = 4096
+"""Default block size of :func:`separation_outputs` (elements evaluated together): 32 KiB an array.
+Most of the closed form's time on XLA:CPU is its kernels reading and writing intermediate arrays;
+4096 was ~10 % faster than 8192 or 2048 for 10⁶ states (2-core machine, same process)."""
 
 
 def separation_outputs(
@@ -879,7 +966,7 @@ def separation_outputs(
 
     The same values as ``o.alpha_max`` and ``o.mean_ballistic_coefficient(coeffs)`` (and the
     same derivatives), but large batches are split into blocks of ``block`` elements mapped by
-    ``lax.map``: the ~80 kernels of the closed form then work on cache-resident arrays instead of
+    ``lax.map``: the ~60 kernels of the closed form then work on cache-resident arrays instead of
     streaming every intermediate of the whole batch through memory (~2× faster on CPU for 10⁶
     states). ``coeffs`` (a_σ0, …, a_σn) must not be batched.
     """

@@ -212,8 +212,8 @@ def _k_e_agm(m1):
     0 ≤ m ≤ 1, no cancellation as m → 0 and no division by m. One square root and one division a
     step against the duplication's three roots, and the same fixed-trip-count derivatives (each
     step is an exact identity). m1 = 0 gives inf for both, as R_F(0, 0, 1) and R_D(0, 0, 1).
-    Values as ``_k_e_carlson`` to ~2e-16 relative (rd ~1e-15 for m < 0); used by the averaging
-    module. The public functions keep the duplication: its rounding is smoother near m = 1, which
+    Values as ``_k_e_carlson`` to ~2e-16 relative (rd ~1e-15 for m < 0), also for m < 0 (m1 > 1),
+    which ``_k_e_series`` (the averaging module's, 0 ≤ m1 ≤ 1) does not cover. The public functions keep the duplication: its rounding is smoother near m = 1, which
     finite-difference checks of derivatives there resolve.
     """
     m1 = jnp.asarray(m1, jnp.float64)
@@ -233,6 +233,78 @@ def _k_e_agm(m1):
     ok = m1 > 0
     rf = jnp.where(ok, jnp.pi / (2.0 * jnp.where(ok, a, 1.0)), jnp.inf)
     return rf, 3.0 * rf * s
+
+
+# Monomial coefficients (highest power first) in t = 4y − 1, y ∈ [0, ½], of (1) K(y) = R_F(0, 1 − y, 1),
+# (2) R_D(0, 1 − y, 1), (3) K(1 − y) + ln(y) K(y)/π and (4) E(1 − y) + y ln(y) R_D(0, 1 − y, 1)/(3π):
+# all four analytic on the disc |y| < 1 (DLMF 19.12.1–2: the logarithmic parts of K and E about m = 1
+# are −ln(m1) K(m1)/π and −m1 ln(m1) R_D(0, 1 − m1, 1)/(3π)). Chebyshev interpolants at 64 points
+# in 40-digit mpmath, truncated below 2e-18 relative, converted to monomials (every coefficient is
+# positive: Horner stays well conditioned). Regenerated and checked in tests/test_elliptic.py.
+_KE_K = (
+    4.150370768551672e-12, 1.269430287293583e-11, 1.7132785192378066e-11, 5.619364400272212e-11,
+    2.3316774838931674e-10, 7.382342479369763e-10, 2.286393381281406e-09, 7.348016036002721e-09,
+    2.3776754886743042e-08, 7.717381015043952e-08, 2.521623921231211e-07, 8.306601114575585e-07,
+    2.7628465012402813e-06, 9.299104123728903e-06, 3.1769955236896595e-05, 0.00011066757357677989,
+    0.00039573817098694875, 0.001468987169359888, 0.005775663647201184, 0.025095277399417987,
+    0.1354329621533201, 1.685750354812596,
+)
+_KE_RD = (
+    1.2245253617272358e-11, 3.7422428173609233e-11, 5.034971088080186e-11, 1.649811532624432e-10,
+    6.846797730633065e-10, 2.1648650869547487e-09, 6.69331639127669e-09, 2.147450935478494e-08,
+    6.935342065290845e-08, 2.2459406798850369e-07, 7.318936367053984e-07, 2.403301814489293e-06,
+    7.962791255737724e-06, 2.6673210000988187e-05, 9.057710142954458e-05, 0.00031302100494662473,
+    0.0011072616860033772, 0.0040462181842304485, 0.015521860397751967, 0.0645433240423965,
+    0.31546667300082765, 2.6194577456780266,
+)
+_KE_PK = (
+    1.5088012035629774e-12, 4.928475821599519e-12, 9.420557526868313e-12, 3.2786929040460856e-11,
+    1.2758485160389042e-10, 4.422270024760375e-10, 1.5387103468270277e-09, 5.4872068107442435e-09,
+    1.9895329555965983e-08, 7.352554358328578e-08, 2.7837579962642066e-07, 1.086647130556316e-06,
+    4.413518694948363e-06, 1.89148770852866e-05, 8.751988228613213e-05, 0.00045571015470283167,
+    0.0029122812677871857, 0.028876927342018157, 1.4126425650163983,
+)
+_KE_PE = (
+    1.5725654672593424e-12, 5.149955463653885e-12, 9.911331847199138e-12, 3.461041283331037e-11,
+    1.3498004824744944e-10, 4.700321801379058e-10, 1.644725085147916e-09, 5.90328632110585e-09,
+    2.1572214902833322e-08, 8.050214245821604e-08, 3.08584262966449e-07, 1.2242990246906105e-06,
+    5.08456991477847e-06, 2.2506890040518304e-05, 0.00010959592320432119, 0.0006256681764514964,
+    0.004937794546575309, 0.11913507630971892, 1.1147317556030956,
+)
+
+
+def _horner_desc(c, t):
+    """c[0] t^(n−1) + … + c[n−1]."""
+    p = jnp.full_like(t, c[0])
+    for ck in c[1:]:
+        p = p * t + ck
+    return p
+
+
+def _k_e_series(m1):
+    """R_F(0, m1, 1) and R_D(0, m1, 1) (K and 3(K − E)/m, DLMF 19.25.1) by polynomials, 0 ≤ m1 ≤ 1.
+
+    m ≤ ½: the series (1), (2) above in y = m. m > ½: y = m1, K = (3) − ln(m1) (1)/π,
+    E = (4) − m1 ln(m1) (2)/(3π) and R_D = 3(K − E)/m (no cancellation for m ≥ ½). About 80
+    multiply-adds, one logarithm and one division, with no loop: the same values as ``_k_e_agm``
+    to ~1e-15 relative (against mpmath: ≤ 3e-16 for R_F, ≤ 1.2e-15 for R_D; tests), and a quarter
+    of its time on XLA:CPU, where the AGM's 13 loop trips move all its state through memory.
+    m1 = 0 gives inf for both. Derivatives are those of the polynomials (~4e-15 relative).
+    """
+    m1 = jnp.asarray(m1, jnp.float64)
+    large = m1 < 0.5  # m > ½
+    y = jnp.where(large, m1, 1.0 - m1)
+    t = 4.0 * y - 1.0
+    kc, dc = _horner_desc(_KE_K, t), _horner_desc(_KE_RD, t)
+    pk, pe = _horner_desc(_KE_PK, t), _horner_desc(_KE_PE, t)
+    ok = m1 > 0
+    lg = jnp.log(jnp.where(large & ok, y, 1.0))
+    k_l = pk - lg * kc / jnp.pi
+    e_l = pe - y * lg * dc / (3.0 * jnp.pi)
+    rd_l = 3.0 * (k_l - e_l) / jnp.where(large, 1.0 - m1, 1.0)
+    rf = jnp.where(large, jnp.where(ok, k_l, jnp.inf), kc)
+    rd = jnp.where(large, jnp.where(ok, rd_l, jnp.inf), dc)
+    return rf, rd
 
 
 def _along_unit_line(dm, dm1):
