@@ -17,10 +17,11 @@ notebook does. A requirement is evaluated at the altitude where the rates are gi
 separation altitude H) unless it names a lower H* (``Requirement.H_star``): then α_max is followed
 down the adiabatic descent from H to H* (`probability.descent_probability_samples`; the descent
 only lowers α_max, so the separation-altitude reading is the conservative one), at the cost of
-a few path evaluations per estimate. `expected_beta` and `alpha_max_quantile` follow the same H*
-(each draw carried down the descent, `probability.descent_oscillations`). `sensitivities` takes
-any ``quantities`` callable, so quantities at H* are whatever that callable evaluates; its
-reverse-mode pass compiles slowly through the descent path (~60 s), forward mode is faster there.
+a few path evaluations per estimate. `expected_beta` follows the same H* (each draw carried down
+the descent, `probability.descent_oscillations`), as does `probability.quantile(...,
+H_star=req.H_star)` for the α_max percentiles. `sensitivities` takes any ``quantities``
+callable, so its outputs are at whatever altitude that callable evaluates them; its reverse-mode
+pass compiles several times more slowly through the descent path than forward mode.
 
 **Bounds and constraints.** Each variable lives in [lower, upper] through x = lo + (hi − lo)
 σ(z) (σ the logistic function; lo = hi fixes a variable). Inequality constraints g_i(x) ≤ 0 enter
@@ -225,14 +226,6 @@ def expected_beta(design: CubeSatDesign, req: Requirement, draws: RateNoise, rat
     rates = req.rates if rates is None else rates
     return probability.expected_beta(design.satellite(), draws, rates, req.H, req.atmosphere, req.H_star,
                                      req.coupling)[0]
-
-
-def alpha_max_quantile(design: CubeSatDesign, req: Requirement, draws: RateNoise, p, rates=None) -> Float[Array, ""]:
-    """p-quantile of α_max (rad) at the requirement's H* (H if none) on ``draws``
-    (`probability.quantile`: the conditional-CDF root at H, a kernel quantile through the descent)."""
-    rates = req.rates if rates is None else rates
-    return probability.quantile(design.satellite(), draws, rates, p, req.H, req.atmosphere, H_star=req.H_star,
-                                coupling=req.coupling)
 
 
 def probability_constraint(p, p_star) -> Float[Array, ""]:

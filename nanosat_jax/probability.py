@@ -64,8 +64,9 @@ that correction enters `alpha_max_path` as a constant, so its derivative misses 
 to 25 % per draw, 0.8 % in E[β̄] for draws swinging to m ≈ 0.95–0.99); the plain path is
 differentiated exactly. It costs a bias against the corrected path only for draws that come
 near a separatrix on the way down: for normal rates σ = (2, 6, 6) mrad/s, α0 ≤ 40°, 300 → 250 km,
-−1.2e-6 m²/kg in E[β̄] (1 % of its standard error at 4096 draws) and 4.5e-4 rad at the 90th
-percentile (α_max ≈ 153°), none at the median.
+−1.2e-6 m²/kg in E[β̄] (1 % of its standard error at 4096 draws) and 3e-4 rad in the kernel
+90th percentile (α_max ≈ 153°), 4e-7 rad at the median, while single draws that cross a
+separatrix are off by up to 0.07 rad against `descent.track` on a 2 km grid.
 
 - E[β̄](H*): pathwise mean of β̄(H*) over the draws — unbiased for the discretized descent,
   standard error std/√n, gradient exact (forward mode: reverse mode through the path's scan
@@ -75,7 +76,7 @@ percentile (α_max ≈ 153°), none at the median.
   of the per-draw α_max(H*): the root of the Gaussian-kernel-smoothed empirical CDF, bandwidth
   h = s n^(−1/3) (s the spread of the α_max), bisection and one implicit step. Consistent (h → 0,
   nh → ∞) with bias O(h²) = O(n^(−2/3)) from the smoothing, below the O(n^(−1/2)) sampling error
-  (at n = 2000 below 0.1 of it for a density varying on the scale s). The raw order statistic
+  (for normal α_max at n = 2000 and p = 0.9, z_p h²/(2s) ≈ 0.004 s against 0.038 s). The raw order statistic
   would be as consistent in value, but its pathwise derivative is that of the one draw at rank
   ⌈np⌉: asymptotically unbiased for dq_p/dθ = E[∂α_max/∂θ | α_max = q_p] yet not consistent
   (its variance does not fall with n; Hong 2009, "Estimating quantile sensitivities", Oper. Res.
@@ -358,8 +359,9 @@ def _descend(osc0: Oscillation, a_path, coupling, coeffs, correct=True):
     R, G = osc0.R, osc0.G
     lib = osc0.stabilized if correct else osc0.stabilized & (osc0.m1 >= _M1_DRIFT)
     al0 = jnp.where(lib, osc0.alpha_max, 0.5 * jnp.pi)
-    J0 = osc0.action()
-    end = descent.alpha_max_path(al0, R, G, a_path, coupling, coeffs, action0=J0 if correct else None)[-1]
+    # Without the correction J0 is needed by the capture only (which forms it where J0 is None).
+    J0 = osc0.action() if correct else None
+    end = descent.alpha_max_path(al0, R, G, a_path, coupling, coeffs, action0=J0)[-1]
 
     def capture(end):
         captured = osc0.at_altitude(a_path[-1], n_iter=40, action=J0).alpha_max
