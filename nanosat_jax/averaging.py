@@ -241,10 +241,15 @@ def _bracketed_root(c, lo, hi, guesses, n_iter=None):
         inside = (xn >= lo) & (xn <= hi) & (den != 0)
         return jnp.where(inside, xn, 0.5 * (lo + hi)), lo, hi
 
-    # A loop, not unrolled steps: its state is a hard fusion boundary. Unrolled, XLA:CPU splits the
-    # steps into kernels anyway (at each division) and recomputes their inputs in every one, from
-    # the initial state up, and rounding then differs between the copies.
-    return jax.lax.fori_loop(0, _N_ROOT_ITER if n_iter is None else n_iter, body, (x, lo, hi))[0]
+    # Unrolled steps with a single (materialized) result: XLA:CPU fuses the candidate selection and
+    # all the steps into one kernel that keeps its state in registers (a fori_loop moved x, lo, hi
+    # and the coefficients through memory every trip: 1.07× for the closed form). The barrier
+    # matters: without it the root is recomputed in each consumer's kernel, and the copies round
+    # differently (α_max changed by up to 1e-3 rad).
+    state = (x, lo, hi)
+    for i in range(_N_ROOT_ITER if n_iter is None else n_iter):
+        state = body(i, state)
+    return _materialize(state[0])[0]
 
 
 def _rising_root(c):
