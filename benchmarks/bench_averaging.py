@@ -7,13 +7,15 @@
    ``monte_carlo.descent_outputs`` does), compile time and run time.
 
 ``--baseline REV`` also times the ``nanosat_jax/averaging.py`` of git revision REV in the same
-process on the same inputs (e.g. ``cecf2ed``, before the performance work). Writes
+process on the same inputs (e.g. ``cecf2ed``, before the performance work). Also times the
+closed form's stages alone (``stage_costs``) and records the load average. Writes
 benchmarks/results/bench_averaging.json (machine and library versions included).
 Usage: python benchmarks/bench_averaging.py [--n 1000000] [--n-ref 2000] [--baseline REV]
 """
 
 import argparse
 import json
+import os
 import subprocess
 import sys
 import time
@@ -88,7 +90,7 @@ def descent_fn(mod, ratios, n_iter):
     return descent
 
 
-def timed(fn, args, repeats=3):
+def timed(fn, args, repeats=5):
     """(compile s, best run s, output): compile by lower().compile(), then timed runs."""
     t = time.perf_counter()
     compiled = fn.lower(*args).compile()
@@ -100,6 +102,42 @@ def timed(fn, args, repeats=3):
         out = jax.block_until_ready(compiled(*args))
         runs.append(time.perf_counter() - t)
     return t_compile, min(runs), out
+
+
+def stage_costs(x, block, repeats=5):
+    """ns per sample of the closed form's stages, each alone in blocks of ``block`` by ``lax.map``
+    (wall clock, best of ``repeats``, and process CPU time, which load on the machine inflates
+    less): the roots (the oscillation's root differences from the initial states), K and E
+    (``elliptic._k_e_series``), the m < ½ moment series, α_max from the roots, β̄ from all fields,
+    and the whole. The parts overlap a little (each stage includes what it needs)."""
+    from nanosat_jax import elliptic
+
+    nb = x[0].shape[0] // block
+    xb = [v[: nb * block].reshape(nb, block) for v in x]
+    O = averaging.Oscillation.from_initial_state
+    o = jax.jit(lambda *v: O(*v))(*xb)
+    coeffs = jnp.asarray(COEFFS)
+    cases = {
+        "all": (lambda *v: (lambda o: (o.alpha_max, o.mean_ballistic_coefficient(coeffs)))(O(*v)), xb),
+        "roots": (lambda *v: (lambda o: (o.amp, o.v2, o.w1, o.w0))(O(*v)), xb),
+        "alpha_max_from_state": (lambda *v: O(*v).alpha_max, xb),
+        "k_e_series": (elliptic._k_e_series, (o.m1,)),
+        "moments_small_m": (lambda m: averaging._moments_small_m(m, len(COEFFS) - 1, True), (o.m,)),
+        "beta_bar_from_fields": (lambda *f: averaging.Oscillation(*f).mean_ballistic_coefficient(coeffs),
+                                 tuple(jax.tree.leaves(o))),
+    }
+    comp = {k: jax.jit(lambda *a, f=f: jax.lax.map(lambda t: f(*t), a)).lower(*a).compile() for k, (f, a) in cases.items()}
+    wall = {k: np.inf for k in cases}
+    cpu = dict(wall)
+    for _ in range(repeats):
+        for k, (_, a) in cases.items():
+            jax.block_until_ready(comp[k](*a))
+            t, c = time.perf_counter(), time.process_time()
+            jax.block_until_ready(comp[k](*a))
+            wall[k] = min(wall[k], time.perf_counter() - t)
+            cpu[k] = min(cpu[k], time.process_time() - c)
+    n = nb * block
+    return {k: dict(wall_ns=1e9 * wall[k] / n, cpu_ns=1e9 * cpu[k] / n) for k in cases}
 
 
 def scipy_one(al, ad, wp, R, a):
@@ -160,6 +198,9 @@ def main():
             descent_run=before["descent"]["run_s"] / result["descent"]["run_s"],
             descent_compile=before["descent"]["compile_s"] / result["descent"]["compile_s"],
         )
+    result["stages_ns_per_sample"] = dict(block=averaging.SEPARATION_BLOCK,
+                                          **stage_costs(x, averaging.SEPARATION_BLOCK))
+    result["load_average_1min"] = os.getloadavg()[0]
     sub = [np.asarray(v[: args.n_ref]) for v in x]
     t = time.perf_counter()
     ref = np.array([scipy_one(*s) for s in zip(*sub)])
