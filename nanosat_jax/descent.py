@@ -159,11 +159,27 @@ def alpha_max_path(
             better = jnp.abs(r_trial) < jnp.abs(r)
             al = jnp.where(better, trial, al)
             r, slope = jnp.where(better, r_trial, r), jnp.where(better, s_trial, slope)
-        return al
+        return al, jnp.abs(r) > 1e-10 * jnp.abs(J1)
+
+    def resolve(al, bad, start, a0, a1, J1):
+        # The bracketed constant-action solve for the few samples Newton did not settle, on a
+        # gathered subset of fixed size (a crossing is rare per interval; the solve is 40 action
+        # evaluations): the batch pays for the subset only.
+        shape = al.shape
+        flat = lambda x: jnp.broadcast_to(x, shape).reshape(-1)  # noqa: E731
+        k = min(al.size, 16 + al.size // 64)
+        bad = flat(bad)
+        (idx,) = jnp.nonzero(bad, size=k, fill_value=0)
+        valid = jnp.arange(k) < jnp.sum(bad)
+        sub = lambda x: flat(x)[idx]  # noqa: E731
+        osc = Oscillation.from_alpha_max(sub(start), sub(Rs), sub(Gs), sub(a0))
+        solved = jnp.clip(osc.at_altitude(sub(a1), n_iter=40, action=sub(J1)).alpha_max, 0.0, hi_al)
+        return flat(al).at[jnp.where(valid, idx, al.size)].set(solved, mode="drop").reshape(shape)
 
     def interval(carry, ends):
         al, J = carry
         L0, L1 = ends
+        start, J_start = al, J
         h = (L1 - L0) / substeps
 
         def rk4(j, state):
@@ -191,7 +207,17 @@ def alpha_max_path(
             # wherever the correction vanishes and spared the action's backward pass.
             al_s, a_s, J_s = jax.lax.stop_gradient((al, a_end, J))
             near = jnp.any(Oscillation.from_alpha_max(al_s, Rs, Gs, a_s).m > _M_NEAR)
-            fixed = jax.lax.cond(near, newton_steps, lambda al, *_: al, al_s, a_s, J_s)
+            skip = lambda al, a1, J1: (al, jnp.zeros(al.shape, bool))  # noqa: E731
+            fixed, unsettled = jax.lax.cond(near, newton_steps, skip, al_s, a_s, J_s)
+            # A swing that starts the interval within ~1e-3 rad of a separatrix can send an RK4
+            # stage to the clip bounds (dα_max/dL is unbounded there), leaving Newton no basin;
+            # its J drift, integrated along the same stages, is lost too: J is held over this
+            # one interval.
+            lost = (al_s <= 0.0) | (al_s >= hi_al)
+            J = jnp.where(lost, J_start, J)
+            bad = lost | unsettled
+            fixed = jax.lax.cond(jnp.any(bad), resolve, lambda f, *_: f, fixed, bad,
+                                 *jax.lax.stop_gradient((start, -jnp.exp(L0), a_s, J)))
             al = al + jax.lax.stop_gradient(fixed - al_s)
         return (al, J), al
 

@@ -58,6 +58,17 @@ def test_spatial_paths_match_the_action_solve_including_separatrix_crossings():
     assert np.max(err[-1]) < 1e-12
 
 
+def test_swings_starting_at_the_separatrix_follow_the_action():
+    """Planar swings starting within 1e-2…1e-8 rad of 180°: dα_max/dL is unbounded there and an
+    RK4 stage can overshoot to α_max = 0; those samples are solved on J instead (J = J0 here)."""
+    al0 = jnp.pi - jnp.asarray([1e-2, 1e-3, 1e-4, 1e-5, 1e-7, 1e-8])
+    ode, solve = _article_paths(al0, jnp.zeros(6), jnp.zeros(6))
+    np.testing.assert_allclose(ode, solve, rtol=1e-8, atol=0)
+    assert np.all(np.diff(np.asarray(ode), axis=0) < 0)
+    drag = _drag_path(al0, jnp.zeros(6), jnp.zeros(6), 1)
+    assert np.all(np.isfinite(np.asarray(drag))) and np.all(np.diff(np.asarray(drag), axis=0) < 0)
+
+
 @functools.partial(jax.jit, static_argnums=3)
 def _drag_path(al0, R, G, substeps):
     osc0 = Oscillation.from_alpha_max(al0, R, G, A_PATH[0])

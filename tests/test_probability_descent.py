@@ -61,8 +61,10 @@ def test_descent_estimate_matches_plain_monte_carlo_and_separation_limit(plain_m
     ref = P.probability_samples(SAT, DRAWS, SAMPLER.rates, ALPHA_STAR, H, ATM)
     np.testing.assert_allclose(samples_h, ref, rtol=0, atol=2e-6)
     assert np.mean(np.abs(np.asarray(samples_h - ref)) < 1e-9) > 0.99
-    np.testing.assert_allclose(float(P.probability(SAT, DRAWS, SAMPLER.rates, ALPHA_STAR, H, ATM)[0]), float(p_h),
-                               rtol=1e-8)
+    # The estimates are the means of those draws (which may differ by ~2e-6 × 1 % ≈ 2e-8).
+    np.testing.assert_allclose(float(P.probability(SAT, DRAWS, SAMPLER.rates, ALPHA_STAR, H, ATM)[0]),
+                               float(jnp.mean(ref)), rtol=1e-14)
+    np.testing.assert_allclose(float(p_h), float(jnp.mean(samples_h)), rtol=1e-14)
     # The descent only lowers α_max: P(H*) ≥ P(H), draw by draw, and markedly here.
     assert np.all(np.asarray(samples) >= np.asarray(ref) - 1e-12)
     assert float(p_star_h) > float(p_h) + 0.05
