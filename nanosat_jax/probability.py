@@ -506,13 +506,13 @@ def descent_oscillations(satellite, draws: RateNoise, rates, H, H_star, atmosphe
     """The oscillation of every draw at H_star (m) after the adiabatic descent from the separation
     altitude H (m): `descent.track` evaluated at its last height only.
 
-    α_max follows `descent.alpha_max_path` (``coupling`` "drag" or "article") on ``n_heights``
-    heights uniform in H (Newton-corrected on the action at separatrix crossings); draws over
-    the top at H are captured by the constant-J solve, and those still over the top at H* keep
-    α_max = π with ``stabilized`` False (as for a ≥ 0): finite everywhere. R and G stay fixed.
-    Differentiable (forward mode compiles several times faster than reverse mode through the
-    path's scan): exact derivatives of the RK4 path, the separatrix corrections entering as
-    constants (`descent.alpha_max_path`).
+    α_max follows the plain RK4 path of `descent.alpha_max_path` (``coupling`` "drag" or
+    "article") on ``n_heights`` heights uniform in H, without the action correction at
+    separatrix crossings, so that its derivatives are exact (module docstring: the bias this
+    costs); draws over the top at H, or librating within m1 < `_M1_DRIFT` of a separatrix, are
+    captured by the constant-J solve, and those still over the top at H* keep α_max = π with
+    ``stabilized`` False (as for a ≥ 0): finite everywhere. R and G stay fixed. Differentiable
+    (forward mode compiles several times faster than reverse mode through the path's scan).
     """
     a_path = _restoring_path(satellite, H, H_star, atmosphere, n_heights)
     osc0 = _initial_oscillations(satellite, draws, rates, a_path[0])
