@@ -126,7 +126,11 @@ def alpha_max_path(
     dα_max/dL is unbounded and α_max jumps, while J(L) stays smooth. Given ``action0`` (J at
     a[0], rad/s; e.g. ``Oscillation.action()``), each interval in which some sample ends with
     m > ½ therefore ends with ``newton`` Newton steps on J(α_max; a) = J(L), each kept only
-    where it lowers the residual: the jump is solved rather than integrated. Without it the
+    where it lowers the residual: the jump is solved rather than integrated. Samples it leaves
+    unsettled (|J residual| > 1e-10 J), or whose RK4 stages hit the bounds 0 or π (a start within
+    ~1e-3 rad of a separatrix; J is then held over that interval), get the bracketed
+    constant-action solve `Oscillation.at_altitude` on a gathered subset of 16 + n/64 samples
+    (more such samples in one interval keep their Newton result). Without ``action0`` the
     path is the plain RK4 solution (errors near a separatrix crossing up to ~0.05 rad on a 2 km
     grid). Differentiable by plain autodiff through the fixed RK4 steps; the corrections enter
     as constants (exact where they vanish, i.e. away from separatrix crossings, whose α_max jump
