@@ -44,7 +44,7 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, ArrayLike, Bool, Float
 
-from .elliptic import _k_e_series, ellipj, elliprj
+from .elliptic import _horner_desc, _k_e_series, ellipj, elliprj
 
 Scalar = Float[ArrayLike, "..."]
 
@@ -107,14 +107,6 @@ _MOREBITS = 6.123233995736765886130e-17  # π/2 − fl(π/2)
 _TAN_PI8 = 0.41421356237309504880
 
 
-def _polyval(c, z):
-    """c[0] z^(n−1) + … + c[n−1] (Horner)."""
-    p = jnp.full_like(z, c[0])
-    for ck in c[1:]:
-        p = p * z + ck
-    return p
-
-
 @jax.custom_jvp
 def _sincos(x):
     """(sin x, cos x) by Cody–Waite reduction to |r| ≤ π/4 and Cephes' polynomials, vectorizable.
@@ -127,8 +119,8 @@ def _sincos(x):
     r = ((x - j * _PIO2_1) - j * _PIO2_2) - j * _PIO2_3
     r = jnp.clip(r, -0.8, 0.8)  # only ever active where |x| is too large to reduce (finite output)
     z = r * r
-    s = r + r * z * _polyval(_SIN_P, z)
-    c = 1.0 - 0.5 * z + z * z * _polyval(_COS_P, z)
+    s = r + r * z * _horner_desc(_SIN_P, z)
+    c = 1.0 - 0.5 * z + z * z * _horner_desc(_COS_P, z)
     q = j - 4.0 * jnp.floor(0.25 * j)  # quadrant 0…3
     odd, neg_s = (q == 1.0) | (q == 3.0), q >= 2.0
     neg_c = (q == 1.0) | (q == 2.0)
@@ -156,7 +148,7 @@ def _half_angle(om, op):
     mid = lo > _TAN_PI8 * hi  # arctan(lo/hi) = π/4 + arctan((lo − hi)/(lo + hi))
     x = _safe_div(jnp.where(mid, lo - hi, lo), jnp.where(mid, lo + hi, hi))
     z = x * x
-    t = x + x * (z * _polyval(_ATAN_P, z) / _polyval(_ATAN_Q, z))
+    t = x + x * (z * _horner_desc(_ATAN_P, z) / _horner_desc(_ATAN_Q, z))
     t = jnp.where(mid, (np.pi / 4 + 0.5 * _MOREBITS) + t, t)
     return 2.0 * jnp.where(swap, (np.pi / 2 - t) + _MOREBITS, t)
 
