@@ -59,11 +59,16 @@ def peak(alpha, H):
     return y0 - 0.25 * (ym - yp) * delta, H[i, k]
 
 
-def brute_force(sat, atm, states, ts, rtol):
-    """diffrax: α_max over the sampled window ``ts`` (rad), the height there (m), the wall time (s)."""
+def motion_constants(sat, states):
+    """R, G (rad/s) and α̇0 (rad/s) of the separation states: the initial conditions of (1)+(2)."""
     alpha_dot0, omega_perp0 = motion.initial_rates(states.omega, states.phi0)
     R = sat.Jx * states.omega[:, 0] / sat.Jn
-    G = R * jnp.cos(states.alpha0) + omega_perp0 * jnp.sin(states.alpha0)
+    return R, R * jnp.cos(states.alpha0) + omega_perp0 * jnp.sin(states.alpha0), alpha_dot0
+
+
+def brute_force(sat, atm, states, ts, rtol):
+    """diffrax: α_max over the sampled window ``ts`` (rad), the height there (m), the wall time (s)."""
+    R, G, alpha_dot0 = motion_constants(sat, states)
     run = lambda: integrate.simulate_descent(sat, atm, R, G, states.alpha0, alpha_dot0, H0, float(ts[-1]), integrate.SaveSeries(ts),
                                              rtol=rtol, atol=rtol * 1e-2, max_steps=50_000_000)  # fmt: skip
     timed(run)  # compile
@@ -73,9 +78,7 @@ def brute_force(sat, atm, states, ts, rtol):
 
 def brute_force_heyoka(sat, states, ts, tol, H_low):
     """heyoka's ensemble: as `brute_force`; the LLVM compile (integrator construction) excluded."""
-    alpha_dot0, omega_perp0 = motion.initial_rates(states.omega, states.phi0)
-    R = sat.Jx * states.omega[:, 0] / sat.Jn
-    G = R * jnp.cos(states.alpha0) + omega_perp0 * jnp.sin(states.alpha0)
+    R, G, alpha_dot0 = motion_constants(sat, states)
     ta = _heyoka.descent_integrator(sat, H_low, H0, tol)
     grid = np.concatenate([[0.0], np.asarray(ts)])
     start = time.perf_counter()
