@@ -10,6 +10,8 @@
 process on the same inputs (e.g. ``cecf2ed``, before the performance work). Also times the
 closed form's stages alone (``stage_costs``) and records the load average. Writes
 benchmarks/results/bench_averaging.json (machine and library versions included).
+All cases run on CPU device 0 except ``separation_all_cores``: ``separation_outputs`` with a
+mesh over one CPU device per core (``jax_num_cpu_devices``), the way to use every core.
 Usage: python benchmarks/bench_averaging.py [--n 1000000] [--n-ref 2000] [--baseline REV]
 """
 
@@ -22,9 +24,13 @@ import time
 import types
 from pathlib import Path
 
-import nanosat_jax  # noqa: F401  (float64)
-
 import jax
+
+# One CPU device per core (before anything initializes the backend): the mesh of
+# ``separation_all_cores`` runs them concurrently; the other cases run on device 0 as before.
+jax.config.update("jax_num_cpu_devices", os.cpu_count())
+
+import nanosat_jax  # noqa: E402, F401  (float64)
 import jax.numpy as jnp
 import numpy as np
 from scipy.special import elliprd, elliprf
@@ -71,6 +77,16 @@ def separation_blocked_fn(mod):
     if not hasattr(mod, "separation_outputs"):
         return separation_fn(mod)
     return jax.jit(lambda al, ad, wp, R, a: mod.separation_outputs(al, ad, wp, R, a, jnp.asarray(COEFFS)))
+
+
+def separation_mesh_fn(mod, mesh):
+    """``separation_outputs`` with its blocks shared by the devices of ``mesh``; None where the
+    revision lacks the argument."""
+    import inspect
+
+    if "mesh" not in inspect.signature(getattr(mod, "separation_outputs", lambda: None)).parameters:
+        return None
+    return jax.jit(lambda al, ad, wp, R, a: mod.separation_outputs(al, ad, wp, R, a, jnp.asarray(COEFFS), mesh=mesh))
 
 
 def descent_fn(mod, ratios, n_iter):
@@ -161,12 +177,20 @@ def run(mod, x, xd, ratios, n_iter):
     b_c, b_run, out_blk = timed(separation_blocked_fn(mod), x)
     d_c, d_run, alpha = timed(descent_fn(mod, ratios, n_iter), xd, repeats=2)
     n, nd = x[0].shape[0], xd[0].shape[0]
-    dev_blk = max(float(np.max(np.abs(np.asarray(u) - np.asarray(v)))) for u, v in zip(out, out_blk))
+    dev = lambda o: max(float(np.max(np.abs(np.asarray(u) - np.asarray(v)))) for u, v in zip(out, o))
     res = dict(separation=dict(n=n, compile_s=t_c, run_s=t_run, samples_per_s=n / t_run),
                separation_blocked=dict(n=n, compile_s=b_c, run_s=b_run, samples_per_s=n / b_run,
-                                       max_abs_dev_from_separation=dev_blk),
+                                       max_abs_dev_from_separation=dev(out_blk)),
                descent=dict(n=nd, heights=int(ratios.shape[0]), n_iter=n_iter, compile_s=d_c, run_s=d_run,
                             sample_heights_per_s=nd * ratios.shape[0] / d_run))
+    mesh = jax.sharding.Mesh(np.array(jax.devices()), ("samples",))
+    fn = separation_mesh_fn(mod, mesh)
+    if fn is not None:
+        spec = jax.sharding.NamedSharding(mesh, jax.sharding.PartitionSpec("samples"))
+        xs = [jax.device_put(v, spec) for v in x] if x[0].shape[0] % mesh.devices.size == 0 else x
+        m_c, m_run, out_m = timed(fn, xs)
+        res["separation_all_cores"] = dict(n=n, devices=len(jax.devices()), compile_s=m_c, run_s=m_run,
+                                           samples_per_s=n / m_run, max_abs_dev_from_separation=dev(out_m))
     return res, out, np.asarray(alpha)
 
 
@@ -208,8 +232,10 @@ def main():
     result["separation"].update(
         scipy_samples_per_s=rate_ref, ratio_to_scipy=result["separation"]["samples_per_s"] / rate_ref,
         max_abs_dev_alpha_max_vs_scipy_rad=float(np.max(np.abs(np.asarray(out[0][: args.n_ref]) - ref[:, 0]))),
-        goal_samples_per_s=1e7,
     )
+    best = max(result[k]["samples_per_s"] for k in ("separation", "separation_blocked", "separation_all_cores") if k in result)
+    result["goal"] = dict(samples_per_s=1e7, best_samples_per_s=best, met=best >= 1e7,
+                          ratio_to_scipy=best / rate_ref, cpu_count=os.cpu_count())
     path = write("bench_averaging", result)
     print(json.dumps(result, indent=2))
     print(f"written to {path}")

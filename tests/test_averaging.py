@@ -1,5 +1,9 @@
 """Tests of nanosat_jax.averaging against PHYSICS.md values, quadrature and a rigid-body reference."""
 
+import subprocess
+import sys
+import textwrap
+
 import nanosat_jax  # noqa: F401  (enables float64 first)
 
 import jax
@@ -435,3 +439,38 @@ def test_separation_outputs_blockwise():
     got = av.separation_outputs(*(np.asarray(v)[:48].reshape(6, 8) for v in x), coeffs, block=16)
     assert got[0].shape == (6, 8)
     np.testing.assert_allclose(np.asarray(got[1]).ravel(), np.asarray(ref[1])[:48], rtol=1e-14)
+    # Reverse mode through the in-place blocks, the last of which overlaps its predecessor: each
+    # state's gradient is its own (none lost to the overwritten copy, none counted twice).
+    loss = lambda fn: jax.grad(lambda v: jnp.sum(jnp.stack(fn(*v))))(tuple(jnp.asarray(u) for u in x))
+    direct = loss(lambda *v: (lambda o: (o.alpha_max, o.mean_ballistic_coefficient(coeffs)))(Oscillation.from_initial_state(*v)))
+    blocked = loss(lambda *v: av.separation_outputs(*v, coeffs, block=16))
+    for g, r in zip(blocked, direct):
+        np.testing.assert_allclose(np.asarray(g), np.asarray(r), rtol=1e-12, atol=1e-300)
+
+
+def test_separation_outputs_on_a_mesh_of_two_cpu_devices():
+    """Shared by two CPU devices (one per core), with a batch that the device count does not
+    divide, the values are the single-device ones exactly (the arithmetic is per element)."""
+    script = textwrap.dedent(
+        """
+        import sys, jax
+        jax.config.update("jax_num_cpu_devices", 2)
+        import nanosat_jax, jax.numpy as jnp, numpy as np
+        from nanosat_jax import averaging as av
+        rng = np.random.default_rng(3)
+        n, s = 2 * 40 + 1, np.deg2rad(0.2)
+        x = (rng.uniform(0.0, 3.0, n), rng.normal(0, s, n), rng.normal(0, s, n), rng.normal(0, s, n),
+             -rng.uniform(0.5e-5, 2e-5, n))
+        coeffs = jnp.asarray([2.0, 0.3, -0.5, 0.1, 0.05])
+        mesh = jax.sharding.Mesh(np.array(jax.devices()), ("samples",))
+        on_mesh = jax.jit(lambda *v: av.separation_outputs(*v, coeffs, block=16, mesh=mesh))(*x)
+        single = av.separation_outputs(*x, coeffs, block=16)
+        assert len(jax.devices()) == 2 and on_mesh[0].shape == (n,)
+        for u, v in zip(on_mesh, single):
+            np.testing.assert_array_equal(np.asarray(u), np.asarray(v))
+        print("ok")
+        """
+    )
+    run = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=300)
+    assert run.returncode == 0, run.stderr
+    assert run.stdout.strip().splitlines()[-1] == "ok"
