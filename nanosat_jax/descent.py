@@ -104,6 +104,43 @@ def _rates(al, L, R, G, coupling, coeffs, beta_fn):
     return drift_rate(osc, mu), dJ
 
 
+def _action_residual(al, R, G, a1, J1):
+    """J(α_max = al; R, G, a1) − J1 (rad/s) and its slope dJ/dα_max at fixed (R, G, a1)."""
+    osc = Oscillation.from_alpha_max(al, R, G, a1)
+    # dJ/dα_max = K |a| A (x1 − x0)/(γ sin α_max) (Oscillation.at_altitude).
+    slope = _safe_div(-osc.rf * a1 * osc.amp * osc.d10, osc.gamma * jnp.sin(al))
+    return osc.action() - J1, slope
+
+
+@jax.custom_jvp
+def _on_action(al, fixed, R, G, a1, J1):
+    """``fixed`` (the action-corrected α_max, rad) in place of the RK4 result ``al``.
+
+    Derivative: where the correction moved the value, the implicit one of J(α_max; R, G, a1) = J1,
+    dα_max = (dJ1 − ∂J/∂(R, G, a1)·d(R, G, a1)) / (∂J/∂α_max), i.e. that of the value returned;
+    elsewhere the RK4 path's. Only derivatives evaluate the action's tangent, and only when
+    some sample was moved.
+    """
+    return al + (fixed - al)
+
+
+@_on_action.defjvp
+def _on_action_jvp(primals, tangents):
+    al, fixed, R, G, a1, J1 = primals
+    dal, _, dR, dG, da1, dJ1 = tangents
+    fixed = jax.lax.stop_gradient(fixed)
+    moved = fixed != al
+
+    def implicit(dal, dR, dG, da1, dJ1):
+        # The residual's tangent at fixed α_max: (∂J/∂θ) dθ − dJ1.
+        (_, slope), (dr, _) = jax.jvp(lambda R, G, a1, J1: _action_residual(fixed, R, G, a1, J1),
+                                      (R, G, a1, J1), (dR, dG, da1, dJ1))
+        return jnp.where(moved, -_safe_div(dr, slope), dal)
+
+    d = jax.lax.cond(jnp.any(moved), implicit, lambda dal, *_: dal, dal, dR, dG, da1, dJ1)
+    return _on_action(al, fixed, R, G, a1, J1), d
+
+
 def alpha_max_path(
     alpha_max0: Float[ArrayLike, "..."],
     R: Float[ArrayLike, "..."],
@@ -132,9 +169,9 @@ def alpha_max_path(
     constant-action solve `Oscillation.at_altitude` on a gathered subset of 16 + n/64 samples
     (more such samples in one interval keep their Newton result). Without ``action0`` the
     path is the plain RK4 solution (errors near a separatrix crossing up to ~0.05 rad on a 2 km
-    grid). Differentiable by plain autodiff through the fixed RK4 steps; the corrections enter
-    as constants (exact where they vanish, i.e. away from separatrix crossings, whose α_max jump
-    has no meaningful derivative).
+    grid). Differentiable: through the fixed RK4 steps, and where a correction moved α_max, by the
+    implicit derivative of J(α_max; R, G, a) = J(L) (exact for the value returned; a crossing's
+    α_max jump itself has no meaningful derivative).
     """
     if substeps < 1 or newton < 0:
         raise ValueError(f"need substeps >= 1 and newton >= 0, got {substeps}, {newton}")
@@ -150,10 +187,7 @@ def alpha_max_path(
     Rs, Gs = jax.lax.stop_gradient((R, G))
 
     def residual(al, a1, J1):
-        osc = Oscillation.from_alpha_max(al, Rs, Gs, a1)
-        # dJ/dα_max at fixed (R, G, a) = K |a| A (x1 − x0)/(γ sin α_max) (Oscillation.at_altitude).
-        slope = _safe_div(-osc.rf * a1 * osc.amp * osc.d10, osc.gamma * jnp.sin(al))
-        return osc.action() - J1, slope
+        return _action_residual(al, Rs, Gs, a1, J1)
 
     def newton_steps(al, a1, J1):
         r, slope = residual(al, a1, J1)
@@ -207,8 +241,6 @@ def alpha_max_path(
             a_end = -jnp.exp(L1)
             # Away from a separatrix the RK4 step is already accurate: skip the action integrals
             # (the costly part) unless some sample is near one.
-            # The correction carries no derivative: gradients are those of the RK4 path, exact
-            # wherever the correction vanishes and spared the action's backward pass.
             al_s, a_s, J_s = jax.lax.stop_gradient((al, a_end, J))
             near = jnp.any(Oscillation.from_alpha_max(al_s, Rs, Gs, a_s).m > _M_NEAR)
             skip = lambda al, a1, J1: (al, jnp.zeros(al.shape, bool))  # noqa: E731
@@ -222,7 +254,7 @@ def alpha_max_path(
             bad = lost | unsettled
             fixed = jax.lax.cond(jnp.any(bad), resolve, lambda f, *_: f, fixed, bad,
                                  *jax.lax.stop_gradient((start, -jnp.exp(L0), a_s, J)))
-            al = al + jax.lax.stop_gradient(fixed - al_s)
+            al = _on_action(al, fixed, R, G, a_end, J)
         return (al, J), al
 
     _, path = jax.lax.scan(interval, (al0, J0), (L[:-1], L[1:]))
