@@ -20,8 +20,8 @@ only lowers α_max, so the separation-altitude reading is the conservative one),
 a few path evaluations per estimate. `expected_beta` follows the same H* (each draw carried down
 the descent, `probability.descent_oscillations`), as does `probability.quantile(...,
 H_star=req.H_star)` for the α_max percentiles. `sensitivities` takes any ``quantities``
-callable, so its outputs are at whatever altitude that callable evaluates them; its reverse-mode
-pass compiles several times more slowly through the descent path than forward mode.
+callable, so its outputs are at whatever altitude that callable evaluates them; through the
+descent path its default reverse mode compiles ~2.5× more slowly than ``mode="forward"``.
 
 **Bounds and constraints.** Each variable lives in [lower, upper] through x = lo + (hi − lo)
 σ(z) (σ the logistic function; lo = hi fixes a variable). Inequality constraints g_i(x) ≤ 0 enter
@@ -36,6 +36,7 @@ from typing import Callable, Sequence
 
 import equinox as eqx
 import jax
+import jax.flatten_util
 import jax.numpy as jnp
 import numpy as np
 import optax
@@ -410,18 +411,40 @@ def confirm(design: CubeSatDesign, req: Requirement, key: PRNGKeyArray, n: int =
 
 
 # --------------------------------------------------------------------------- sensitivity
+SENSITIVITY_MODES = ("reverse", "forward")
+"""The differentiation modes of `sensitivities`."""
+
+
 def sensitivities(
     quantities: Callable[[CubeSatDesign, object], dict[str, Array]],
     design: CubeSatDesign,
     rates,
+    mode: str = "reverse",
 ) -> dict[str, dict[str, float]]:
     """∂q/∂x for every output q of ``quantities(design, rates)`` and every design variable x and
     rate parameter (plus ``sigma_scale``: a common factor on all rate parameters, at 1).
 
-    Returns {output: {"value": q, variable: ∂q/∂x, …}} in SI units (rad for angles).
-    """
+    Returns {output: {"value": q, variable: ∂q/∂x, …, rate field: ∂q/∂(field), …,
+    "sigma_scale": ∂q/∂s}} in SI units: q in its own unit, ∂q/∂x in q's unit per unit of x (per m
+    for ``cm_x`` and ``feather_length``, per CubeSat unit for ``deployed_units``, per rad for
+    ``feather_cant``, per unit factor for ``jx_scale``, ``jn_scale`` and ``sigma_scale``, per
+    rad/s for the rate σ's). Both modes give the same table (to rounding).
 
-    values, jac, names = _value_and_jacobian(quantities, design, rates)
+    ``mode``:
+        ``"reverse"`` (default): one forward pass and one pullback per output (a `lax.map` over
+            the output basis); the cost grows with the number of outputs.
+        ``"forward"``: one Jacobian-vector product (forward pass with tangents) per input, in a
+            `lax.map` over the input basis (the 6 design variables, the rate fields and
+            ``sigma_scale``: ~10 in all); the cost grows with the number of inputs, not outputs.
+    Pick ``"forward"`` when the inputs are few next to the outputs, and for outputs through the
+    descent path (quantities at a lower altitude H*, e.g. ``probability(..., H_star=...)``):
+    through the descent, reverse mode compiles ~2.5× more slowly than forward (e.g. 145 s vs 68 s
+    for one descent probability on 256 draws, 2 CPU cores) and runs about as fast once compiled.
+    """
+    if mode not in SENSITIVITY_MODES:
+        raise ValueError(f"mode must be one of {SENSITIVITY_MODES}, got {mode!r}")
+    jacobian = _value_and_jacobian if mode == "reverse" else _value_and_jacobian_forward
+    values, jac, names = jacobian(quantities, design, rates)
     index = jax.tree.unflatten(jax.tree.structure(values), range(len(jax.tree.leaves(values))))
     out = {}
     for name in names:  # the order of ``quantities``' dict (JAX's pytrees sort the keys)
@@ -435,6 +458,17 @@ def sensitivities(
     return out
 
 
+def _scaled(quantities, names):
+    """``quantities`` as a function of (design, rates, σ scale); records the output names."""
+
+    def with_scale(design, rates, s):
+        out = quantities(design, jax.tree.map(lambda v: v * s, rates))
+        names[:] = list(out)
+        return out
+
+    return with_scale
+
+
 @eqx.filter_jit
 def _value_and_jacobian(quantities, design, rates):
     """The outputs of ``quantities`` and their gradients w.r.t. (design, rates, σ scale), stacked
@@ -442,14 +476,32 @@ def _value_and_jacobian(quantities, design, rates):
     so the backward graph is compiled once (not batched over outputs as `jax.jacrev` would)."""
 
     names = []
-
-    def with_scale(design, rates, s):
-        out = quantities(design, jax.tree.map(lambda v: v * s, rates))
-        names[:] = list(out)
-        return out
-
-    values, pullback = jax.vjp(with_scale, design, rates, jnp.asarray(1.0))
+    values, pullback = jax.vjp(_scaled(quantities, names), design, rates, jnp.asarray(1.0))
     leaves, treedef = jax.tree.flatten(values)
     basis = jnp.eye(len(leaves), dtype=jnp.float64)
     rows = jax.lax.map(lambda e: pullback(jax.tree.unflatten(treedef, list(e))), basis)
     return values, rows, tuple(names)  # the names: a static output
+
+
+@eqx.filter_jit
+def _value_and_jacobian_forward(quantities, design, rates):
+    """`_value_and_jacobian` in forward mode, same result structure: one `jax.jvp` per input, in
+    a `lax.map` loop over the input basis, so the tangent program is compiled once (not unrolled
+    per input); the values come from the same loop (compiling a separate primal pass, or a
+    `jax.linearize`, doubles the compile time through the descent path). The inputs are the
+    float leaves of (design, rates, σ scale) — the design's leaves are its `VARIABLES`, its
+    configuration being static —, each scalar a basis direction; any other leaf is held fixed."""
+
+    names = []
+    f = _scaled(quantities, names)
+    diff, fixed = eqx.partition((design, rates, jnp.asarray(1.0)), eqx.is_inexact_array)
+    flat, unravel = jax.flatten_util.ravel_pytree(diff)
+
+    def column(e):
+        value, tangent = jax.jvp(lambda x: f(*eqx.combine(unravel(x), fixed)), (flat,), (e,))
+        return value, jnp.stack(jax.tree.leaves(tangent))
+
+    values, cols = jax.lax.map(column, jnp.eye(flat.size, dtype=flat.dtype))  # cols: (input, output)
+    values = jax.tree.map(lambda v: v[0], values)  # the same at every step
+    rows = jax.vmap(unravel)(cols.T)  # per output, a tangent shaped like (design, rates, scale)
+    return values, rows, tuple(names)

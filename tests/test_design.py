@@ -197,6 +197,7 @@ def test_optimiser_reproduces_planar_design_rule():
 
 
 def test_sensitivity_table():
+    """The reverse- and forward-mode tables agree; entries vs central differences and identities."""
     sampler = SeparationSampler(NormalRates(1e-3, 3e-3, 3e-3))
     draws = P.RateNoise.draw(sampler, jax.random.key(12), 256)
     d = D.CubeSatDesign(cm_x=0.03, feather_count=0)
@@ -209,6 +210,19 @@ def test_sensitivity_table():
         }
 
     table = D.sensitivities(quantities, d, sampler.rates)
+    forward = D.sensitivities(quantities, d, sampler.rates, mode="forward")
+    assert list(forward) == list(table)
+    for name, row in table.items():
+        assert list(forward[name]) == list(row)
+        scale = max(abs(v) for v in row.values())
+        for k, v in row.items():  # exact zeros (the box has no feathers) may round differently
+            assert forward[name][k] == pytest.approx(v, rel=1e-10, abs=1e-13 * scale), (name, k)
+    with pytest.raises(ValueError, match="reverse"):
+        D.sensitivities(quantities, d, sampler.rates, mode="jvp")
+    # Central differences of P (common random numbers) w.r.t. cm_x and the σ scale.
+    p_at = jax.jit(lambda x, s: quantities(d.replace(cm_x=x), jax.tree.map(lambda v: v * s, sampler.rates))["P"])
+    assert table["P"]["cm_x"] == pytest.approx(float(_fd(lambda x: p_at(x, 1.0), 0.03, 1e-6)), rel=1e-5)
+    assert table["P"]["sigma_scale"] == pytest.approx(float(_fd(lambda s: p_at(0.03, s), 1.0, 1e-5)), rel=1e-5)
     for name, row in table.items():
         assert set(row) == {"value", *D.VARIABLES, "sigma_x", "sigma_y", "sigma_z", "sigma_scale"}
         # Euler: d/ds at s = 1 of q(s σ) is Σ σ_i ∂q/∂σ_i.
