@@ -167,7 +167,7 @@ def alpha_max_path(
     unsettled (|J residual| > 1e-10 J), or whose RK4 stages hit the bounds 0 or π (a start within
     ~1e-3 rad of a separatrix; J is then held over that interval), get the bracketed
     constant-action solve `Oscillation.at_altitude` on a gathered subset of 16 + n/64 samples
-    (more such samples in one interval keep their Newton result). Without ``action0`` the
+    (on the whole batch in an interval with more of them). Without ``action0`` the
     path is the plain RK4 solution (errors near a separatrix crossing up to ~0.05 rad on a 2 km
     grid). Differentiable: through the fixed RK4 steps, and where a correction moved α_max, by the
     implicit derivative of J(α_max; R, G, a) = J(L) (exact for the value returned; a crossing's
@@ -200,12 +200,16 @@ def alpha_max_path(
         return al, jnp.abs(r) > 1e-10 * jnp.abs(J1)
 
     def resolve(al, bad, start, a0, a1, J1):
-        # The bracketed constant-action solve for the few samples Newton did not settle, on a
+        # The bracketed constant-action solve for the samples Newton did not settle, on a
         # gathered subset of fixed size (a crossing is rare per interval; the solve is 40 action
-        # evaluations): the batch pays for the subset only.
+        # evaluations): the batch pays for the subset only, or for all of it where more need it.
+        k = min(al.size, 16 + al.size // 64)
+        few = lambda *args: resolve_k(*args, k=k)  # noqa: E731
+        return jax.lax.cond(jnp.sum(bad) > k, lambda *args: resolve_k(*args, k=al.size), few, al, bad, start, a0, a1, J1)
+
+    def resolve_k(al, bad, start, a0, a1, J1, k):
         shape = al.shape
         flat = lambda x: jnp.broadcast_to(x, shape).reshape(-1)  # noqa: E731
-        k = min(al.size, 16 + al.size // 64)
         bad = flat(bad)
         (idx,) = jnp.nonzero(bad, size=k, fill_value=0)
         valid = jnp.arange(k) < jnp.sum(bad)

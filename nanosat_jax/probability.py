@@ -54,19 +54,15 @@ bound. The 16-height path agrees with a 2 km grid to ~3e-10 rad at the threshold
 
 **E[β̄] and percentiles at H* < H** (``expected_beta(..., H_star=H*)``, ``quantile(...,
 H_star=H*)``) use the draws themselves carried down to H* (`descent_oscillations`): α_max(H*)
-per draw by the plain RK4 drift path of `descent.alpha_max_path` on ``n_heights`` heights, then
-β̄(H*) of eq. (6) at that amplitude. Draws over the top at H, or librating within m1 < 1e-3 of a
-separatrix (where the drift equation's first RK4 step overshoots), take the constant-J capture
-(`Oscillation.at_altitude`), as `descent.track` does for the former; still over the top at H*
-means α_max = π, ``stabilized`` False, and an unstable design (a ≥ 0) gives π and the
-isotropic-tumbling β̄: no NaN. The path is *not* the action-corrected one of `descent.track`:
-that correction enters `alpha_max_path` as a constant, so its derivative misses it (checked: up
-to 25 % per draw, 0.8 % in E[β̄] for draws swinging to m ≈ 0.95–0.99); the plain path is
-differentiated exactly. It costs a bias against the corrected path only for draws that come
-near a separatrix on the way down: for normal rates σ = (2, 6, 6) mrad/s, α0 ≤ 40°, 300 → 250 km,
-−1.2e-6 m²/kg in E[β̄] (1 % of its standard error at 4096 draws) and 3e-4 rad in the kernel
-90th percentile (α_max ≈ 153°), 4e-7 rad at the median, while single draws that cross a
-separatrix are off by up to 0.07 rad against `descent.track` on a 2 km grid.
+per draw as `descent.track` at its last height (the drift path of `descent.alpha_max_path` on
+``n_heights`` heights, corrected on the action J near separatrix crossings, with the implicit
+derivative of that correction), then β̄(H*) of eq. (6) at that amplitude. Draws over the top at
+H take the constant-J capture (`Oscillation.at_altitude`); still over the top at H* means
+α_max = π, ``stabilized`` False, and an unstable design (a ≥ 0) gives π and the
+isotropic-tumbling β̄: no NaN. (The plain RK4 path, used here before the correction had a
+derivative, was off by up to 0.07 rad for single draws crossing a separatrix, and by −1.2e-6
+m²/kg in E[β̄] and 3e-4 rad in the kernel 90th percentile for normal rates σ = (2, 6, 6) mrad/s,
+α0 ≤ 40°, 300 → 250 km; the correction roughly doubles the compile time under jvp.)
 
 - E[β̄](H*): pathwise mean of β̄(H*) over the draws — unbiased for the discretized descent,
   standard error std/√n, gradient exact (forward mode: reverse mode through the path's scan
@@ -340,27 +336,16 @@ def _alpha_max_end(wt, cos_psi, sin_psi, alpha0, R, a_path, coupling, coeffs, se
     return _descend(osc0, a_path, coupling, coeffs)
 
 
-_M1_DRIFT = 1e-3
-"""Without the action correction, draws librating within m1 = 1 − m < this of a separatrix at
-separation take the constant-J capture: from there the first RK4 step of the drift equation
-overshoots (planar α_max = π − 1e-3, 300 → 250 km on 16 or 26 heights, ends at α_max = 0, with
-NaN derivatives; m1 = 4e-4 (α_max = 3.1) is already off by 0.014 rad)."""
-
-
-def _descend(osc0: Oscillation, a_path, coupling, coeffs, correct=True):
-    """α_max (rad) at a_path[-1] (s⁻²) after the descent from ``osc0`` at a_path[0], per draw.
-
-    ``correct``: as `descent.track` at its last height, librating draws on `descent.alpha_max_path`
-    Newton-corrected on J near separatrix crossings (the corrections carry no derivative). Else
-    the plain RK4 path, whose autodiff derivative is exact, for draws librating with m1 ≥
-    `_M1_DRIFT`. The others (over the top at separation, or librating closer to a separatrix)
-    take the constant-J capture `Oscillation.at_altitude` (implicit derivative; evaluated only
-    when some are present; π where still over the top), as over-the-top draws in `descent.track`."""
+def _descend(osc0: Oscillation, a_path, coupling, coeffs):
+    """α_max (rad) at a_path[-1] (s⁻²) after the descent from ``osc0`` at a_path[0], per draw, as
+    `descent.track` at its last height: librating draws on `descent.alpha_max_path`, corrected on
+    J near separatrix crossings (implicit derivative); draws over the top at separation by the
+    constant-J capture `Oscillation.at_altitude` (implicit derivative; evaluated only when some
+    are present; π where still over the top)."""
     R, G = osc0.R, osc0.G
-    lib = osc0.stabilized if correct else osc0.stabilized & (osc0.m1 >= _M1_DRIFT)
+    lib = osc0.stabilized
     al0 = jnp.where(lib, osc0.alpha_max, 0.5 * jnp.pi)
-    # Without the correction J0 is needed by the capture only (which forms it where J0 is None).
-    J0 = osc0.action() if correct else None
+    J0 = osc0.action()
     end = descent.alpha_max_path(al0, R, G, a_path, coupling, coeffs, action0=J0)[-1]
 
     def capture(end):
@@ -506,17 +491,16 @@ def descent_oscillations(satellite, draws: RateNoise, rates, H, H_star, atmosphe
     """The oscillation of every draw at H_star (m) after the adiabatic descent from the separation
     altitude H (m): `descent.track` evaluated at its last height only.
 
-    α_max follows the plain RK4 path of `descent.alpha_max_path` (``coupling`` "drag" or
-    "article") on ``n_heights`` heights uniform in H, without the action correction at
-    separatrix crossings, so that its derivatives are exact (module docstring: the bias this
-    costs); draws over the top at H, or librating within m1 < `_M1_DRIFT` of a separatrix, are
+    α_max follows `descent.alpha_max_path` (``coupling`` "drag" or "article") on ``n_heights``
+    heights uniform in H, corrected on the action at separatrix crossings (with the implicit
+    derivative of the correction); draws over the top at H are
     captured by the constant-J solve, and those still over the top at H* keep α_max = π with
     ``stabilized`` False (as for a ≥ 0): finite everywhere. R and G stay fixed. Differentiable
     (forward mode compiles several times faster than reverse mode through the path's scan).
     """
     a_path = _restoring_path(satellite, H, H_star, atmosphere, n_heights)
     osc0 = _initial_oscillations(satellite, draws, rates, a_path[0])
-    end = _descend(osc0, a_path, coupling, satellite.ballistic_coeffs, correct=False)
+    end = _descend(osc0, a_path, coupling, satellite.ballistic_coeffs)
     osc = Oscillation.from_alpha_max(end, osc0.R, osc0.G, a_path[-1])
     return eqx.tree_at(lambda o: o.stabilized, osc, osc.stabilized & (end < jnp.pi))
 
