@@ -67,6 +67,10 @@ def test_swings_starting_at_the_separatrix_follow_the_action():
     assert np.all(np.diff(np.asarray(ode), axis=0) < 0)
     drag = _drag_path(al0, jnp.zeros(6), jnp.zeros(6), 1)
     assert np.all(np.isfinite(np.asarray(drag))) and np.all(np.diff(np.asarray(drag), axis=0) < 0)
+    # More such swings than the solve's gathered subset (16 + n/64) holds: the whole batch is solved.
+    al0 = jnp.pi - jnp.geomspace(1e-3, 1e-8, 40)
+    ode, solve = _article_paths(al0, jnp.zeros(40), jnp.zeros(40))
+    np.testing.assert_allclose(ode, solve, rtol=1e-8, atol=0)
 
 
 @functools.partial(jax.jit, static_argnums=3)
