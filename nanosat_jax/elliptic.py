@@ -48,8 +48,6 @@ __all__ = [
 _N_DUPLICATION = 16
 # Landen/AGM steps for the Jacobi functions: AGM(1, √m1) with m1 = 1e-300 converges in 13.
 _N_LANDEN = 16
-# AGM steps for K and E (``_k_e_agm``): 12 reach rounding at m1 = 1e-300 (tests); 2 spare.
-_N_AGM = 14
 # |t − 1| below which R_C(1, t) is summed as a series (17 terms: error < 1e-18).
 _RC_SERIES_RADIUS = 0.1
 _RC_SERIES_TERMS = 17
@@ -203,38 +201,6 @@ def _k_e_carlson(m1):
     return _rf_rd(jnp.zeros_like(m1), m1, jnp.ones_like(m1))
 
 
-def _k_e_agm(m1):
-    """R_F(0, m1, 1) and R_D(0, m1, 1), the Carlson forms of K and E (DLMF 19.25.1), by the AGM.
-
-    K = R_F(0, m1, 1) = π/(2 AGM(1, √m1)) and K − E = K Σ_{n≥0} 2^{n−1} c_n² (DLMF 19.8.1, 19.8.6),
-    c_0² = m = 1 − m1, c_{n+1} = c_n²/(4 a_{n+1}). With ĉ_n = c_n/m (n ≥ 1, ĉ_1 = 1/(2(1 + √m1)))
-    R_D(0, m1, 1) = 3(K − E)/m = 3K (½ + Σ_{n≥1} 2^{n−1} m ĉ_n²): all terms positive for
-    0 ≤ m ≤ 1, no cancellation as m → 0 and no division by m. One square root and one division a
-    step against the duplication's three roots, and the same fixed-trip-count derivatives (each
-    step is an exact identity). m1 = 0 gives inf for both, as R_F(0, 0, 1) and R_D(0, 0, 1).
-    Values as ``_k_e_carlson`` to ~2e-16 relative (rd ~1e-15 for m < 0), also for m < 0 (m1 > 1),
-    which ``_k_e_series`` (the averaging module's, 0 ≤ m1 ≤ 1) does not cover. The public functions keep the duplication: its rounding is smoother near m = 1, which
-    finite-difference checks of derivatives there resolve.
-    """
-    m1 = jnp.asarray(m1, jnp.float64)
-    m = 1.0 - m1
-    b0 = jnp.sqrt(m1)
-    a, b, ch = (1.0 + b0) / 2, jnp.sqrt(b0), 1.0 / (2.0 * (1.0 + b0))
-    s = 0.5 + m * ch * ch
-
-    def step(n, carry):
-        a, b, ch, s, w = carry
-        a_next = (a + b) / 2
-        ch = m * ch * ch / (4.0 * a_next)
-        return a_next, jnp.sqrt(a * b), ch, s + w * m * ch * ch, 2.0 * w
-
-    # The weight 2^(n−1) is a scalar carry (the same for every element).
-    a, _, _, s, _ = jax.lax.fori_loop(1, _N_AGM, step, (a, b, ch, s, jnp.asarray(2.0, m1.dtype)))
-    ok = m1 > 0
-    rf = jnp.where(ok, jnp.pi / (2.0 * jnp.where(ok, a, 1.0)), jnp.inf)
-    return rf, 3.0 * rf * s
-
-
 # Monomial coefficients (highest power first) in t = 4y − 1, y ∈ [0, ½], of (1) K(y) = R_F(0, 1 − y, 1),
 # (2) R_D(0, 1 − y, 1), (3) K(1 − y) + ln(y) K(y)/π and (4) E(1 − y) + y ln(y) R_D(0, 1 − y, 1)/(3π):
 # all four analytic on the disc |y| < 1 (DLMF 19.12.1–2: the logarithmic parts of K and E about m = 1
@@ -286,9 +252,10 @@ def _k_e_series(m1):
 
     m ≤ ½: the series (1), (2) above in y = m. m > ½: y = m1, K = (3) − ln(m1) (1)/π,
     E = (4) − m1 ln(m1) (2)/(3π) and R_D = 3(K − E)/m (no cancellation for m ≥ ½). About 80
-    multiply-adds, one logarithm and one division, with no loop: the same values as ``_k_e_agm``
-    to ~1e-15 relative (against mpmath: ≤ 3e-16 for R_F, ≤ 1.2e-15 for R_D; tests), and a quarter
-    of its time on XLA:CPU, where the AGM's 13 loop trips move all its state through memory.
+    multiply-adds, one logarithm and one division, with no loop: the same values as the Carlson
+    duplication ``_k_e_carlson`` to ~2e-15 relative (against mpmath: ≤ 3e-16 for R_F, ≤ 1.2e-15
+    for R_D; tests), and a quarter of the time of an AGM on XLA:CPU, whose 13 loop trips move
+    all its state through memory.
     m1 = 0 gives inf for both. Derivatives are those of the polynomials (~4e-15 relative).
     """
     m1 = jnp.asarray(m1, jnp.float64)
