@@ -974,6 +974,8 @@ def separation_outputs(
     core busy: ~1.6× the single-device rate on 2 cores, where XLA's threading inside kernels
     uses the second core only part of the time. The values do not depend on the mesh.
     """
+    if block < 1:
+        raise ValueError(f"block must be a positive number of elements, got {block}")
     coeffs = jnp.asarray(coeffs, jnp.float64)
     xs = jnp.broadcast_arrays(*(jnp.asarray(v, jnp.float64) for v in (alpha0, alpha_dot0, omega_perp0, R, a)))
     shape, size = xs[0].shape, xs[0].size

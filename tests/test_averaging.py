@@ -438,6 +438,8 @@ def test_separation_outputs_blockwise():
             np.testing.assert_allclose(np.asarray(g), np.asarray(r), rtol=1e-14, atol=1e-15)
     got = av.separation_outputs(*(np.asarray(v)[:48].reshape(6, 8) for v in x), coeffs, block=16)
     assert got[0].shape == (6, 8)
+    with pytest.raises(ValueError, match="block"):
+        av.separation_outputs(*x, coeffs, block=0)
     np.testing.assert_allclose(np.asarray(got[1]).ravel(), np.asarray(ref[1])[:48], rtol=1e-14)
     # Reverse mode through the in-place blocks, the last of which overlaps its predecessor: each
     # state's gradient is its own (none lost to the overwritten copy, none counted twice).
