@@ -167,7 +167,7 @@ def alpha_max_path(
     unsettled (|J residual| > 1e-10 J), or whose RK4 stages hit the bounds 0 or π (a start within
     ~1e-3 rad of a separatrix; J is then held over that interval), get the bracketed
     constant-action solve `Oscillation.at_altitude` on a gathered subset of 16 + n/64 samples
-    (on the whole batch in an interval with more of them). Without ``action0`` the
+    (more of them in one interval: more trips of it). Without ``action0`` the
     path is the plain RK4 solution (errors near a separatrix crossing up to ~0.05 rad on a 2 km
     grid). Differentiable: through the fixed RK4 steps, and where a correction moved α_max, by the
     implicit derivative of J(α_max; R, G, a) = J(L) (exact for the value returned; a crossing's
@@ -200,23 +200,26 @@ def alpha_max_path(
         return al, jnp.abs(r) > 1e-10 * jnp.abs(J1)
 
     def resolve(al, bad, start, a0, a1, J1):
-        # The bracketed constant-action solve for the samples Newton did not settle, on a
-        # gathered subset of fixed size (a crossing is rare per interval; the solve is 40 action
-        # evaluations): the batch pays for the subset only, or for all of it where more need it.
-        k = min(al.size, 16 + al.size // 64)
-        few = lambda *args: resolve_k(*args, k=k)  # noqa: E731
-        return jax.lax.cond(jnp.sum(bad) > k, lambda *args: resolve_k(*args, k=al.size), few, al, bad, start, a0, a1, J1)
-
-    def resolve_k(al, bad, start, a0, a1, J1, k):
+        # The bracketed constant-action solve for the samples Newton did not settle, on gathered
+        # subsets of fixed size k (a crossing is rare per interval; the solve is 40 action
+        # evaluations): the batch pays for the subset only, and more such samples take more
+        # trips of the same compiled solve.
         shape = al.shape
         flat = lambda x: jnp.broadcast_to(x, shape).reshape(-1)  # noqa: E731
+        k = min(al.size, 16 + al.size // 64)
+
+        def trip(_, state):
+            out, todo = state
+            (idx,) = jnp.nonzero(todo, size=k, fill_value=0)
+            at = jnp.where(jnp.arange(k) < jnp.sum(todo), idx, al.size)  # out of range: dropped
+            sub = lambda x: flat(x)[idx]  # noqa: E731
+            osc = Oscillation.from_alpha_max(sub(start), sub(Rs), sub(Gs), sub(a0))
+            solved = jnp.clip(osc.at_altitude(sub(a1), n_iter=40, action=sub(J1)).alpha_max, 0.0, hi_al)
+            return out.at[at].set(solved, mode="drop"), todo.at[at].set(False, mode="drop")
+
         bad = flat(bad)
-        (idx,) = jnp.nonzero(bad, size=k, fill_value=0)
-        valid = jnp.arange(k) < jnp.sum(bad)
-        sub = lambda x: flat(x)[idx]  # noqa: E731
-        osc = Oscillation.from_alpha_max(sub(start), sub(Rs), sub(Gs), sub(a0))
-        solved = jnp.clip(osc.at_altitude(sub(a1), n_iter=40, action=sub(J1)).alpha_max, 0.0, hi_al)
-        return flat(al).at[jnp.where(valid, idx, al.size)].set(solved, mode="drop").reshape(shape)
+        trips = (jnp.sum(bad) + k - 1) // k
+        return jax.lax.fori_loop(0, trips, trip, (flat(al), bad))[0].reshape(shape)
 
     def interval(carry, ends):
         al, J = carry
