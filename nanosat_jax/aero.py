@@ -1,6 +1,6 @@
 """Free-molecular aerodynamics: box closed forms and a differentiable flat-panel model.
 
-Conventions (PHYSICS.md). Body axis x points forward. The flow direction e_V — the direction in
+Conventions (docs/physics.md). Body axis x points forward. The flow direction e_V — the direction in
 which the centre of mass moves relative to the gas — is e_V = (cos α, −sin α sin φ, sin α cos φ)
 in body axes; the gas hits a panel whose outward normal n has c = n·e_V > 0. Forces are
 referred to q S (q = ρV²/2), moments about the centre of mass to q S l. The restoring-moment
@@ -109,7 +109,7 @@ def fit_cos_series(beta_fn, degree: int, num: int = 721) -> tuple[Float[Array, "
     Returns ``(coeffs, max_abs_error)`` with coeffs = (a_σ0, …, a_σn) in the units of β. The fit
     is a QR solve, so gradients flow from geometry inside ``beta_fn`` to the coefficients. A box's
     β(α) contains |sin α|, which a power series in cos α fits poorly near α = 0 and π: always look
-    at the returned error (PHYSICS.md), or use the exact quadrature average instead.
+    at the returned error (docs/physics.md), or use the exact quadrature average instead.
     """
     if degree < 0:
         raise ValueError(f"degree must be >= 0, got {degree}")

@@ -1,6 +1,6 @@
 """Closed-form angle-of-attack oscillation, period averages and the action invariant (eqs. 4–8).
 
-Conventions (see PHYSICS.md). With u = cos α the energy integral (eq. 4) reads
+Conventions (see docs/physics.md). With u = cos α the energy integral (eq. 4) reads
 
     u̇² = f(u) = 2(E − a u)(1 − u²) − (R² + G² − 2 R G u) = 2|a| (u − x1)(x2 − u)(u − x0),
 
@@ -484,7 +484,7 @@ class Oscillation(eqx.Module):
     ) -> "Oscillation":
         """From α0 (rad), α̇0 (rad/s), ω⊥0 = −ωy sin φ + ωz cos φ (rad/s), R = Jx ωx/Jn, a (s⁻²).
 
-        G = R cos α0 + ω⊥0 sin α0 (PHYSICS.md corrected form). The cubic is expanded about
+        G = R cos α0 + ω⊥0 sin α0 (docs/physics.md corrected form). The cubic is expanded about
         u0 = cos α0, which lies in [x1, x2]; its coefficients come from the state directly, so
         the amplitude keeps full relative precision however small it is (E is never formed).
         |α0| < 1e-60 rad is taken as 0 (zero gradient in α0 there): its powers underflow in the
@@ -868,7 +868,7 @@ def alpha_max_eq8(
 ) -> Float[Array, "..."]:
     """Planar adiabatic α_max after a changes from a0 to a_new (eq. 8), rad.
 
-    D = (E(k0) − k1₀² K(k0)) √(a0/a_new), k0 = sin(α_max0/2) (the corrected I0 of PHYSICS.md).
+    D = (E(k0) − k1₀² K(k0)) √(a0/a_new), k0 = sin(α_max0/2) (the corrected I0 of docs/physics.md).
     ``"article"``: α = 2 arcsin √(4D/π − 2D²/π² − D³/π³ − 2.5 D⁴/π⁴) as printed; ``"series"``: the
     exact series reversion (fourth coefficient 1.25); ``"exact"``: solves E(k) − k1²K(k) = D for
     k² (bracketed Newton, implicit gradient). The arcsin argument is clipped to [0, 1]; D ≥ 1

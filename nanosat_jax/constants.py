@@ -2,7 +2,7 @@
 
 ``G0`` is *defined* as ``MU_EARTH / R_EARTH**2`` rather than the standard 9.80665 m/s²: with
 ``g(H) = MU_EARTH / (R_EARTH + H)**2`` the article's descent equation (2) is then exactly the
-circular-orbit energy decay ``da/dt = -beta rho sqrt(mu r)`` (see PHYSICS.md).
+circular-orbit energy decay ``da/dt = -beta rho sqrt(mu r)`` (see docs/physics.md).
 """
 
 MU_EARTH = 3.986004418e14

@@ -367,7 +367,7 @@ def ellippi_article(
     """The article's (and GSL's) "+n" Π: ∫₀^{π/2} dθ / ((1 + n sin²θ) √(1 − m sin²θ)), m = k².
 
     Π_article(n, k) = Π(−n | k²) = R_F(0, 1 − k², 1) − (n/3) R_J(0, 1 − k², 1, 1 + n); see
-    PHYSICS.md, eq. 7. Regular for n > −1; large n > 1 (α passing near 0) uses the n → m/n form.
+    docs/physics.md, eq. 7. Regular for n > −1; large n > 1 (α passing near 0) uses the n → m/n form.
     """
     return ellippi(-jnp.asarray(n, dtype=jnp.float64), m, m1)
 

@@ -273,7 +273,7 @@ def simulate_descent(
     """Integrate eqs. (1) + (2) together: state (α, α̇, H) with a(H) and β(α) varying.
 
     Eq. (2): Ḣ = −2 β(α) q(H) V(H) / g(H), β(α) from ``satellite.ballistic_coefficient``;
-    R and G stay constant (PHYSICS.md). Units: rad, rad/s, m, s. Returns the state as saved.
+    R and G stay constant (docs/physics.md). Units: rad, rad/s, m, s. Returns the state as saved.
     """
     return _descent_batch(satellite, atmosphere, R, G, alpha0, alpha_dot0, H0, _time(t1), save, rtol, atol, dt, max_steps)
 

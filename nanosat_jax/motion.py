@@ -1,7 +1,7 @@
 """The reduced spatial angle-of-attack motion: eq. (1), its energy (4), and its constants R, G, E.
 
 Body axes: x is the longitudinal (symmetry) axis; the flow direction in body axes is
-e_V = (cos α, −sin α sin φ, sin α cos φ) (PHYSICS.md). All rates in rad/s, angles in rad.
+e_V = (cos α, −sin α sin φ, sin α cos φ) (docs/physics.md). All rates in rad/s, angles in rad.
 
 Eq. (1), α̈ = a sin α − (G − R cos α)(R − G cos α)/sin³α, is singular at sin α = 0. We evaluate
 it in an algebraically identical form that keeps only the physical centrifugal barrier singular:
@@ -102,7 +102,7 @@ def motion_constants(
         atmosphere: density model; default `USSA76()`.
 
     Returns:
-        R = Jx ωx / Jn (rad/s), G = R cos α0 + ω⊥0 sin α0 (rad/s; PHYSICS.md's corrected form of
+        R = Jx ωx / Jn (rad/s), G = R cos α0 + ω⊥0 sin α0 (rad/s; docs/physics.md's corrected form of
         the article's misprint), E of eq. (4) (s⁻²), computed without dividing by sin α0 as
         E = (α̇0² + ω⊥0² + R²)/2 + a cos α0, and a = m0 q(H) S l / Jn (s⁻²).
     """

@@ -267,7 +267,7 @@ def _conditional_probability(alpha_star, sin_al0, sin_half_al0, sin_psi, R, a, c
 
 
 def planar_probability(alpha_star, a, sigma, alpha0=0.0) -> Float[Array, "..."]:
-    """Planar Rayleigh law P(α_max ≤ α*) = 1 − exp(−2|a|(sin²(α*/2) − sin²(α0/2))/σ²) (PHYSICS.md).
+    """Planar Rayleigh law P(α_max ≤ α*) = 1 − exp(−2|a|(sin²(α*/2) − sin²(α0/2))/σ²) (docs/physics.md).
 
     α*, α0 rad; a s⁻² (< 0); σ rad/s (per transverse component). 0 for a ≥ 0 or α* ≤ α0.
     """

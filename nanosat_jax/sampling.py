@@ -65,7 +65,7 @@ class RayleighRates(eqx.Module):
     """Transverse rate magnitude ω_t ~ Rayleigh(σ_t) in a uniform direction; ωx ~ N(0, σ_x²), rad/s.
 
     (A Rayleigh magnitude with uniform direction is the same law as normal ωy, ωz of σ_t; this form
-    states the magnitude explicitly, as in the planar analysis of PHYSICS.md.)
+    states the magnitude explicitly, as in the planar analysis of docs/physics.md.)
     """
 
     sigma_transverse: Float[Array, ""] = eqx.field(converter=jnp.asarray)

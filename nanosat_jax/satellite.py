@@ -106,7 +106,7 @@ class Satellite(eqx.Module):
         Jn: float | None = None,
         degree: int = 6,
     ) -> "Satellite":
-        """A box body width × width × length (m) with absolutely inelastic impact (PHYSICS.md).
+        """A box body width × width × length (m) with absolutely inelastic impact (docs/physics.md).
 
         Args:
             width: side a of the square cross-section, m.

@@ -23,7 +23,7 @@ def shuttlecock(length=0.2, cant=0.35, cm_x=None):
     )  # fmt: skip
 
 
-# --- Box closed forms (PHYSICS.md) ------------------------------------------------------------
+# --- Box closed forms (docs/physics.md) ------------------------------------------------------------
 
 
 def test_box_panels_match_projected_area_and_pure_drag():

@@ -1,4 +1,4 @@
-"""Tests of nanosat_jax.averaging against PHYSICS.md values, quadrature and a rigid-body reference."""
+"""Tests of nanosat_jax.averaging against docs/physics.md values, quadrature and a rigid-body reference."""
 
 import subprocess
 import sys

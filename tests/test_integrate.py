@@ -61,7 +61,7 @@ def test_eq1_reproduces_rigid_body_over_20_periods(name):
 
 
 def test_article_printed_G_fails_the_same_check():
-    """The misprinted G (sin/cos swapped, PHYSICS.md) is caught by the rigid-body comparison."""
+    """The misprinted G (sin/cos swapped, docs/physics.md) is caught by the rigid-body comparison."""
     omega, alpha0, phi0, iota = CASES["strongly_spatial"]
     R, _, alpha_dot0, _ = reduced_state(omega, alpha0, phi0, iota)
     wy, wz = omega[1], omega[2]

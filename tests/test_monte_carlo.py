@@ -33,7 +33,7 @@ def test_same_key_same_numbers_and_prefix_property():
 
 
 def test_planar_limit_matches_analytic_rayleigh_cdf():
-    """α0 → 0, ωx = 0: P(α_max ≤ α) = 1 − exp(−2|a|(sin²(α/2) − sin²(α0/2))/σ²) (PHYSICS.md)."""
+    """α0 → 0, ωx = 0: P(α_max ≤ α) = 1 − exp(−2|a|(sin²(α/2) − sin²(α0/2))/σ²) (docs/physics.md)."""
     a = float(SAT.restoring_coefficient(380e3, ATM))
     sigma = 0.5 * np.sqrt(-a)  # most samples librate; a few pass over 180°
     alpha0 = 1e-4

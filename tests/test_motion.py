@@ -83,5 +83,5 @@ def test_restoring_coefficient_units():
     q = 0.5 * rho * float(circular_velocity(H)) ** 2
     expected = float(sat.m0) * q * float(sat.S) * float(sat.l) / float(sat.Jn)
     np.testing.assert_allclose(sat.restoring_coefficient(H, USSA76()), expected, rtol=1e-13)
-    # SamSat-like at 380 km: aerodynamic frequency comparable to the orbital rate (PHYSICS.md).
+    # SamSat-like at 380 km: aerodynamic frequency comparable to the orbital rate (docs/physics.md).
     assert 1e-4 < np.sqrt(-expected) < 1e-2

@@ -52,5 +52,5 @@ def test_orbit_effects_vanish_in_the_article_limit():
     np.testing.assert_allclose(orbit.a, sat.restoring_coefficient(380e3, atm), rtol=1e-15)
     # With orbit effects R, G, E drift; without them they are conserved (test_integrate checks
     # that to 1e-9). Here: the aerodynamic frequency of the preset is within a factor ~3 of n,
-    # so the orbital terms matter (PHYSICS.md "Model validity").
+    # so the orbital terms matter (docs/physics.md "Model validity").
     assert 0.3 < np.sqrt(-float(orbit.a)) / float(orbit.orbital_rate) < 3.0
