@@ -1,0 +1,95 @@
+site_name: nanosat_jax
+site_description: Differentiable JAX models of passively aerodynamically stabilized CubeSats.
+docs_dir: docs
+strict: true
+
+theme:
+  name: material
+  font: false  # system fonts: the site loads no web fonts
+  features:
+    - navigation.sections
+    - navigation.top
+    - toc.follow
+    - content.code.copy
+
+# API pages api/<module>.md and the notebooks under notebooks/ come from the nav (docs/hooks.py).
+hooks:
+  - docs/hooks.py
+exclude_docs: |
+  /hooks.py
+
+nav:
+  - Home: index.md
+  - Physics: physics.md
+  - Notebooks:
+      - Monte Carlo: notebooks/monte_carlo.ipynb
+      - Sensitivity: notebooks/sensitivity.ipynb
+      - Design optimisation: notebooks/design_optimisation.ipynb
+  - API:
+      - api/index.md
+      - constants: api/constants.md
+      - orbit: api/orbit.md
+      - atmosphere: api/atmosphere.md
+      - geometry: api/geometry.md
+      - aero: api/aero.md
+      - satellite: api/satellite.md
+      - presets: api/presets.md
+      - motion: api/motion.md
+      - rigid_body: api/rigid_body.md
+      - integrate: api/integrate.md
+      - elliptic: api/elliptic.md
+      - averaging: api/averaging.md
+      - descent: api/descent.md
+      - sampling: api/sampling.md
+      - monte_carlo: api/monte_carlo.md
+      - statistics: api/statistics.md
+      - figures: api/figures.md
+      - probability: api/probability.md
+      - design: api/design.md
+      - config: api/config.md
+      - cli: api/cli.md
+      - provenance: api/provenance.md
+
+markdown_extensions:
+  - toc:
+      permalink: true
+  - admonition
+  - attr_list
+  - tables
+  - pymdownx.arithmatex:
+      generic: true
+  - pymdownx.highlight
+  - pymdownx.superfences
+
+extra_javascript:
+  - javascripts/mathjax.js
+  - https://unpkg.com/mathjax@3/es5/tex-mml-chtml.js
+
+plugins:
+  - search
+  - mkdocs-jupyter:
+      include: ["*.ipynb"]
+      execute: false
+      include_source: true
+      cache: false
+  - mkdocstrings:
+      default_handler: python
+      handlers:
+        python:
+          paths: [.]
+          options:
+            docstring_style: google
+            # Types live in the signatures (jaxtyping), not in the docstrings; some Args entries
+            # document several parameters at once ("R, G: ..."), which stay one entry.
+            docstring_options:
+              warn_missing_types: false
+              warn_unknown_params: false
+            show_root_heading: false
+            show_root_toc_entry: false
+            show_source: false
+            members_order: source
+            filters: ["!^_"]
+            heading_level: 2
+            merge_init_into_class: true
+            show_signature_annotations: false
+            separate_signature: true
