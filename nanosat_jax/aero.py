@@ -34,7 +34,11 @@ convex component cannot shadow each other). It is a hyperthermal approximation (
 shadowed differently) and ignores multiple reflections. The hard indicator makes the loads
 piecewise constant in the geometry at the shadow edges (gradients miss the motion of shadow
 edges and finite differences jump); ``width > 0`` replaces the step by logistic ramps of that
-width (m) for gradient-based design. Cost ∝ panels² × samples per direction.
+width (m) for gradient-based design. Cost ∝ panels² × samples per direction. Triangle panels
+(`geometry.Panels` with ``vertices``, from `nanosat_jax.mesh`) are hit-tested as triangles, and
+only by faces that the upstream ray enters (n·e_V < 0): the ray from a leeward face of a closed
+surface first crosses the body and leaves it through a windward face, which hides nothing, so
+the faces of one closed mesh need no convex components (each triangle is its own).
 
 **Roll averaging** (`RollQuadrature`): Gauss–Legendre on equal φ sectors starting at φ = 0. For
 panels whose normals are along x or transverse at roll angles that are multiples of the sector
@@ -254,6 +258,8 @@ def lit_fraction(
     hit = -rel + t[..., None] * e_v
     du = jnp.abs(jnp.einsum("nkoi,oi->nko", hit, panels.axis_u))
     dv = jnp.abs(jnp.einsum("nkoi,oi->nko", hit, panels.axis_v))
+    if panels.vertices is not None:
+        return jnp.prod(1.0 - _triangle_blocked(panels, points, e_v, shadowing) * mask[:, None, :], axis=-1)
     half_u, half_v = panels.size_u / 2, panels.size_v / 2
     if shadowing.width > 0:
         w = shadowing.width
@@ -261,6 +267,35 @@ def lit_fraction(
     else:
         blocked = ((t > 0) & (du <= half_u) & (dv <= half_v)).astype(points.dtype)
     return jnp.prod(1.0 - blocked * mask[:, None, :], axis=-1)
+
+
+def _triangle_blocked(
+    panels: Panels, points: Float[Array, "n k 3"], e_v: Float[Array, " 3"], shadowing: Shadowing
+) -> Float[Array, "n k n"]:
+    """[receiver, sample, occluder]: 1 where the upstream ray from the sample enters the
+    occluder triangle (t > 0, inside all three edges), smoothed as `lit_fraction`."""
+    v0 = panels.vertices[:, 0]
+    e1, e2 = panels.vertices[:, 1] - v0, panels.vertices[:, 2] - v0
+    den = panels.normals @ e_v
+    entering = den < 0.0
+    den = jnp.where(entering, den, -1.0)
+    twice_area = 2.0 * panels.areas
+    # Dual basis of (e1, e2) in the plane: λ1 = (h − v0)·d1, λ2 = (h − v0)·d2 at the hit point h.
+    d1 = jnp.cross(e2, panels.normals) / twice_area[:, None]
+    d2 = jnp.cross(panels.normals, e1) / twice_area[:, None]
+    t = (jnp.sum(v0 * panels.normals, -1) - points @ panels.normals.T) / den  # (n, k, n_occ)
+    lam1 = points @ d1.T - jnp.sum(v0 * d1, -1) + t * (d1 @ e_v)
+    lam2 = points @ d2.T - jnp.sum(v0 * d2, -1) + t * (d2 @ e_v)
+    lam0 = 1.0 - lam1 - lam2
+    if shadowing.width > 0:
+        # Distance (m) of the hit point inside each edge: λ_i × twice the area / opposite edge.
+        edges = jnp.stack([jnp.linalg.norm(e2 - e1, axis=-1), jnp.linalg.norm(e2, axis=-1), jnp.linalg.norm(e1, axis=-1)])
+        w = shadowing.width
+        inside = [jax.nn.sigmoid(lam * twice_area / (edge * w)) for lam, edge in zip((lam0, lam1, lam2), edges)]
+        blocked = jax.nn.sigmoid(t / w) * inside[0] * inside[1] * inside[2]
+    else:
+        blocked = ((t > 0) & (lam0 >= 0) & (lam1 >= 0) & (lam2 >= 0)).astype(points.dtype)
+    return blocked * entering
 
 
 class Coefficients(eqx.Module):

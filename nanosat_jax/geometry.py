@@ -9,6 +9,9 @@ directions and the edge lengths). A thin plate (a stabilizer feather) is two pan
 a static ``component`` index: the panels of one convex component (a box, one plate) never shadow
 each other, which is what lets the shadow test skip those pairs.
 
+Panels may instead be triangles (``vertices`` given, as `nanosat_jax.mesh` builds from a CAD
+mesh): the same centre, normal and area, sampled and ray-tested as triangles.
+
 Every field is a float64 array, so builders are differentiable in their design parameters (box
 length, stabilizer size and cant, ballast position) and vmap over batches of designs.
 """
@@ -33,8 +36,12 @@ def _f64(x) -> Array:
     return jnp.asarray(x, dtype=jnp.float64)
 
 
+def _optional_f64(x) -> Array | None:
+    return None if x is None else _f64(x)
+
+
 class Panels(eqx.Module):
-    """N one-sided rectangular plates, body axes.
+    """N one-sided rectangular (or, with ``vertices``, triangular) plates, body axes.
 
     Attributes:
         centres: (N, 3) panel centres, m.
@@ -43,6 +50,9 @@ class Panels(eqx.Module):
         size_u, size_v: (N,) full edge lengths along axis_u, axis_v, m (zero is allowed: a
             collapsed panel has no area and shadows nothing, with finite gradients).
         component: static index of the convex component each panel belongs to.
+        vertices: None for rectangles; for triangles (N, 3, 3) corners (m), counter-clockwise
+            about the normal. Then centres are the centroids, axis_u the first edge's direction,
+            size_u its length and size_v = area / size_u (so size_u × size_v is the area).
     """
 
     centres: Float[Array, "n 3"] = eqx.field(converter=_f64)
@@ -52,6 +62,7 @@ class Panels(eqx.Module):
     size_u: Float[Array, " n"] = eqx.field(converter=_f64)
     size_v: Float[Array, " n"] = eqx.field(converter=_f64)
     component: tuple[int, ...] = eqx.field(static=True)
+    vertices: Float[Array, "n 3 3"] | None = eqx.field(default=None, converter=_optional_f64)
 
     @property
     def areas(self) -> Float[Array, " n"]:
@@ -62,14 +73,21 @@ class Panels(eqx.Module):
         shift = max(self.component, default=-1) + 1
         fields = ("centres", "normals", "axis_u", "axis_v", "size_u", "size_v")
         joined = [jnp.concatenate([getattr(self, f), getattr(other, f)]) for f in fields]
-        return Panels(*joined, self.component + tuple(c + shift for c in other.component))
+        if (self.vertices is None) != (other.vertices is None):
+            raise ValueError("cannot join triangle panels (vertices given) with rectangular panels")
+        vertices = None if self.vertices is None else jnp.concatenate([self.vertices, other.vertices])
+        return Panels(*joined, self.component + tuple(c + shift for c in other.component), vertices)
 
     def sample_points(self, per_side: int) -> tuple[Float[Array, "n k 3"], Float[Array, "n k"]]:
         """Cell-centred per_side × per_side grid of points on each panel and their areas, m, m².
 
         The cell centres average exactly to the panel centre, so an unshadowed panel gives the
-        same moment from its samples as from its centre.
+        same moment from its samples as from its centre. A triangle is cut into per_side²
+        congruent triangles (per_side parts on each edge) whose centroids are the points.
         """
+        if self.vertices is not None:
+            points = _triangle_sample_points(self.vertices, per_side)
+            return points, jnp.broadcast_to(self.areas[:, None] / per_side**2, points.shape[:2])
         s = (np.arange(per_side) + 0.5) / per_side - 0.5
         su, sv = (a.ravel() for a in np.meshgrid(s, s, indexing="ij"))
         points = (
@@ -79,6 +97,17 @@ class Panels(eqx.Module):
         )
         weights = jnp.broadcast_to(self.areas[:, None] / per_side**2, points.shape[:2])
         return points, weights
+
+
+def _triangle_sample_points(vertices, per_side: int) -> Array:
+    # Barycentric (λ1, λ2) of the centroids of the per_side² sub-triangles: per_side(per_side+1)/2
+    # pointing like the triangle, per_side(per_side−1)/2 inverted, all of area A / per_side².
+    n = per_side
+    up = [((3 * i + 1) / (3 * n), (3 * j + 1) / (3 * n)) for i in range(n) for j in range(n - i)]
+    down = [((3 * i + 2) / (3 * n), (3 * j + 2) / (3 * n)) for i in range(n) for j in range(n - 1 - i)]
+    lam = np.array(up + down)
+    v0, e1, e2 = vertices[:, 0], vertices[:, 1] - vertices[:, 0], vertices[:, 2] - vertices[:, 0]
+    return v0[:, None, :] + lam[None, :, 0, None] * e1[:, None, :] + lam[None, :, 1, None] * e2[:, None, :]
 
 
 class Geometry(eqx.Module):
