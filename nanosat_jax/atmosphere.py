@@ -266,6 +266,9 @@ class NRLMSIS(Atmosphere):
     [h_min, h_max] (m), then interpolated by a not-a-knot cubic spline (C²) in log rho. NRLMSIS
     runs in single precision: point profiles carry ~1e-6 relative noise (at most ~5e-6), which
     averaging reduces; the spline reproduces the global mean to better than 1e-6.
+
+    ``NRLMSIS.from_space_weather(file, date)`` takes the indices of ``date`` from a CelesTrak
+    space-weather file (`nanosat_jax.space_weather`); ``space_weather`` then records their source.
     """
 
     f107: float = eqx.field(static=True)
@@ -279,6 +282,7 @@ class NRLMSIS(Atmosphere):
     knots: Float[Array, " n"]
     log_rho: Float[Array, " n"]
     slopes: Float[Array, " n"]
+    space_weather: tuple[tuple[str, str], ...] | None = eqx.field(static=True, default=None)
 
     def __init__(
         self,
@@ -290,6 +294,7 @@ class NRLMSIS(Atmosphere):
         lon: float | None = None,
         h_min: float = 80e3,
         h_max: float = 1000e3,
+        space_weather: tuple[tuple[str, str], ...] | None = None,
     ):
         import pymsis  # only needed to build the table
 
@@ -305,6 +310,7 @@ class NRLMSIS(Atmosphere):
         self.lat = None if lat is None else float(lat)
         self.lon = None if lon is None else float(lon)
         self.h_min, self.h_max = float(h_min), float(h_max)
+        self.space_weather = None if space_weather is None else tuple((str(k), str(v)) for k, v in space_weather)
 
         n = int(np.ceil((h_max - h_min) / _MSIS_GRID_STEP)) + 1
         # pymsis passes altitudes to NRLMSIS as float32 km: use the rounded values as knots so
@@ -325,12 +331,29 @@ class NRLMSIS(Atmosphere):
         self.log_rho = jnp.asarray(np.log(rho))
         self.slopes = jnp.asarray(_not_a_knot_slopes(knots, np.log(rho)))
 
+    @classmethod
+    def from_space_weather(cls, space_weather, date, **kwargs) -> "NRLMSIS":
+        """NRLMSIS at the indices of ``date`` (UTC day) in a space-weather file.
+
+        ``space_weather``: a `space_weather.SpaceWeather` or the path of a CelesTrak-layout CSV.
+        F10.7 is ``F10.7_OBS`` of the previous day, F10.7a ``F10.7_OBS_CENTER81`` and Ap
+        ``AP_AVG`` of the day; ``date`` (with its time of day) also dates the profile. Other
+        keywords (lat, lon, h_min, h_max) as for ``NRLMSIS``. ValueError for a date outside the
+        file or a missing/flagged index.
+        """
+        from . import space_weather as sw
+
+        weather = space_weather if isinstance(space_weather, sw.SpaceWeather) else sw.SpaceWeather.from_csv(space_weather)
+        f107, f107a, ap = weather.indices(date)
+        return cls(f107, f107a, ap, date, space_weather=sw.provenance(weather, date), **kwargs)
+
     def _density(self, H):
         return jnp.exp(_hermite(H, self.knots, self.log_rho, self.slopes))
 
     def describe(self) -> dict:
         import pymsis
 
+        source = {} if self.space_weather is None else {"space_weather": dict(self.space_weather)}
         return {
             "model": "NRLMSIS 2.1",
             "package": f"pymsis {pymsis.__version__}",
@@ -347,4 +370,5 @@ class NRLMSIS(Atmosphere):
             "grid_step_m": float(np.max(np.diff(np.asarray(self.knots)))),
             "h_min_m": self.h_min,
             "h_max_m": self.h_max,
+            **source,
         }
