@@ -31,6 +31,7 @@ nav:
       - orbit: api/orbit.md
       - atmosphere: api/atmosphere.md
       - geometry: api/geometry.md
+      - mesh: api/mesh.md
       - aero: api/aero.md
       - satellite: api/satellite.md
       - presets: api/presets.md
