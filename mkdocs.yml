@@ -57,6 +57,9 @@ markdown_extensions:
   - admonition
   - attr_list
   - tables
+  # Emphasis only at word boundaries: the docstrings' α*, H*, p* stay asterisks.
+  - pymdownx.betterem:
+      smart_enable: all
   - pymdownx.arithmatex:
       generic: true
   - pymdownx.highlight
@@ -71,6 +74,7 @@ plugins:
   - mkdocs-jupyter:
       include: ["*.ipynb"]
       execute: false
+      ignore_h1_titles: true  # the nav titles, not the notebooks' long headings
       include_source: true
       cache: false
   - mkdocstrings:
