@@ -19,8 +19,8 @@ from __future__ import annotations
 import dataclasses
 import json
 import math
+import os
 import sys
-import time
 from pathlib import Path
 from typing import Callable
 
@@ -29,8 +29,9 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Float, PRNGKeyArray
+from tqdm.auto import tqdm
 
-from . import descent, provenance, statistics
+from . import _checks, _io, descent, provenance, statistics
 from .atmosphere import USSA76
 from .averaging import Oscillation
 from .motion import initial_rates
@@ -43,6 +44,8 @@ BLOCK = 65_536
 
 def sample_block(sampler, key: PRNGKeyArray, block: int, n: int) -> SeparationStates:
     """Block number ``block`` of the sample stream, truncated to ``n`` ≤ BLOCK samples."""
+    _checks.check_count("block", block, 0)
+    _checks.check_count("n", n, 1, BLOCK)
     states = sampler.sample(jax.random.fold_in(key, block), BLOCK)
     return jax.tree.map(lambda x: x[:n], states)
 
@@ -125,6 +128,8 @@ def _padded_size(n: int, multiple: int) -> int:
     """Batch size compiled for n samples: the next of 2^k·(1, 1.25, 1.5, 1.75) (≥ 1024, ≤ BLOCK),
     so a study compiles for at most a few shapes and pads by under 25 %, rounded up to a multiple
     of the device count."""
+    _checks.check_count("n", n, 1, BLOCK)
+    _checks.check_count("multiple", multiple, 1)
     octave = 1 << max(n - 1, 1).bit_length() - 1  # largest power of two below n
     size = next(octave * q // 4 for q in (4, 5, 6, 7, 8) if octave * q // 4 >= n)
     size = min(BLOCK, max(1024, size))
@@ -133,22 +138,15 @@ def _padded_size(n: int, multiple: int) -> int:
 
 def _pad(states, size):
     n = states.alpha0.shape[0]
+    if size < n:
+        raise ValueError(f"padded size {size} is smaller than the batch of {n} samples")
     return jax.tree.map(lambda x: jnp.concatenate([x, jnp.repeat(x[-1:], size - n, axis=0)]) if size > n else x, states)
 
 
-class _Progress:
-    def __init__(self, total, enabled):
-        self.total, self.enabled, self.start = total, enabled, time.perf_counter()
-
-    def __call__(self, done):
-        if not self.enabled:
-            return
-        rate = done / max(time.perf_counter() - self.start, 1e-9)
-        filled = int(30 * done / self.total)
-        sys.stderr.write(f"\r[{'#' * filled}{'.' * (30 - filled)}] {done}/{self.total} samples ({rate:,.0f}/s)")
-        if done >= self.total:
-            sys.stderr.write("\n")
-        sys.stderr.flush()
+def _progress(total: int, enabled: bool, desc: str):
+    """A tqdm bar over ``total`` samples on stderr (disabled: a no-op bar)."""
+    return tqdm(total=total, unit="sample", unit_scale=True, disable=not enabled, desc=desc, file=sys.stderr,
+                dynamic_ncols=True, leave=True)
 
 
 @eqx.filter_jit
@@ -156,6 +154,39 @@ def _evaluate(fn, states, args):
     # ``fn`` is a module-level function (static, hashed by identity) and ``args`` a pytree, so
     # studies that differ only in array values (σ, satellite, altitude grid) share one compilation.
     return fn(args[0], states, *args[1:])
+
+
+MAX_SAMPLES = 100_000_000
+"""Default upper bound on the samples of one study (pass ``max_samples`` to go past it): the
+samples are held in memory, ~60 bytes each at separation and ~20 bytes per height in descent."""
+
+
+def _check_key(key) -> None:
+    try:
+        data = np.asarray(jax.random.key_data(key)) if jnp.issubdtype(jnp.asarray(key).dtype, jax.dtypes.prng_key) else np.asarray(key)
+    except (TypeError, ValueError):
+        data = None
+    if data is None or data.dtype != np.uint32 or data.shape != (2,):
+        raise ValueError(f"key must be one PRNG key (jax.random.PRNGKey(seed) or jax.random.key(seed)), got {key!r}")
+
+
+def _check_n(n, max_samples) -> int:
+    if max_samples is not None:
+        _checks.check_count("max_samples", max_samples, 1)
+    n = _checks.check_count("n", n, 1)
+    if max_samples is not None and n > max_samples:
+        raise ValueError(
+            f"n = {n} exceeds max_samples = {max_samples}: the samples are held in memory; pass "
+            "max_samples=... (CLI: --allow-huge) to go past it, or split the study with worker=(index, count)"
+        )
+    return n
+
+
+def _memory_bytes() -> int | None:
+    try:
+        return os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES")
+    except (AttributeError, ValueError, OSError):
+        return None
 
 
 def run_chunks(
@@ -168,76 +199,176 @@ def run_chunks(
     checkpoint_dir: str | Path | None = None,
     shard: bool = True,
     worker: tuple[int, int] | None = None,
+    *,
+    max_samples: int | None = MAX_SAMPLES,
+    stamp: dict | None = None,
+    discard_checkpoints: bool = False,
 ) -> dict[str, np.ndarray] | None:
     """Evaluate ``fn(args[0], states, *args[1:])`` block by block over n samples; concatenate.
 
-    With ``checkpoint_dir`` each finished block is saved there and reused on a rerun, so an
-    interrupted study resumes to the identical result. With several local devices (and
-    ``shard``) each block is split across them with `jax.sharding`; outputs equal the
-    single-device ones to rounding (XLA vectorizes the per-device shape differently).
+    With ``checkpoint_dir`` each finished block is saved there (atomically, with a checksum) and
+    reused on a rerun, so an interrupted study resumes to the identical result. The folder is
+    stamped with everything that determines the numbers (``fn``, ``args``, the sampler, key, n,
+    BLOCK, library versions and the caller's ``stamp``): a folder holding another study's blocks
+    is refused with a ValueError (``discard_checkpoints=True`` deletes those blocks, and only
+    them); a corrupt, mis-sized or foreign block is named in a `CheckpointWarning` and
+    recomputed. With several local devices (and ``shard``) each block is split across them with
+    `jax.sharding`; outputs equal the single-device ones to rounding (XLA vectorizes the
+    per-device shape differently).
+
+    ``n`` must be an int in [1, max_samples] (``max_samples=None``: no bound, but n must still fit
+    in memory, which is checked after the first block). A NaN in any output is a ValueError: it
+    comes from inputs outside the models' domain, never from a valid state.
 
     ``worker=(index, count)`` (e.g. ``(jax.process_index(), jax.process_count())`` after
     ``jax.distributed.initialize()``) computes only the blocks ``b % count == index`` into a
-    shared ``checkpoint_dir`` and returns None; a final call without ``worker`` on the same folder
-    assembles the full result from the checkpoints.
+    shared ``checkpoint_dir`` and returns None (holding nothing in memory); a final call without
+    ``worker`` on the same folder assembles the full result from the checkpoints.
     """
-    if n <= 0:
-        raise ValueError(f"number of samples must be positive, got {n}")
+    _checks.require_x64("run_chunks")
+    n = _check_n(n, max_samples)
+    _check_key(key)
     if worker is not None:
-        index, count = worker
-        if checkpoint_dir is None or not (0 <= index < count):
+        if not (isinstance(worker, tuple) and len(worker) == 2):
+            raise ValueError(f"worker must be a tuple (index, count), got {worker!r}")
+        index = _checks.check_count("worker index", worker[0], 0)
+        count = _checks.check_count("worker count", worker[1], 1)
+        if checkpoint_dir is None or index >= count:
             raise ValueError(f"worker=(index, count) needs 0 <= index < count and a checkpoint_dir, got {worker}")
     mesh = _mesh() if shard else None
-    ckpt = Path(checkpoint_dir) if checkpoint_dir is not None else None
-    if ckpt is not None:
-        ckpt.mkdir(parents=True, exist_ok=True)
-    bar = _Progress(n, progress)
-    parts = []
-    for block in range(math.ceil(n / BLOCK)):
-        if worker is not None and block % worker[1] != worker[0]:
-            continue
-        size = min(BLOCK, n - block * BLOCK)
-        path = ckpt / f"block_{block:06d}_{size}.npz" if ckpt is not None else None
-        if path is not None and path.exists():
-            with np.load(path) as data:
-                parts.append({k: data[k] for k in data.files})
-        else:
-            states = sample_block(sampler, key, block, size)
-            states = _pad(states, _padded_size(size, 1 if mesh is None else mesh.devices.size))
-            if mesh is not None:
-                spec = jax.sharding.NamedSharding(mesh, jax.sharding.PartitionSpec("samples"))
-                states = jax.device_put(states, spec)
-            out = jax.tree.map(lambda x: np.asarray(x)[:size], _evaluate(fn, states, args))
-            if path is not None:
-                tmp = path.with_suffix(".tmp.npz")
-                np.savez(tmp, **out)
-                tmp.rename(path)
-            parts.append(out)
-        bar(block * BLOCK + size)
+    store = None
+    if checkpoint_dir is not None:
+        full_stamp = {
+            "function": _io.fingerprint(fn),
+            "args": _io.fingerprint(args),
+            "sampler": _io.fingerprint(sampler),
+            "key": np.asarray(jax.random.key_data(key) if jnp.issubdtype(jnp.asarray(key).dtype, jax.dtypes.prng_key) else key).tolist(),
+            "n": n,
+            "block": BLOCK,
+            "versions": provenance.versions(provenance.NUMERIC_PACKAGES),
+            "study": stamp or {},
+        }
+        store = _io.CheckpointStore(checkpoint_dir, full_stamp, discard=discard_checkpoints)
+    out: dict[str, np.ndarray] | None = None
+    resumed = 0
+    n_blocks = math.ceil(n / BLOCK)
+    with _progress(n, progress, "blocks" if worker is None else f"worker {worker[0]}/{worker[1]}") as bar:
+        for block in range(n_blocks):
+            if worker is not None and block % worker[1] != worker[0]:
+                continue
+            size = min(BLOCK, n - block * BLOCK)
+            part = store.load(block, size) if store is not None else None
+            if part is not None:
+                resumed += 1
+            else:
+                states = sample_block(sampler, key, block, size)
+                states = _pad(states, _padded_size(size, 1 if mesh is None else mesh.devices.size))
+                if mesh is not None:
+                    spec = jax.sharding.NamedSharding(mesh, jax.sharding.PartitionSpec("samples"))
+                    states = jax.device_put(states, spec)
+                part = jax.tree.map(lambda x: np.asarray(x)[:size], _evaluate(fn, states, args))
+                for name, value in part.items():
+                    if np.issubdtype(value.dtype, np.floating) and np.isnan(value).any():
+                        raise ValueError(
+                            f"{fn.__name__}: output {name!r} is NaN for {int(np.isnan(value).any(axis=tuple(range(1, value.ndim))).sum())} "
+                            f"of the {size} samples of block {block}: an input (atmosphere, satellite, sampler) is "
+                            "outside the models' domain"
+                        )
+                if store is not None:
+                    store.save(block, size, part)
+            if worker is None:
+                if out is None:
+                    need = sum(v[:1].nbytes for v in part.values()) * n
+                    mem = _memory_bytes()
+                    if mem is not None and need > 0.8 * mem:
+                        raise ValueError(
+                            f"n = {n} samples need {need / 1e9:.1f} GB of memory, more than 80 % of the "
+                            f"{mem / 1e9:.1f} GB here: split the study with worker=(index, count) and a checkpoint_dir"
+                        )
+                    out = {k: np.empty((n,) + v.shape[1:], v.dtype) for k, v in part.items()}
+                for k, v in part.items():
+                    out[k][block * BLOCK : block * BLOCK + size] = v
+            bar.update(size)
+            if resumed:
+                bar.set_postfix(resumed_blocks=resumed, refresh=False)
     if worker is not None:
         return None
-    return {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
+    result = _Samples(out)
+    result.resumed_blocks = resumed
+    return result
 
 
 # ----------------------------------------------------------------------------- studies
+SAMPLE_UNITS = {
+    "alpha_max": "rad",
+    "alpha_min": "rad",
+    "beta_bar": "m^2/kg",
+    "period": "s",
+    "R": "rad/s",
+    "G": "rad/s",
+    "stabilized": "bool",
+    "time": "s",
+    "heights": "m",
+    "lifetime": "s",
+}
+"""Units of the sample arrays of the studies (saved as the ``units`` entry of samples.npz)."""
+
+
+class _Samples(dict):
+    """The samples of `run_chunks`, which also says how many blocks came from checkpoints."""
+
+    resumed_blocks: int = 0
+
+
 @dataclasses.dataclass
 class StudyResult:
-    """Samples (numpy arrays, SI units/radians), their summary statistics and provenance."""
+    """Samples (numpy arrays, SI units/radians: see ``units``), their summary statistics and provenance.
+
+    ``units`` maps each sample key to its unit (`SAMPLE_UNITS` by default); ``provenance``
+    gets ``resumed_blocks``, the number of blocks read back from checkpoints.
+    """
 
     samples: dict[str, np.ndarray]
     summary: dict
     provenance: dict
+    units: dict[str, str] = dataclasses.field(default_factory=dict)
+
+    def __post_init__(self):
+        self.units = {k: self.units.get(k, SAMPLE_UNITS.get(k, "unspecified")) for k in self.samples}
+        self.provenance.setdefault("resumed_blocks", getattr(self.samples, "resumed_blocks", 0))
 
     def save(self, directory: str | Path, force: bool = False) -> Path:
-        """Write ``summary.json`` (summary + provenance) and ``samples.npz``; refuses to overwrite."""
-        directory = Path(directory)
-        targets = [directory / "summary.json", directory / "samples.npz"]
-        if any(p.exists() for p in targets) and not force:
-            raise FileExistsError(f"{directory} already holds results; pass force=True to overwrite")
-        directory.mkdir(parents=True, exist_ok=True)
-        targets[0].write_text(json.dumps({"summary": self.summary, "provenance": self.provenance}, indent=2))
-        np.savez(targets[1], **self.samples)
-        return directory
+        """Write ``samples.npz`` (with a ``units`` entry: JSON {key: unit}) and then ``summary.json``
+        (summary + provenance: the commit marker), each atomically.
+
+        Refuses (FileExistsError) to overwrite a saved result, or any file of those names that
+        nanosat_jax did not write, unless ``force``."""
+        folder = _io.OutputFolder(directory, ["summary.json", "samples.npz"], force, what="results folder")
+        units = {k: self.units.get(k, SAMPLE_UNITS.get(k, "unspecified")) for k in self.samples}
+        folder.savez("samples.npz", {**self.samples, "units": np.asarray(json.dumps(units))})
+        folder.write_json("summary.json", {"summary": self.summary, "provenance": self.provenance, "units": units})
+        return folder.path
+
+
+def _check_study_inputs(where, satellite, sampler, key, n, atmosphere, beta_fn, max_samples, heights) -> int:
+    """The checks every study makes before computing (x64, types, n, altitudes in the model's range)."""
+    from .satellite import Satellite
+
+    _checks.require_x64(where)
+    if not isinstance(satellite, Satellite):
+        raise ValueError(f"{where}: satellite must be a Satellite, got {type(satellite).__name__}")
+    if not (hasattr(sampler, "sample") and hasattr(sampler, "describe")):
+        raise ValueError(f"{where}: sampler must be a SeparationSampler, got {type(sampler).__name__}")
+    _checks.check_float64(f"{where}: satellite", satellite)
+    _checks.check_float64(f"{where}: sampler", sampler)
+    if beta_fn is not None and not callable(beta_fn):
+        raise ValueError(f"{where}: beta_fn must be a function of α (rad) or None, got {beta_fn!r}")
+    _check_key(key)
+    n = _check_n(n, max_samples)
+    lo, hi = float(atmosphere.h_min), float(atmosphere.h_max)
+    for name, h in heights.items():
+        _checks.check_real(f"{where}: {name}", h, lo, hi, unit="m (the atmosphere's range)")
+    return n
 
 
 def _degrees_summary(alpha):
@@ -258,6 +389,7 @@ def separation_study(
     checkpoint_dir=None,
     alpha_limits_deg=(30.0, 60.0, 90.0, 150.0),
     worker: tuple[int, int] | None = None,
+    max_samples: int | None = MAX_SAMPLES,
 ) -> StudyResult | None:
     """α_max and β̄ of n random separations at altitude H (m).
 
@@ -274,8 +406,11 @@ def separation_study(
     stabilized (α reaches 180°).
     """
     atmosphere = USSA76() if atmosphere is None else atmosphere
+    n = _check_study_inputs("separation_study", satellite, sampler, key, n, atmosphere, beta_fn, max_samples, {"H": H})
+    for x in alpha_limits_deg:
+        _checks.check_real("separation_study: alpha_limits_deg", x, 0.0, 180.0, lo_open=True, hi_open=True, unit="deg")
     args = (satellite, jnp.asarray(H, jnp.float64), atmosphere, beta_fn)
-    samples = run_chunks(separation_outputs, args, sampler, key, n, progress, checkpoint_dir, worker=worker)
+    samples = run_chunks(separation_outputs, args, sampler, key, n, progress, checkpoint_dir, worker=worker, max_samples=max_samples)
     if samples is None:
         return None
     summary = {
@@ -309,6 +444,7 @@ def descent_study(
     substeps: int = 1,
     coupling: str = "drag",
     worker: tuple[int, int] | None = None,
+    max_samples: int | None = MAX_SAMPLES,
 ) -> StudyResult | None:
     """α_max(H), β̄(H), time to each height and orbital lifetime down to H_end, for n samples.
 
@@ -322,9 +458,11 @@ def descent_study(
     the grid ``heights``; ``lifetime`` = time to H_end, s.
     """
     atmosphere = USSA76() if atmosphere is None else atmosphere
+    n = _check_study_inputs("descent_study", satellite, sampler, key, n, atmosphere, beta_fn, max_samples,
+                            {"H0": H0, "H_end": H_end, **{f"report height {h!r}": h for h in report_heights}})
+    _checks.check_real("descent_study: dH", dH, 0.0, lo_open=True, unit="m")
     descent._check_coupling(coupling)
-    if substeps < 1:
-        raise ValueError(f"substeps must be >= 1, got {substeps}")
+    _checks.check_count("descent_study: substeps", substeps, 1)
     steps = (H0 - H_end) / dH
     if not (H0 > H_end and dH > 0 and abs(steps - round(steps)) < 1e-9):
         raise ValueError(f"need H0 > H_end and (H0 − H_end)/dH an integer, got H0={H0}, H_end={H_end}, dH={dH}")
@@ -337,7 +475,7 @@ def descent_study(
         index[h] = int(i[0])
     grid = jnp.asarray(heights)
     args = (satellite, grid, atmosphere, beta_fn, substeps, coupling)
-    samples = run_chunks(descent_outputs, args, sampler, key, n, progress, checkpoint_dir, worker=worker)
+    samples = run_chunks(descent_outputs, args, sampler, key, n, progress, checkpoint_dir, worker=worker, max_samples=max_samples)
     if samples is None:
         return None
     samples["heights"] = heights

@@ -1,37 +1,100 @@
 """What every saved result carries: inputs, versions, commit, models (JSON-serialisable)."""
 
 import datetime
+import importlib.metadata
 import platform
 import subprocess
+import sys
+import tomllib
 from pathlib import Path
 
 import jax
 import numpy as np
 
+__all__ = ["PACKAGES", "NUMERIC_PACKAGES", "versions", "git_commit", "git_dirty", "record"]
 
-def git_commit() -> str | None:
-    """The commit of the checkout this package runs from, or None outside a git work tree."""
+PACKAGES = ("nanosat_jax", "jax", "jaxlib", "numpy", "equinox", "diffrax", "jaxtyping", "scipy", "optax", "pymsis", "tqdm")
+"""Distributions whose versions every result records (None where not installed)."""
+
+NUMERIC_PACKAGES = ("nanosat_jax", "jax", "jaxlib", "numpy", "equinox")
+"""The ones the studies' numbers depend on (part of the checkpoint stamp): the study arithmetic
+is jax/XLA; pymsis and scipy enter only through tables whose values the stamp hashes directly."""
+
+_PACKAGE_DIR = Path(__file__).resolve().parent
+
+
+def versions(packages=PACKAGES) -> dict:
+    """{distribution: version or None} for ``packages``."""
+    out = {}
+    for name in packages:
+        try:
+            out[name] = importlib.metadata.version(name)
+        except importlib.metadata.PackageNotFoundError:
+            out[name] = None
+    return out
+
+
+def _git(*args) -> str | None:
     try:
-        out = subprocess.run(
-            ["git", "rev-parse", "HEAD"], cwd=Path(__file__).parent, capture_output=True, text=True, timeout=5
-        )
+        out = subprocess.run(["git", *args], cwd=_PACKAGE_DIR, capture_output=True, text=True, timeout=5)
     except (OSError, subprocess.SubprocessError):
         return None
-    return out.stdout.strip() or None if out.returncode == 0 else None
+    return out.stdout.strip() if out.returncode == 0 else None
+
+
+def _project_root() -> Path | None:
+    """The git work tree of this package's own project, or None.
+
+    A package installed inside some other repository (a virtualenv in a user's project) must not
+    report that repository's commit: the top level must hold the pyproject.toml of nanosat_jax
+    and this package directory.
+    """
+    top = _git("rev-parse", "--show-toplevel")
+    if not top:
+        return None
+    root = Path(top).resolve()
+    try:
+        with open(root / "pyproject.toml", "rb") as f:
+            name = tomllib.load(f).get("project", {}).get("name")
+    except (OSError, tomllib.TOMLDecodeError):
+        return None
+    if name != "nanosat_jax" or _PACKAGE_DIR != root / "nanosat_jax":
+        return None
+    return root
+
+
+def git_commit() -> str | None:
+    """The commit of the nanosat_jax checkout this package runs from, or None (not a checkout)."""
+    if _project_root() is None:
+        return None
+    return _git("rev-parse", "HEAD") or None
+
+
+def git_dirty() -> bool | None:
+    """True if the checkout has uncommitted changes to tracked files, None outside a checkout."""
+    if _project_root() is None:
+        return None
+    status = _git("status", "--porcelain", "--untracked-files=no")
+    return None if status is None else bool(status)
 
 
 def record(**inputs) -> dict:
-    """Provenance record: the given inputs plus package/JAX versions, commit, machine and time."""
+    """Provenance record: the given inputs plus package versions, commit (and whether the checkout
+    was modified), command line, machine and time."""
     from . import __version__
 
     return {
         "inputs": inputs,
         "nanosat_jax": __version__,
         "git_commit": git_commit(),
+        "git_dirty": git_dirty(),
         "jax": jax.__version__,
         "numpy": np.__version__,
+        "versions": versions(),
         "python": platform.python_version(),
+        "argv": list(sys.argv),
         "machine": platform.platform(),
         "devices": [str(d) for d in jax.devices()],
+        "x64": bool(jax.config.jax_enable_x64),
         "created_utc": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
     }
