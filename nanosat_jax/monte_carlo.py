@@ -105,12 +105,16 @@ def descent_outputs(
     oscillation (Ḣ ∝ β(α)), which makes J drift at first order; ``"article"`` holds J fixed as
     the article does. The direct integration of eqs. (1)+(2) in the tests agrees with the first
     and not with the second.
+
+    ``atmosphere`` may give each sample its own density: one whose ``density(H)`` maps H of shape
+    (h, 1) to (h, n), e.g. `space_weather.DensityTable.at` (per-sample space weather).
     """
+    H = heights[:, None]  # (h, 1): broadcasts against a per-sample atmosphere's (h, n)
     osc0 = oscillation_at_separation(satellite, states, heights[0], atmosphere)
-    a = satellite.restoring_coefficient(heights, atmosphere)
+    a = satellite.restoring_coefficient(H, atmosphere)
     osc = descent.track(osc0, a, coupling, satellite.ballistic_coeffs, beta_fn, substeps)
     alpha_max, beta, stabilized = osc.alpha_max, mean_beta(osc, satellite, beta_fn), osc.stabilized
-    rate = 2.0 * beta * (dynamic_pressure(heights, atmosphere) * circular_velocity(heights) / gravity(heights))[:, None]
+    rate = 2.0 * beta * dynamic_pressure(H, atmosphere) * circular_velocity(H) / gravity(H)
     inv = 1.0 / rate
     dH = -jnp.diff(heights)[:, None]
     t = jnp.concatenate([jnp.zeros_like(inv[:1]), jnp.cumsum(dH * _log_mean(inv[:-1], inv[1:]), axis=0)])
@@ -445,6 +449,7 @@ def descent_study(
     coupling: str = "drag",
     worker: tuple[int, int] | None = None,
     max_samples: int | None = MAX_SAMPLES,
+    solar_activity=None,
 ) -> StudyResult | None:
     """α_max(H), β̄(H), time to each height and orbital lifetime down to H_end, for n samples.
 
@@ -456,6 +461,12 @@ def descent_study(
     Altitudes in m on the grid H0, H0 − dH, …, H_end (H_end must lie on it, as must every
     report height). Samples: ``alpha_max``, ``beta_bar``, ``time`` of shape (n, len(grid)) and
     the grid ``heights``; ``lifetime`` = time to H_end, s.
+
+    ``solar_activity``: a `space_weather.SolarActivity` law; each sample then draws its own
+    (F10.7, F10.7a, Ap) (samples ``f107``, ``f107a``, ``ap``) and descends through its own NRLMSIS
+    density, tabulated once over [H_end, H0] at the date and location of ``atmosphere`` (an
+    ``NRLMSIS``, whose own indices are unused; `space_weather.DensityTable`). The draws use a
+    key stream apart from the separation states', which stay those of the study without it.
     """
     atmosphere = USSA76() if atmosphere is None else atmosphere
     n = _check_study_inputs("descent_study", satellite, sampler, key, n, atmosphere, beta_fn, max_samples,
@@ -474,8 +485,13 @@ def descent_study(
             raise ValueError(f"report height {h} m is not on the grid {H0}…{H_end} step {dH}")
         index[h] = int(i[0])
     grid = jnp.asarray(heights)
-    args = (satellite, grid, atmosphere, beta_fn, substeps, coupling)
-    samples = run_chunks(descent_outputs, args, sampler, key, n, progress, checkpoint_dir, worker=worker, max_samples=max_samples)
+    fn, run_sampler, run_atmosphere = descent_outputs, sampler, atmosphere
+    if solar_activity is not None:
+        from . import space_weather
+
+        fn, run_sampler, run_atmosphere = space_weather.descent_inputs(solar_activity, sampler, atmosphere, H_end, H0)
+    args = (satellite, grid, run_atmosphere, beta_fn, substeps, coupling)
+    samples = run_chunks(fn, args, run_sampler, key, n, progress, checkpoint_dir, worker=worker, max_samples=max_samples)
     if samples is None:
         return None
     samples["heights"] = heights
@@ -494,8 +510,9 @@ def descent_study(
     }
     prov = provenance.record(
         study="descent", n=n, key=np.asarray(jax.random.key_data(key)).tolist(), H0_m=H0, H_end_m=H_end, dH_m=dH,
-        satellite=satellite.describe(), sampler=sampler.describe(), atmosphere=atmosphere.describe(),
+        satellite=satellite.describe(), sampler=sampler.describe(), atmosphere=run_atmosphere.describe(),
         beta="exact quadrature of beta_fn" if beta_fn is not None else "eq. (6) on the cos-series",
         substeps=substeps, coupling=coupling, block=BLOCK,
+        **({} if solar_activity is None else {"solar_activity": solar_activity.describe()}),
     )
     return StudyResult(samples, summary, prov)
