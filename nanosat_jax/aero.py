@@ -38,7 +38,8 @@ width (m) for gradient-based design. Cost ∝ panels² × samples per direction.
 (`geometry.Panels` with ``vertices``, from `nanosat_jax.mesh`) are hit-tested as triangles, and
 only by faces that the upstream ray enters (n·e_V < 0): the ray from a leeward face of a closed
 surface first crosses the body and leaves it through a windward face, which hides nothing, so
-the faces of one closed mesh need no convex components (each triangle is its own).
+the faces of one closed mesh need no convex components (each triangle is its own). The seams
+between entered faces are closed and only the silhouette edges take the ``width`` ramps.
 
 **Roll averaging** (`RollQuadrature`): Gauss–Legendre on equal φ sectors starting at φ = 0. For
 panels whose normals are along x or transverse at roll angles that are multiples of the sector
@@ -269,6 +270,13 @@ def lit_fraction(
     return jnp.prod(1.0 - blocked * mask[:, None, :], axis=-1)
 
 
+_GRAZING = 1e-9
+"""Tolerance of the triangle ray test: faces within this of edge-on (|n·e_V|) hide nothing, a
+seam counts hits up to this barycentric distance outside, a silhouette edge only hits this far
+inside, so that rounding decides neither a ray through a seam (it enters the body) nor one that
+grazes the body along a face parallel to the flow (it does not)."""
+
+
 def _triangle_blocked(
     panels: Panels, points: Float[Array, "n k 3"], e_v: Float[Array, " 3"], shadowing: Shadowing
 ) -> Float[Array, "n k n"]:
@@ -277,7 +285,7 @@ def _triangle_blocked(
     v0 = panels.vertices[:, 0]
     e1, e2 = panels.vertices[:, 1] - v0, panels.vertices[:, 2] - v0
     den = panels.normals @ e_v
-    entering = den < 0.0
+    entering = den < -_GRAZING
     den = jnp.where(entering, den, -1.0)
     twice_area = 2.0 * panels.areas
     # Dual basis of (e1, e2) in the plane: λ1 = (h − v0)·d1, λ2 = (h − v0)·d2 at the hit point h.
@@ -287,14 +295,21 @@ def _triangle_blocked(
     lam1 = points @ d1.T - jnp.sum(v0 * d1, -1) + t * (d1 @ e_v)
     lam2 = points @ d2.T - jnp.sum(v0 * d2, -1) + t * (d2 @ e_v)
     lam0 = 1.0 - lam1 - lam2
+    # A seam (the neighbour across the edge is entered too) is closed, a silhouette edge open.
+    neighbours = np.asarray(panels.neighbours).T  # (3, n_occ), −1: none
+    seam = jnp.where(neighbours >= 0, jnp.append(entering, False)[neighbours], False)
     if shadowing.width > 0:
         # Distance (m) of the hit point inside each edge: λ_i × twice the area / opposite edge.
         edges = jnp.stack([jnp.linalg.norm(e2 - e1, axis=-1), jnp.linalg.norm(e2, axis=-1), jnp.linalg.norm(e1, axis=-1)])
         w = shadowing.width
-        inside = [jax.nn.sigmoid(lam * twice_area / (edge * w)) for lam, edge in zip((lam0, lam1, lam2), edges)]
+        inside = [
+            jnp.where(closed, lam >= -_GRAZING, jax.nn.sigmoid(lam * twice_area / (edge * w)))
+            for lam, edge, closed in zip((lam0, lam1, lam2), edges, seam)
+        ]
         blocked = jax.nn.sigmoid(t / w) * inside[0] * inside[1] * inside[2]
     else:
-        blocked = ((t > 0) & (lam0 >= 0) & (lam1 >= 0) & (lam2 >= 0)).astype(points.dtype)
+        inside = [jnp.where(closed, lam >= -_GRAZING, lam > _GRAZING) for lam, closed in zip((lam0, lam1, lam2), seam)]
+        blocked = ((t > 0) & inside[0] & inside[1] & inside[2]).astype(points.dtype)
     return blocked * entering
 
 

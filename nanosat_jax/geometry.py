@@ -53,6 +53,9 @@ class Panels(eqx.Module):
         vertices: None for rectangles; for triangles (N, 3, 3) corners (m), counter-clockwise
             about the normal. Then centres are the centroids, axis_u the first edge's direction,
             size_u its length and size_v = area / size_u (so size_u × size_v is the area).
+        neighbours: with ``vertices``, the static index of the panel across the edge opposite
+            each corner (−1 for none): the shadow test closes the seams between faces that the
+            ray enters side by side and leaves the silhouette edges open (grazing rays pass).
     """
 
     centres: Float[Array, "n 3"] = eqx.field(converter=_f64)
@@ -63,6 +66,7 @@ class Panels(eqx.Module):
     size_v: Float[Array, " n"] = eqx.field(converter=_f64)
     component: tuple[int, ...] = eqx.field(static=True)
     vertices: Float[Array, "n 3 3"] | None = eqx.field(default=None, converter=_optional_f64)
+    neighbours: tuple[tuple[int, int, int], ...] | None = eqx.field(default=None, static=True)
 
     @property
     def areas(self) -> Float[Array, " n"]:
@@ -75,8 +79,16 @@ class Panels(eqx.Module):
         joined = [jnp.concatenate([getattr(self, f), getattr(other, f)]) for f in fields]
         if (self.vertices is None) != (other.vertices is None):
             raise ValueError("cannot join triangle panels (vertices given) with rectangular panels")
-        vertices = None if self.vertices is None else jnp.concatenate([self.vertices, other.vertices])
-        return Panels(*joined, self.component + tuple(c + shift for c in other.component), vertices)
+        if self.vertices is None:
+            return Panels(*joined, self.component + tuple(c + shift for c in other.component))
+        count = len(self.component)
+        moved = tuple(tuple(j + count if j >= 0 else j for j in row) for row in other.neighbours)
+        return Panels(
+            *joined,
+            self.component + tuple(c + shift for c in other.component),
+            jnp.concatenate([self.vertices, other.vertices]),
+            self.neighbours + moved,
+        )
 
     def sample_points(self, per_side: int) -> tuple[Float[Array, "n k 3"], Float[Array, "n k"]]:
         """Cell-centred per_side × per_side grid of points on each panel and their areas, m, m².

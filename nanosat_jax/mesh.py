@@ -79,24 +79,58 @@ _AXES_TEXT = (
 )
 
 
-def triangle_panels(vertices: Float[ArrayLike, "n 3 3"], component: tuple[int, ...] | None = None) -> Panels:
-    """One-sided triangle panels from corners (m), counter-clockwise about the outward normal.
+def _neighbours(faces: np.ndarray, component: tuple[int, ...]) -> tuple[tuple[int, int, int], ...]:
+    """Per face and corner j, the face across the edge opposite j: the one holding that edge in
+    the opposite direction (a consistently wound surface), outside its own component; −1 if none
+    or several (a non-manifold edge)."""
+    owners: dict[tuple[int, int], list[int]] = {}
+    for f, (a, b, c) in enumerate(faces.tolist()):
+        for edge in ((a, b), (b, c), (c, a)):
+            owners.setdefault(edge, []).append(f)
+    out = []
+    for f, corners in enumerate(faces.tolist()):
+        row = []
+        for j in range(3):
+            a, b = corners[(j + 1) % 3], corners[(j + 2) % 3]
+            across = [g for g in owners.get((b, a), []) if component[g] != component[f]]
+            row.append(across[0] if len(across) == 1 else -1)
+        out.append(tuple(row))
+    return tuple(out)
 
-    ``component`` defaults to one per triangle (every pair ray-tested). Pure JAX: differentiable
-    in ``vertices``. Degenerate (zero-area) triangles have no normal: remove them first.
+
+def triangle_panels(
+    points: Float[ArrayLike, "v 3"], faces: np.ndarray, component: tuple[int, ...] | None = None
+) -> Panels:
+    """One-sided triangle panels of the mesh ``points`` (m) and ``faces`` (integer (n, 3), corners
+    counter-clockwise about the outward normal, consistently wound).
+
+    ``component`` defaults to one per triangle (every pair ray-tested). Pure JAX in ``points``:
+    coefficients are differentiable in the vertex positions. Degenerate (zero-area) triangles
+    have no normal: remove them first.
     """
-    v = jnp.asarray(vertices, dtype=jnp.float64)
+    faces = np.asarray(faces, dtype=int)
+    if faces.ndim != 2 or faces.shape[1] != 3:
+        raise ValueError(f"faces must be an integer array of shape (n, 3), got shape {faces.shape}")
+    component = tuple(range(len(faces))) if component is None else tuple(component)
+    if len(component) != len(faces):
+        raise ValueError(f"component must have one entry per triangle ({len(faces)}), got {len(component)}")
+    v = jnp.asarray(points, dtype=jnp.float64)[faces]
     e1, e2 = v[:, 1] - v[:, 0], v[:, 2] - v[:, 0]
     cross = jnp.cross(e1, e2)
     twice_area = jnp.linalg.norm(cross, axis=-1)
     normals = cross / twice_area[:, None]
     edge = jnp.linalg.norm(e1, axis=-1)
     axis_u = e1 / edge[:, None]
-    component = tuple(range(v.shape[0])) if component is None else tuple(component)
-    if len(component) != v.shape[0]:
-        raise ValueError(f"component must have one entry per triangle ({v.shape[0]}), got {len(component)}")
     return Panels(
-        v.mean(axis=1), normals, axis_u, jnp.cross(normals, axis_u), edge, 0.5 * twice_area / edge, component, v
+        v.mean(axis=1),
+        normals,
+        axis_u,
+        jnp.cross(normals, axis_u),
+        edge,
+        0.5 * twice_area / edge,
+        component,
+        v,
+        _neighbours(faces, component),
     )
 
 
@@ -194,17 +228,15 @@ def from_trimesh(
             f"{name}: mass_model='solid' needs a closed (watertight) mesh, but {_open_edges(mesh)} "
             "edges bound only one triangle; repair the mesh, or use mass_model='shell'"
         )
+    mesh.fix_normals()
+    points, faces = np.asarray(mesh.vertices), np.asarray(mesh.faces)
     if closed:
-        mesh.fix_normals()
         if not mesh.is_winding_consistent or mesh.volume <= 0:
             raise ValueError(f"{name}: the closed mesh has no consistent outward orientation (volume {mesh.volume:.6g} m³)")
-        triangles = np.asarray(mesh.triangles)
-        panels = triangle_panels(triangles, (0,) * len(triangles) if mesh.is_convex else None)
+        panels = triangle_panels(points, faces, (0,) * len(faces) if mesh.is_convex else None)
     else:
-        triangles = np.asarray(mesh.triangles)
-        count = len(triangles)
-        both = np.concatenate([triangles, triangles[:, ::-1]])
-        panels = triangle_panels(both, tuple(range(count)) * 2)
+        panels = triangle_panels(points, np.concatenate([faces, faces[:, ::-1]]), tuple(range(len(faces))) * 2)
+    triangles = np.asarray(mesh.triangles)
 
     if mass_model == "solid":
         props = trimesh.triangles.mass_properties(triangles, density=mass / mesh.volume)
@@ -287,9 +319,9 @@ def export_coefficients(
 ) -> dict:
     """Write the coefficients on the grid α × φ (degrees; α varies slowest) to ``path``.
 
-    The format follows the suffix: ``.csv`` (``#`` header lines of ``key: JSON value``, then a
-    row of the column names `COLUMNS` and one row per direction) or ``.json`` (the header's keys
-    plus ``"columns"``: name → list). Columns: α and φ in degrees; CF_x, CF_y, CF_z = F/(q S) and
+    The format follows the suffix: ``.csv`` (``#`` header lines of ``key: JSON value``, the last
+    one ``columns``, then one row per direction: ``numpy.loadtxt(path, delimiter=",")`` reads the
+    table) or ``.json`` (the header's keys plus ``"columns"``: name → list). Columns: α and φ in degrees; CF_x, CF_y, CF_z = F/(q S) and
     CM_x, CM_y, CM_z = M/(q S l) about the centre of mass, body axes; C_xa (drag) and m
     (restoring moment) as `aero.Coefficients`. The header records S (m²), l (m), mass (kg), the
     centre of mass (m), the axes and the flow model. The file is written to a temporary file
@@ -322,8 +354,7 @@ def export_coefficients(
         "flow": _flow_record(flow),
     }
     if kind == ".csv":
-        lines = [f"# {key}: {json.dumps(value)}" for key, value in header.items()]
-        lines.append(",".join(COLUMNS))
+        lines = [f"# {key}: {json.dumps(value)}" for key, value in {**header, "columns": list(COLUMNS)}.items()]
         lines += [",".join(f"{x:.17g}" for x in row) for row in table]
         text = "\n".join(lines) + "\n"
     else:
@@ -347,7 +378,8 @@ def load_coefficients(path: str | os.PathLike) -> tuple[dict, dict[str, np.ndarr
         if line.startswith("# "):
             key, _, value = line[2:].partition(": ")
             header[key] = json.loads(value)
-        elif line and not line.startswith(COLUMNS[0]):
+        elif line:
             rows.append([float(x) for x in line.split(",")])
-    table = np.asarray(rows, dtype=float).reshape(-1, len(COLUMNS))
-    return header, dict(zip(COLUMNS, table.T))
+    names = header.pop("columns")
+    table = np.asarray(rows, dtype=float).reshape(-1, len(names))
+    return header, dict(zip(names, table.T))

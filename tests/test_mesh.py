@@ -1,0 +1,218 @@
+"""CAD meshes as panel bodies (nanosat_jax.mesh): against primitives, closed forms and hand geometry."""
+
+import json
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+import trimesh
+from scipy.special import erf
+
+from nanosat_jax import aero, geometry, mesh
+from nanosat_jax.satellite import Satellite
+
+EXAMPLES = Path(__file__).resolve().parents[1] / "examples" / "meshes"
+
+BOLTZMANN = 1.380649e-23
+AMU = 1.66053906660e-27
+
+L, W, H = 0.34, 0.1, 0.12
+CM_OFFSET = 0.03
+ALPHA = np.radians([0.0, 20.0, 75.0, 130.0, 180.0])
+PHI = np.radians([0.0, 33.0, 100.0, 250.0, 10.0])
+
+INELASTIC = aero.FlowModel(surface=aero.Inelastic())
+DIFFUSE = aero.FlowModel(surface=aero.Diffuse.at_altitude(300e3))
+
+
+def _max_diff(a: aero.Coefficients, b: aero.Coefficients) -> float:
+    pairs = zip(jax.tree.leaves(a), jax.tree.leaves(b))
+    return max(float(np.max(np.abs(np.asarray(x) - np.asarray(y)))) for x, y in pairs)
+
+
+# Finned block (examples/meshes/finned_block.stl, in m): a slab x ∈ [−0.15, 0.15], z ∈ [0, 0.05]
+# with a fin x ∈ [−0.15, −0.10], z ∈ [0.05, 0.15] on its rear, extruded over y ∈ [−0.05, 0.05].
+# The profile is counter-clockwise in (x, z); the fin's front face is split at z = 0.10.
+PROFILE = np.array([(0.15, 0), (0.15, 0.05), (-0.10, 0.05), (-0.10, 0.10), (-0.10, 0.15), (-0.15, 0.15), (-0.15, 0)])
+HALF_DEPTH = 0.05
+
+
+def _finned_block() -> trimesh.Trimesh:
+    n = len(PROFILE)
+    ring = lambda y: np.column_stack([PROFILE[:, 0], np.full(n, y), PROFILE[:, 1]])  # noqa: E731
+    cap = [(0, 1, 2), (0, 2, 6), (2, 3, 6), (3, 5, 6), (3, 4, 5)]
+    faces = cap + [(a + n, c + n, b + n) for a, b, c in cap]
+    for i in range(n):
+        j = (i + 1) % n
+        faces += [(i, j + n, j), (i, i + n, j + n)]
+    out = trimesh.Trimesh(np.concatenate([ring(-HALF_DEPTH), ring(HALF_DEPTH)]), np.array(faces), process=False)
+    assert out.is_watertight and out.volume > 0
+    return out
+
+
+def _box_inertia(mass, a, b, c):
+    return mass / 12 * np.diag([b**2 + c**2, a**2 + c**2, a**2 + b**2])
+
+
+def _parallel_axis(mass, r):
+    r = np.asarray(r, float)
+    return mass * (r @ r * np.eye(3) - np.outer(r, r))
+
+
+# --- the box -------------------------------------------------------------------------------------
+
+
+def test_box_mesh_equals_box_primitive():
+    """12 triangles of trimesh's box give the box primitive's coefficients (Inelastic, Diffuse,
+    with and without shadowing), reference quantities and homogeneous inertia."""
+    primitive = geometry.box(L, W, 2.0, cm_offset=CM_OFFSET, height=H)
+    meshed = mesh.from_trimesh(trimesh.creation.box(extents=(L, W, H)), mass=2.0, center_of_mass=[CM_OFFSET, 0, 0])
+    assert len(meshed.panels.component) == 12 and set(meshed.panels.component) == {0}
+    np.testing.assert_allclose([meshed.ref_area, meshed.ref_length], [W * H, L], rtol=1e-15)
+    np.testing.assert_allclose(meshed.inertia, _box_inertia(2.0, L, W, H), rtol=1e-12, atol=1e-18)
+    # Every triangle its own component: the triangle ray test runs on every pair and, the box being
+    # convex, must hide nothing (the rays from leeward faces cross the body and leave it).
+    box = trimesh.creation.box(extents=(L, W, H))
+    split = geometry.Geometry(mesh.triangle_panels(box.vertices, box.faces), 2.0, meshed.cm, meshed.inertia, W * H, L)
+    for flow in (INELASTIC, DIFFUSE):
+        ref = aero.coefficients(primitive, ALPHA, PHI, flow)
+        assert _max_diff(aero.coefficients(meshed, ALPHA, PHI, flow), ref) < 5e-15
+        assert _max_diff(aero.coefficients(split, ALPHA, PHI, flow), ref) < 5e-15
+
+
+def test_obj_box_satellite_matches_from_box():
+    """The shipped 3U OBJ (mm, long axis z) becomes the satellite `Satellite.from_box` gives:
+    m0 = −2Δ/l and the eq. (3) fit (on the same 181 angles) of the closed-form β(α)."""
+    delta, mass = 0.02, 4.0
+    geo = mesh.from_file(EXAMPLES / "cubesat_3u.obj", units="mm", axis="z", mass=mass, center_of_mass=[delta, 0, 0])
+    sat = Satellite.from_geometry(geo, flow=INELASTIC, num=181)
+    ref = Satellite.from_box(0.1, 0.3405, mass, delta)
+    fit, _ = aero.fit_cos_series(lambda a: aero.box_ballistic_coefficient(a, 0.1, 0.3405, mass), 6, num=181)
+    np.testing.assert_allclose(sat.m0, -2 * delta / 0.3405, rtol=1e-9)
+    np.testing.assert_allclose(sat.ballistic_coeffs, fit, rtol=1e-9, atol=1e-14)
+    np.testing.assert_allclose([sat.Jx, sat.Jn], [ref.Jx, ref.Jn], rtol=1e-12)
+    np.testing.assert_allclose([sat.S, sat.l], [0.01, 0.3405], rtol=1e-12)
+
+
+# --- the sphere: Sentman's closed form -------------------------------------------------------------
+
+
+def _sphere_drag(s, wall_over_gas):
+    """Free-molecular drag coefficient (on πr²) of a diffusely re-emitting sphere at molecular
+    speed ratio s, full accommodation to the wall temperature T_w (Schaaf & Chambré 1958; Bird,
+    Molecular Gas Dynamics, 1994, eq. 7.67): e^{−s²}(2s² + 1)/(√π s³) + (4s⁴ + 4s² − 1) erf(s)/(2s⁴)
+    + (2√π / 3s) √(T_w/T)."""
+    return (
+        np.exp(-(s**2)) * (2 * s**2 + 1) / (np.sqrt(np.pi) * s**3)
+        + (4 * s**4 + 4 * s**2 - 1) * erf(s) / (2 * s**4)
+        + 2 * np.sqrt(np.pi) / (3 * s) * np.sqrt(wall_over_gas)
+    )
+
+
+@pytest.mark.parametrize("speed", [7.7e3, 1.5e3])
+def test_icosphere_diffuse_drag_converges_to_sentman_sphere(speed):
+    """Inscribed icospheres: the error falls ×4 per subdivision (the O(h²) area deficit of flat
+    triangles) below 1.5e-3 at 5120 triangles, and the Richardson extrapolation of the last two
+    agrees with the closed form to 2e-5 (errors at 7.7 km/s, s = 7.55: 7.1e-2, 1.9e-2, 4.8e-3, 1.2e-3)."""
+    gas, wall, molecule = 1000.0, 300.0, 16 * AMU
+    s = speed / np.sqrt(2 * BOLTZMANN * gas / molecule)
+    exact = _sphere_drag(s, wall / gas)
+    surface = aero.Diffuse.from_conditions(speed, gas, molecule, wall, accommodation=1.0)
+    flow = aero.FlowModel(surface=surface, shadowing=None)
+    radius, drags = 0.2, []
+    for subdivisions in range(1, 5):
+        sphere = trimesh.creation.icosphere(subdivisions=subdivisions, radius=radius)
+        geo = mesh.from_trimesh(sphere, mass=1.0, ref_area=np.pi * radius**2, ref_length=2 * radius)
+        drags.append(float(aero.coefficients(geo, np.radians(37.0), np.radians(71.0), flow).drag))
+    errors = np.abs(np.array(drags) / exact - 1)
+    assert np.all(np.diff(errors) < 0) and np.all(errors[1:] / errors[:-1] < 0.3)
+    assert errors[-1] < 1.5e-3
+    assert abs((4 * drags[-1] - drags[-2]) / 3 / exact - 1) < 2e-5
+
+
+# --- shadowing on a concave mesh -----------------------------------------------------------------
+
+
+def test_concave_mesh_shadow_against_hand_geometry():
+    """Finned block, flow from ahead and below at tan α = 0.2 (φ = π): the slab hides the fin's
+    front face below z = 0.05 + 0.25 tan α = 0.10 (a triangle edge, so the sampled shadow is exact).
+    Inelastic: F = −2 q S_sil e_V with S_sil the silhouette (vertex projections of the profile),
+    the moment from the visible faces, and unshadowed − shadowed = the hidden rectangle as a
+    rectangular panel of `geometry`."""
+    geo = mesh.from_trimesh(_finned_block(), mass=1.0)
+    assert len(set(geo.panels.component)) == 24
+    alpha, phi = np.arctan(0.2), np.pi
+    e_v = np.asarray(aero.flow_direction(alpha, phi))
+    S, l, cm = float(geo.ref_area), float(geo.ref_length), np.asarray(geo.cm)
+    shadowed = aero.coefficients(geo, alpha, phi, aero.FlowModel(surface=aero.Inelastic(), shadowing=aero.Shadowing(4)))
+    unshadowed = aero.coefficients(geo, alpha, phi, aero.FlowModel(surface=aero.Inelastic(), shadowing=None))
+    # The silhouette across the flow: the extent of the profile along (sin α, cos α) times the depth.
+    across = PROFILE @ np.array([np.sin(alpha), np.cos(alpha)])
+    silhouette = 2 * HALF_DEPTH * (across.max() - across.min())
+    np.testing.assert_allclose(shadowed.force, -2 * silhouette * e_v / S, rtol=1e-13, atol=1e-15)
+    c, s = np.cos(alpha), np.sin(alpha)
+    visible = [  # (centroid, area × cos θ) of the wetted faces the slab does not hide
+        ((0.15, 0, 0.025), 0.005 * c),  # slab front
+        ((-0.10, 0, 0.125), 0.005 * c),  # upper half of the fin front
+        ((0.0, 0, 0.0), 0.03 * s),  # slab bottom
+    ]
+    moment = sum(np.cross(np.array(r) - cm, -2 * a * e_v) for r, a in visible) / (S * l)
+    np.testing.assert_allclose(shadowed.moment, moment, rtol=1e-12, atol=1e-15)
+    assert abs(float(unshadowed.drag - shadowed.drag) - 2 * 0.005 * c / S) < 1e-13
+
+    hidden = geometry.Geometry(
+        geometry.Panels([[-0.10, 0, 0.075]], [[1.0, 0, 0]], [[0, 1.0, 0]], [[0, 0, 1.0]], [0.1], [0.05], (0,)),
+        1.0, cm, geo.inertia, S, l,
+    )
+    lost = aero.coefficients(hidden, alpha, phi, aero.FlowModel(surface=aero.Inelastic(), shadowing=None))
+    np.testing.assert_allclose(np.asarray(unshadowed.force) - np.asarray(shadowed.force), lost.force, atol=1e-14)
+    np.testing.assert_allclose(np.asarray(unshadowed.moment) - np.asarray(shadowed.moment), lost.moment, atol=1e-14)
+    # Diffuse: the hidden windward rectangle's loss dominates (the leeward rear face, whose rays
+    # leave the fin and re-enter the slab top, loses thermal flux too).
+    on = aero.coefficients(geo, alpha, phi, aero.FlowModel(surface=DIFFUSE.surface, shadowing=aero.Shadowing(4)))
+    diffuse_off = aero.FlowModel(surface=DIFFUSE.surface, shadowing=None)
+    off = aero.coefficients(geo, alpha, phi, diffuse_off)
+    assert float(off.drag - on.drag) > 0.9 * float(aero.coefficients(hidden, alpha, phi, diffuse_off).drag) > 0.1
+
+    # Nothing is hidden in flow from ahead (α = 0), from above (φ = 0) or from the side (φ = ±π/2,
+    # the fin lying behind the slab): shadowed equals unshadowed, leeward faces included (Diffuse).
+    alphas, phis = np.radians([0.0, 15.0, 60.0, 40.0, 40.0]), np.radians([0.0, 0.0, 0.0, 90.0, 270.0])
+    for surface in (aero.Inelastic(), DIFFUSE.surface):
+        on = aero.coefficients(geo, alphas, phis, aero.FlowModel(surface=surface, shadowing=aero.Shadowing(3)))
+        off = aero.coefficients(geo, alphas, phis, aero.FlowModel(surface=surface, shadowing=None))
+        assert _max_diff(on, off) < 5e-15
+
+
+def test_concave_mesh_shadow_against_rasterised_silhouette():
+    """An oblique flow (shadow edges cross the triangles): the Inelastic drag S_p = C_xa S / 2 is the
+    silhouette area, counted on a 600 × 600 grid of lines along e_V that hit the slab or the fin
+    (slab test of each box); the sampled shadow converges to it (8 → 24 samples per edge)."""
+    geo = mesh.from_trimesh(_finned_block(), mass=1.0)
+    alpha, phi = np.radians(25.0), np.radians(200.0)
+    e_v = np.asarray(aero.flow_direction(alpha, phi))
+    boxes = [((-0.15, -HALF_DEPTH, 0.0), (0.15, HALF_DEPTH, 0.05)), ((-0.15, -HALF_DEPTH, 0.05), (-0.10, HALF_DEPTH, 0.15))]
+    u = np.cross(e_v, [0.0, 1.0, 0.0])
+    u /= np.linalg.norm(u)
+    v = np.cross(e_v, u)
+    half, count = 0.2, 600
+    grid = (np.arange(count) + 0.5) / count * 2 * half - half
+    points = grid[:, None, None] * u + grid[None, :, None] * v  # lines p + t e_V through the body centre
+    dark = np.zeros((count, count), bool)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        for lo, hi in boxes:
+            t0, t1 = (np.array(lo) - points) / e_v, (np.array(hi) - points) / e_v
+            enter, leave = np.minimum(t0, t1).max(-1), np.maximum(t0, t1).min(-1)
+            dark |= enter <= leave
+    raster = dark.sum() * (2 * half / count) ** 2
+    assert not dark[0].any() and not dark[-1].any() and not dark[:, 0].any() and not dark[:, -1].any()
+    errors = []
+    for samples in (8, 24):
+        flow = aero.FlowModel(surface=aero.Inelastic(), shadowing=aero.Shadowing(samples))
+        projected = float(aero.coefficients(geo, alpha, phi, flow).drag) * float(geo.ref_area) / 2
+        errors.append(abs(projected / raster - 1))
+    off = aero.FlowModel(surface=aero.Inelastic(), shadowing=None)
+    unshadowed = float(aero.coefficients(geo, alpha, phi, off).drag) * float(geo.ref_area) / 2
+    assert unshadowed / raster - 1 > 0.05  # the fin's front face is partly hidden
+    assert errors[1] < errors[0] and errors[1] < 2e-3
