@@ -12,6 +12,9 @@ theme:
     - toc.follow
     - content.code.copy
 
+extra:
+  generator: false  # no "Made with" footer link
+
 # API pages api/<module>.md and the notebooks under notebooks/ come from the nav (docs/hooks.py).
 hooks:
   - docs/hooks.py
@@ -30,6 +33,7 @@ nav:
       - constants: api/constants.md
       - orbit: api/orbit.md
       - atmosphere: api/atmosphere.md
+      - space_weather: api/space_weather.md
       - geometry: api/geometry.md
       - mesh: api/mesh.md
       - aero: api/aero.md
