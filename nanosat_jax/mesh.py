@@ -371,8 +371,8 @@ def load_coefficients(path: str | os.PathLike) -> tuple[dict, dict[str, np.ndarr
     text = path.read_text(encoding="utf-8")
     if path.suffix.lower() == ".json":
         data = json.loads(text)
-        columns = {name: np.asarray(data.pop("columns")[name], dtype=float) for name in COLUMNS}
-        return data, columns
+        columns = data.pop("columns")
+        return data, {name: np.asarray(values, dtype=float) for name, values in columns.items()}
     header, rows = {}, []
     for line in text.splitlines():
         if line.startswith("# "):

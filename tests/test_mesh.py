@@ -216,3 +216,208 @@ def test_concave_mesh_shadow_against_rasterised_silhouette():
     unshadowed = float(aero.coefficients(geo, alpha, phi, off).drag) * float(geo.ref_area) / 2
     assert unshadowed / raster - 1 > 0.05  # the fin's front face is partly hidden
     assert errors[1] < errors[0] and errors[1] < 2e-3
+
+
+# --- mass properties, units, axes, orientation ---------------------------------------------------
+
+
+def test_solid_and_shell_mass_properties_against_formulas():
+    """Solid: the homogeneous box m(b² + c²)/12 and the finned block as two boxes (parallel axes);
+    shell: the box as six plates of uniform area density, a flat sheet as one plate."""
+    box = mesh.from_trimesh(trimesh.creation.box(extents=(L, W, H)), mass=3.0)
+    np.testing.assert_allclose(box.inertia, _box_inertia(3.0, L, W, H), rtol=1e-12, atol=1e-18)
+    np.testing.assert_allclose(box.cm, 0.0, atol=1e-16)
+
+    block = mesh.from_trimesh(_finned_block(), mass=2.0)
+    parts = [(2.0 * 0.75, (0.0, 0, 0.025), (0.3, 0.1, 0.05)), (2.0 * 0.25, (-0.125, 0, 0.10), (0.05, 0.1, 0.10))]
+    cm = sum(m * np.array(c) for m, c, _ in parts) / 2.0
+    inertia = sum(_box_inertia(m, *d) + _parallel_axis(m, np.array(c) - cm) for m, c, d in parts)
+    np.testing.assert_allclose(block.cm, cm, rtol=1e-12, atol=1e-16)
+    np.testing.assert_allclose(block.inertia, inertia, rtol=1e-12, atol=1e-16)
+
+    shell = mesh.from_trimesh(trimesh.creation.box(extents=(L, W, H)), mass=3.0, mass_model="shell")
+    sigma = 3.0 / (2 * (L * W + L * H + W * H))
+    plates = []  # (mass, centre, in-plane sizes along the axes, normal axis)
+    for axis, (a, b) in enumerate([(W, H), (L, H), (L, W)]):
+        size = np.array([L, W, H])
+        dims = size.copy()
+        dims[axis] = 0.0
+        for sign in (1, -1):
+            centre = np.zeros(3)
+            centre[axis] = sign * size[axis] / 2
+            plates.append((sigma * a * b, centre, dims))
+    expected = sum(_box_inertia(m, *d) + _parallel_axis(m, c) for m, c, d in plates)
+    np.testing.assert_allclose(shell.inertia, expected, rtol=1e-12, atol=1e-18)
+
+    sheet = trimesh.Trimesh([[-0.1, -0.05, 0], [0.1, -0.05, 0], [0.1, 0.05, 0], [-0.1, 0.05, 0]], [[0, 1, 2], [0, 2, 3]])
+    plate = mesh.from_trimesh(sheet, mass=0.5, mass_model="shell", ref_area=0.02, ref_length=0.2)
+    np.testing.assert_allclose(plate.inertia, _box_inertia(0.5, 0.2, 0.1, 0.0), rtol=1e-12, atol=1e-18)
+
+
+def test_open_sheet_is_a_two_sided_plate():
+    """An open mesh (one rectangle as two triangles) gives the two-panel plate of `geometry`
+    (Diffuse), and the inelastic force −2 A |n·e_V| e_V / S."""
+    sheet = trimesh.Trimesh([[-0.1, -0.05, 0], [0.1, -0.05, 0], [0.1, 0.05, 0], [-0.1, 0.05, 0]], [[0, 1, 2], [0, 2, 3]])
+    geo = mesh.from_trimesh(sheet, mass=0.5, mass_model="shell", center_of_mass=[0.03, 0, 0.01], ref_area=0.01, ref_length=0.3)
+    assert len(geo.panels.component) == 4
+    z, x, y = np.eye(3)[2], np.eye(3)[0], np.eye(3)[1]
+    plate = geometry.Panels([[0.0, 0, 0]] * 2, [z, -z], [x, y], [y, x], [0.2, 0.1], [0.1, 0.2], (0, 0))
+    ref = geometry.Geometry(plate, 0.5, geo.cm, geo.inertia, 0.01, 0.3)
+    assert _max_diff(aero.coefficients(geo, ALPHA, PHI, DIFFUSE), aero.coefficients(ref, ALPHA, PHI, DIFFUSE)) < 5e-15
+    e_v = np.asarray(aero.flow_direction(ALPHA, PHI))
+    force = -2 * 0.02 * np.abs(e_v[:, 2:]) * e_v / 0.01
+    np.testing.assert_allclose(aero.coefficients(geo, ALPHA, PHI, INELASTIC).force, force, rtol=1e-13, atol=1e-15)
+
+
+def test_units_axes_rotation_and_orientation():
+    """mm, cm and inches equal metres; a mesh whose forward axis is +z or −y (axis=...) equals
+    the box primitive; an explicit rotation undoes a rotated finned block (shadows included);
+    inverted and mixed windings are repaired."""
+    block = _finned_block()
+    ref = mesh.from_trimesh(block, mass=1.0)
+    alpha, phi = ALPHA[1:4], PHI[1:4]
+    flow = aero.FlowModel(surface=DIFFUSE.surface, shadowing=aero.Shadowing(3))
+    expected = aero.coefficients(ref, alpha, phi, flow)
+
+    def same(geo):
+        assert _max_diff(aero.coefficients(geo, alpha, phi, flow), expected) < 1e-12
+        np.testing.assert_allclose(geo.inertia, ref.inertia, rtol=1e-10, atol=1e-16)
+        np.testing.assert_allclose([geo.ref_area, geo.ref_length], [ref.ref_area, ref.ref_length], rtol=1e-12)
+
+    for units, per_metre in (("mm", 1000.0), ("cm", 100.0), ("in", 1 / 0.0254)):
+        same(mesh.from_trimesh(trimesh.Trimesh(block.vertices * per_metre, block.faces), mass=1.0, units=units))
+    rotation = trimesh.transformations.random_rotation_matrix(np.random.default_rng(3).random(3))[:3, :3]
+    # mesh = Rᵀ body, so body = R mesh.
+    same(mesh.from_trimesh(trimesh.Trimesh(block.vertices @ rotation, block.faces), mass=1.0, rotation=rotation))
+    faces = block.faces.copy()
+    same(mesh.from_trimesh(trimesh.Trimesh(block.vertices, faces[:, ::-1]), mass=1.0))
+    faces[::3] = faces[::3, ::-1]
+    same(mesh.from_trimesh(trimesh.Trimesh(block.vertices, faces), mass=1.0))
+
+    primitive = geometry.box(L, W, 2.0, cm_offset=CM_OFFSET, height=H)
+    box_ref = aero.coefficients(primitive, ALPHA, PHI, DIFFUSE)
+    # Forward +z: body (x, y, z) = mesh (z, x, y); forward −y: body (x, y, z) = mesh (−y, −z, x).
+    # The box's centre lies Δ behind the centre of mass (the body origin).
+    for axis, extents, centre in (("z", (W, H, L), (0, 0, -CM_OFFSET)), ("-y", (H, L, W), (0, CM_OFFSET, 0))):
+        box = trimesh.creation.box(extents=extents)
+        box.apply_translation(centre)
+        geo = mesh.from_trimesh(box, mass=2.0, axis=axis, center_of_mass=[0, 0, 0])
+        assert _max_diff(aero.coefficients(geo, ALPHA, PHI, DIFFUSE), box_ref) < 5e-15
+        np.testing.assert_allclose(geo.inertia, _box_inertia(2.0, L, W, H), rtol=1e-12, atol=1e-18)
+
+
+# --- files ---------------------------------------------------------------------------------------
+
+
+def test_shipped_files_and_stl_obj_round_trip(tmp_path):
+    """The shipped STL is the finned block in mm; the OBJ box and its binary and ASCII STL exports
+    give the same coefficients."""
+    shipped = mesh.from_file(EXAMPLES / "finned_block.stl", units="mm", mass=1.0)
+    ref = mesh.from_trimesh(_finned_block(), mass=1.0)
+    flow = aero.FlowModel(surface=aero.Inelastic(), shadowing=aero.Shadowing(3))
+    assert _max_diff(aero.coefficients(shipped, ALPHA, PHI, flow), aero.coefficients(ref, ALPHA, PHI, flow)) < 1e-12
+    np.testing.assert_allclose(shipped.cm, ref.cm, atol=1e-15)
+
+    obj = EXAMPLES / "cubesat_3u.obj"
+    loaded = trimesh.load(obj, force="mesh")
+    loaded.export(tmp_path / "binary.stl")
+    loaded.export(tmp_path / "ascii.stl", file_type="stl_ascii")
+    assert (tmp_path / "binary.stl").read_bytes()[80:84] == (12).to_bytes(4, "little")  # binary STL: triangle count
+    assert (tmp_path / "ascii.stl").read_text().startswith("solid")
+    kwargs = dict(units="mm", axis="z", mass=4.0, center_of_mass=[0.02, 0, 0])
+    expected = aero.coefficients(mesh.from_file(obj, **kwargs), ALPHA, PHI, DIFFUSE)
+    for name in ("binary.stl", "ascii.stl"):
+        assert _max_diff(aero.coefficients(mesh.from_file(tmp_path / name, **kwargs), ALPHA, PHI, DIFFUSE), expected) < 1e-14
+
+
+def test_export_csv_json_round_trip_and_overwrite(tmp_path):
+    """Both tables reload (numpy.loadtxt, json) to the coefficients on the grid; the header
+    records S, l and the flow; an existing file is refused and left as it was."""
+    geo = mesh.from_file(EXAMPLES / "finned_block.stl", units="mm", mass=1.0)
+    alpha_deg, phi_deg = np.array([0.0, 30.0, 90.0]), np.array([0.0, 180.0])
+    flow = aero.FlowModel(surface=DIFFUSE.surface, shadowing=aero.Shadowing(3))
+    grid_a, grid_p = np.meshgrid(alpha_deg, phi_deg, indexing="ij")
+    ref = aero.coefficients(geo, np.radians(grid_a.ravel()), np.radians(grid_p.ravel()), flow)
+    expected = np.column_stack([grid_a.ravel(), grid_p.ravel(), ref.force, ref.moment, ref.drag, ref.pitch])
+
+    csv_path, json_path = tmp_path / "table.csv", tmp_path / "table.json"
+    mesh.export_coefficients(geo, csv_path, alpha_deg=alpha_deg, phi_deg=phi_deg, flow=flow)
+    mesh.export_coefficients(geo, json_path, alpha_deg=alpha_deg, phi_deg=phi_deg, flow=flow)
+    np.testing.assert_array_equal(np.loadtxt(csv_path, delimiter=","), expected)
+    data = json.loads(json_path.read_text())
+    np.testing.assert_array_equal(np.column_stack([data["columns"][c] for c in mesh.COLUMNS]), expected)
+    assert data["reference_area_m2"] == float(geo.ref_area) and data["reference_length_m"] == float(geo.ref_length)
+    assert data["flow"]["surface"]["speed_ratio"] == float(flow.surface.speed_ratio)
+    assert data["flow"]["shadowing"] == {"samples": 3, "width_m": 0.0}
+    for path in (csv_path, json_path):
+        header, columns = mesh.load_coefficients(path)
+        assert header["reference_area_m2"] == float(geo.ref_area) and header["flow"] == data["flow"]
+        np.testing.assert_array_equal(np.column_stack([columns[c] for c in mesh.COLUMNS]), expected)
+
+    before = csv_path.read_bytes()
+    with pytest.raises(FileExistsError, match="overwrite=True"):
+        mesh.export_coefficients(geo, csv_path, alpha_deg=[10.0], phi_deg=[0.0], flow=flow)
+    assert csv_path.read_bytes() == before
+    mesh.export_coefficients(geo, csv_path, alpha_deg=[10.0], phi_deg=[0.0], flow=flow, overwrite=True)
+    assert np.loadtxt(csv_path, delimiter=",", ndmin=2).shape == (1, len(mesh.COLUMNS))
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["table.csv", "table.json"]  # no temporary files left
+
+
+def test_bad_input_raises_value_error(tmp_path):
+    box = trimesh.creation.box(extents=(L, W, H))
+    with pytest.raises(ValueError, match="path: no mesh file"):
+        mesh.from_file(tmp_path / "missing.stl", mass=1.0)
+    (tmp_path / "junk.stl").write_text("not a mesh")
+    with pytest.raises(ValueError, match="path"):
+        mesh.from_file(tmp_path / "junk.stl", mass=1.0)
+    with pytest.raises(ValueError, match="units must be one of .* got 'furlong'"):
+        mesh.from_trimesh(box, mass=1.0, units="furlong")
+    for mass in (0.0, -1.0, np.nan):
+        with pytest.raises(ValueError, match="mass must be a positive"):
+            mesh.from_trimesh(box, mass=mass)
+    with pytest.raises(ValueError, match="mass_model must be"):
+        mesh.from_trimesh(box, mass=1.0, mass_model="hollow")
+    with pytest.raises(ValueError, match="axis must be one of"):
+        mesh.from_trimesh(box, mass=1.0, axis="w")
+    with pytest.raises(ValueError, match="proper rotation"):
+        mesh.from_trimesh(box, mass=1.0, rotation=np.diag([1.0, 1.0, -1.0]))
+    with pytest.raises(ValueError, match="inertia must be symmetric positive definite"):
+        mesh.from_trimesh(box, mass=1.0, inertia=np.diag([1.0, -1.0, 1.0]))
+    with pytest.raises(ValueError, match="center_of_mass must be"):
+        mesh.from_trimesh(box, mass=1.0, center_of_mass=[0.0, 0.0])
+    opened = trimesh.Trimesh(box.vertices, box.faces[:-1])
+    opened.export(tmp_path / "open.stl")
+    with pytest.raises(ValueError, match=r"open\.stl: mass_model='solid' needs a closed \(watertight\) mesh, but 3 edges"):
+        mesh.from_file(tmp_path / "open.stl", mass=1.0)
+    sheet = trimesh.Trimesh([[0, -0.05, -0.05], [0, 0.05, -0.05], [0, 0.05, 0.05]], [[0, 1, 2]])
+    with pytest.raises(ValueError, match="ref_length must be positive"):
+        mesh.from_trimesh(sheet, mass=1.0, mass_model="shell")
+    geo = mesh.from_trimesh(box, mass=1.0)
+    with pytest.raises(ValueError, match="suffix must be .csv or .json"):
+        mesh.export_coefficients(geo, tmp_path / "t.txt", alpha_deg=[0.0], phi_deg=[0.0])
+    with pytest.raises(ValueError, match="alpha_deg must be"):
+        mesh.export_coefficients(geo, tmp_path / "t.csv", alpha_deg=[], phi_deg=[0.0])
+
+
+# --- gradients -----------------------------------------------------------------------------------
+
+
+def test_gradient_in_mesh_scale_matches_finite_differences():
+    """d/dλ of C_xa + m for the finned block scaled by λ (smooth shadows, width 2 mm, in a
+    direction where the slab hides part of the fin), against central differences."""
+    block = _finned_block()
+    base = mesh.from_trimesh(block, mass=1.0)
+    flow = aero.FlowModel(surface=DIFFUSE.surface, shadowing=aero.Shadowing(samples=3, width=2e-3))
+    alpha, phi = np.radians(14.0), np.radians(170.0)
+
+    def f(scale):
+        panels = mesh.triangle_panels(scale * block.vertices, block.faces)
+        geo = geometry.Geometry(panels, 1.0, scale * base.cm, base.inertia, base.ref_area, base.ref_length)
+        out = aero.coefficients(geo, alpha, phi, flow)
+        return out.drag + out.pitch
+
+    grad = float(jax.grad(f)(1.0))
+    h = 1e-5
+    fd = float((f(1.0 + h) - f(1.0 - h)) / (2 * h))
+    assert abs(float(f(1.0)) - float(aero.coefficients(base, alpha, phi, flow).drag + aero.coefficients(base, alpha, phi, flow).pitch)) < 1e-13
+    assert abs(grad - fd) < 1e-6 * max(1.0, abs(fd)) and abs(grad) > 1e-3
