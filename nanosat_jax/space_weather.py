@@ -47,6 +47,7 @@ from __future__ import annotations
 import abc
 import csv
 import dataclasses
+import hashlib
 import datetime
 import itertools
 import json
@@ -359,7 +360,11 @@ class HistoryActivity(SolarActivity):
         return ((f107a.min(), f107a.max()), (ratio.min(), ratio.max()), (ap.min(), ap.max()))
 
     def describe(self):
-        out = {"law": "rows drawn uniformly with replacement", "source": self.source, "rows": int(self.f107.shape[0])}
+        rows = np.stack([np.asarray(v) for v in (self.f107, self.f107a, self.ap)])
+        out = {
+            "law": "rows drawn uniformly with replacement", "source": self.source, "rows": int(self.f107.shape[0]),
+            "rows_sha256": hashlib.sha256(np.ascontiguousarray(rows).tobytes()).hexdigest(),
+        }  # fmt: skip
         if self.f107.shape[0] == 1:
             out.update(law="fixed", f107_sfu=float(self.f107[0]), f107a_sfu=float(self.f107a[0]), ap=float(self.ap[0]))
         return out
@@ -372,10 +377,13 @@ def _coordinates(f107, f107a, ap):
 
 
 def _slope_matrix(x: np.ndarray) -> np.ndarray:
-    """M with nodal slopes M @ y of the not-a-knot cubic spline through (x, y) (linear for 2 nodes)."""
+    """M with nodal slopes M @ y of the not-a-knot cubic spline through (x, y): for 3 nodes the
+    parabola through them, for 2 the straight line."""
     n = x.size
     if n == 2:
         return np.array([[-1.0, 1.0], [-1.0, 1.0]]) / (x[1] - x[0])
+    if n == 3:
+        return np.stack([np.polyval(np.polyder(np.polyfit(x, e, 2)), x) for e in np.eye(n)], axis=1)
     return np.stack([_not_a_knot_slopes(x, e) for e in np.eye(n)], axis=1)
 
 
@@ -577,7 +585,7 @@ class WithActivity(eqx.Module):
         return DrawnStates(self.sampler.sample(key, n), f107, f107a, ap)
 
     def describe(self) -> dict:
-        return self.sampler.describe()
+        return {"separation": self.sampler.describe(), "solar_activity": self.law.describe()}
 
 
 def descent_outputs_drawn(satellite, drawn: DrawnStates, heights, table: DensityTable, *rest) -> dict:
