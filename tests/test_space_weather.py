@@ -255,6 +255,26 @@ def test_lognormal_moments_against_truncated_normal():
     assert abs(np.log(f107).std() - sd_log) < 4 * sd_log / np.sqrt(2 * n)
 
 
+def test_lognormal_draws_differentiable_in_median_and_sigma():
+    # Reparametrized draws: d(mean log-density at 350 km)/d(median, σ) against central differences.
+    law = SolarActivity.lognormal(median_f107=140.0, sigma_log=0.25, ap=12.0, f107_range=(60.0, 330.0))
+    table = DensityTable(law, NRLMSIS(100.0, 100.0, 0.0, date="2000-06-21T12:00"), h_min=340e3, h_max=360e3)
+    key = jax.random.PRNGKey(8)
+
+    def mean_log_rho(theta):
+        drawn = eqx.tree_at(lambda m: (m.median_f107, m.sigma_log), law, (theta[0], theta[1]))
+        f107, f107a, ap = drawn.sample(key, 64)
+        return jnp.mean(jnp.log(table.at(f107, f107a, ap).density(jnp.array([[350e3]]))))
+
+    theta = jnp.array([140.0, 0.25])
+    grad = jax.grad(mean_log_rho)(theta)
+    for j, h in enumerate([1e-3, 1e-6]):
+        e = jnp.zeros(2).at[j].set(h)
+        fd = (mean_log_rho(theta + e) - mean_log_rho(theta - e)) / (2 * h)
+        np.testing.assert_allclose(grad[j], fd, rtol=1e-6)
+    assert grad[0] > 0
+
+
 def test_history_draws_are_rows_resampled_uniformly(sw):
     law = SolarActivity.from_history(sw, start="2000-04-01", end="2000-04-30")
     h = sw.history("2000-04-01", "2000-04-30")
