@@ -300,7 +300,7 @@ def _triangle_blocked(
     seam = jnp.where(neighbours >= 0, jnp.append(entering, False)[neighbours], False)
     if shadowing.width > 0:
         # Distance (m) of the hit point inside each edge: λ_i × twice the area / opposite edge.
-        edges = jnp.stack([jnp.linalg.norm(e2 - e1, axis=-1), jnp.linalg.norm(e2, axis=-1), jnp.linalg.norm(e1, axis=-1)])
+        edges = jnp.linalg.norm(jnp.stack([e2 - e1, e2, e1]), axis=-1)
         w = shadowing.width
         inside = [
             jnp.where(closed, lam >= -_GRAZING, jax.nn.sigmoid(lam * twice_area / (edge * w)))

@@ -14,8 +14,8 @@ rotation, body = R · mesh). Every triangle becomes one flat panel (`geometry.Pa
   closed mesh gives each triangle its own component and the triangle ray test of `aero`
   finds where the body hides itself.
 * An **open** mesh is a thin sheet wetted on both sides: each triangle becomes two panels back
-  to back (one component), like the feathers of `geometry`. It has no volume, so only
-  ``mass_model="shell"`` or given mass properties apply.
+  to back (the pair one component), like the feathers of `geometry`. It has no volume, so it
+  needs ``mass_model="shell"``.
 
 **Mass properties** (SI: kg, m, kg m², body axes, about the centre of mass). ``mass`` is always
 given. The centre of mass and inertia are computed from ``mass_model`` unless given:
@@ -30,8 +30,13 @@ mass shift).
 when no forward-facing face hides another (any convex body); pass it for other shapes.
 
 **Tables.** `export_coefficients` writes the force and moment coefficients on an (α, φ) grid as
-CSV or JSON with a header of the reference quantities, the mass properties and the flow model;
+CSV or JSON with a header of the reference quantities, mass, centre of mass and flow model;
 `load_coefficients` reads either back.
+
+**Cost.** Without shadowing (or for a convex mesh) a triangle costs what a rectangle does. The
+shadow test of a concave mesh holds (triangles² × samples²) arrays per flow direction, and the
+φ-averages of `aero.summarize` take 64 directions per α: keep such meshes to a few hundred
+triangles (decimate the CAD export; flat faces need only two triangles each).
 
 **Gradients.** `triangle_panels` is pure JAX: coefficients are differentiable in the vertex
 positions (hence in a mesh's scale), with shadow edges as described in `aero` (``Shadowing.width``
@@ -140,7 +145,8 @@ def _rotation(axis: str, rotation) -> np.ndarray:
         if R.shape != (3, 3) or not np.all(np.isfinite(R)):
             raise ValueError(f"rotation must be a finite (3, 3) matrix, got shape {R.shape}")
         if not np.allclose(R @ R.T, np.eye(3), atol=1e-9) or np.linalg.det(R) <= 0:
-            raise ValueError(f"rotation must be a proper rotation (R Rᵀ = I, det R = +1), got det {np.linalg.det(R):.6g}")
+            det = np.linalg.det(R)
+            raise ValueError(f"rotation must be a proper rotation (R Rᵀ = I, det R = +1), got det {det:.6g}")
         return R
     if axis not in AXES:
         raise ValueError(f"axis must be one of {AXES}, got {axis!r}")
@@ -232,7 +238,9 @@ def from_trimesh(
     points, faces = np.asarray(mesh.vertices), np.asarray(mesh.faces)
     if closed:
         if not mesh.is_winding_consistent or mesh.volume <= 0:
-            raise ValueError(f"{name}: the closed mesh has no consistent outward orientation (volume {mesh.volume:.6g} m³)")
+            raise ValueError(
+                f"{name}: the closed mesh has no consistent outward orientation (volume {mesh.volume:.6g} m³)"
+            )
         panels = triangle_panels(points, faces, (0,) * len(faces) if mesh.is_convex else None)
     else:
         panels = triangle_panels(points, np.concatenate([faces, faces[:, ::-1]]), tuple(range(len(faces))) * 2)
@@ -321,10 +329,10 @@ def export_coefficients(
 
     The format follows the suffix: ``.csv`` (``#`` header lines of ``key: JSON value``, the last
     one ``columns``, then one row per direction: ``numpy.loadtxt(path, delimiter=",")`` reads the
-    table) or ``.json`` (the header's keys plus ``"columns"``: name → list). Columns: α and φ in degrees; CF_x, CF_y, CF_z = F/(q S) and
-    CM_x, CM_y, CM_z = M/(q S l) about the centre of mass, body axes; C_xa (drag) and m
-    (restoring moment) as `aero.Coefficients`. The header records S (m²), l (m), mass (kg), the
-    centre of mass (m), the axes and the flow model. The file is written to a temporary file
+    table) or ``.json`` (the header's keys plus ``"columns"``: name → list). Columns: α and φ in
+    degrees; CF_x, CF_y, CF_z = F/(q S) and CM_x, CM_y, CM_z = M/(q S l) about the centre of
+    mass, body axes; C_xa (drag) and m (restoring moment) as `aero.Coefficients`. The header
+    records S (m²), l (m), mass (kg), the centre of mass (m), the axes and the flow model. The file is written to a temporary file
     beside it and moved into place (os.replace), so a reader never sees half a table; an
     existing file is refused (FileExistsError) unless ``overwrite``. Returns the header.
     """

@@ -115,7 +115,8 @@ def _sphere_drag(s, wall_over_gas):
 def test_icosphere_diffuse_drag_converges_to_sentman_sphere(speed):
     """Inscribed icospheres: the error falls ×4 per subdivision (the O(h²) area deficit of flat
     triangles) below 1.5e-3 at 5120 triangles, and the Richardson extrapolation of the last two
-    agrees with the closed form to 2e-5 (errors at 7.7 km/s, s = 7.55: 7.1e-2, 1.9e-2, 4.8e-3, 1.2e-3)."""
+    agrees with the closed form to 2e-5. Errors by subdivision 1–4 (80–5120 triangles): 7.1e-2,
+    1.9e-2, 4.8e-3, 1.2e-3 at both s = 7.55 and s = 1.47; Richardson −4e-6 and −5e-6."""
     gas, wall, molecule = 1000.0, 300.0, 16 * AMU
     s = speed / np.sqrt(2 * BOLTZMANN * gas / molecule)
     exact = _sphere_drag(s, wall / gas)
@@ -258,7 +259,9 @@ def test_open_sheet_is_a_two_sided_plate():
     """An open mesh (one rectangle as two triangles) gives the two-panel plate of `geometry`
     (Diffuse), and the inelastic force −2 A |n·e_V| e_V / S."""
     sheet = trimesh.Trimesh([[-0.1, -0.05, 0], [0.1, -0.05, 0], [0.1, 0.05, 0], [-0.1, 0.05, 0]], [[0, 1, 2], [0, 2, 3]])
-    geo = mesh.from_trimesh(sheet, mass=0.5, mass_model="shell", center_of_mass=[0.03, 0, 0.01], ref_area=0.01, ref_length=0.3)
+    geo = mesh.from_trimesh(
+        sheet, mass=0.5, mass_model="shell", center_of_mass=[0.03, 0, 0.01], ref_area=0.01, ref_length=0.3
+    )
     assert len(geo.panels.component) == 4
     z, x, y = np.eye(3)[2], np.eye(3)[0], np.eye(3)[1]
     plate = geometry.Panels([[0.0, 0, 0]] * 2, [z, -z], [x, y], [y, x], [0.2, 0.1], [0.1, 0.2], (0, 0))
@@ -419,5 +422,6 @@ def test_gradient_in_mesh_scale_matches_finite_differences():
     grad = float(jax.grad(f)(1.0))
     h = 1e-5
     fd = float((f(1.0 + h) - f(1.0 - h)) / (2 * h))
-    assert abs(float(f(1.0)) - float(aero.coefficients(base, alpha, phi, flow).drag + aero.coefficients(base, alpha, phi, flow).pitch)) < 1e-13
+    built = aero.coefficients(base, alpha, phi, flow)
+    assert abs(float(f(1.0) - built.drag - built.pitch)) < 1e-13  # the same body as from_trimesh
     assert abs(grad - fd) < 1e-6 * max(1.0, abs(fd)) and abs(grad) > 1e-3
