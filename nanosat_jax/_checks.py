@@ -59,7 +59,8 @@ def check_real(
         left = "(" if lo_open else "["
         right = ")" if hi_open else "]"
         u = f" {unit}" if unit else ""
-        raise ValueError(f"{name} must be finite and in {left}{lo:g}, {hi:g}{right}{u}, got {v!r}{u}")
+        got = f" {unit.split()[0]}" if unit else ""
+        raise ValueError(f"{name} must be finite and in {left}{lo:g}, {hi:g}{right}{u}, got {v!r}{got}")
     return v
 
 

@@ -36,11 +36,14 @@ __all__ = [
     "OutputFolder",
     "CheckpointStore",
     "CheckpointWarning",
+    "CheckpointMismatch",
+    "fingerprint",
 ]
 
 
-def _write_all(f, data: bytes) -> None:
-    """Writes ``data`` to the open file ``f`` (one place to inject faults such as a full disk)."""
+def _write_all(path: Path, f, data: bytes) -> None:
+    """Writes ``data`` to ``f``, the open temporary file for ``path`` (one place to inject faults
+    such as a full disk)."""
     f.write(data)
 
 
@@ -60,7 +63,7 @@ def atomic_write_bytes(path: str | Path, data: bytes) -> str:
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
     try:
         with os.fdopen(fd, "wb") as f:
-            _write_all(f, data)
+            _write_all(path, f, data)
             f.flush()
             os.fsync(f.fileno())
         os.chmod(tmp, 0o644)  # mkstemp's 0600 would make results unreadable to the user's group
@@ -171,6 +174,14 @@ class OutputFolder:
         return self.write_bytes(name, buf.getvalue())
 
 
+class CheckpointMismatch(ValueError):
+    """A checkpoint folder holds blocks of another study (``path``: the folder)."""
+
+    def __init__(self, message: str, path: Path):
+        super().__init__(message)
+        self.path = path
+
+
 class CheckpointWarning(UserWarning):
     """A checkpoint block could not be used (corrupt, mis-sized, foreign) and is recomputed."""
 
@@ -182,8 +193,10 @@ def _digest(obj) -> str:
     return sha256_bytes(json.dumps(obj, sort_keys=True, default=str).encode("utf-8"))
 
 
-def _arrays_digest(arrays: dict, stamp_digest: str) -> str:
-    h = hashlib.sha256(stamp_digest.encode())
+def _arrays_digest(arrays: dict, stamp_digest: str, block: int, size: int) -> str:
+    # The block's place in the stream is part of its checksum: a block copied to another index
+    # (or size) of the same study does not pass.
+    h = hashlib.sha256(f"{stamp_digest}|{block}|{size}|".encode())
     for k in sorted(arrays):
         a = np.ascontiguousarray(arrays[k])
         h.update(f"{k}|{a.dtype.str}|{a.shape}|".encode())
@@ -221,10 +234,11 @@ class CheckpointStore:
                 self.clear()
             elif blocks:
                 differ = sorted(k for k in set(self.stamp) | set(old or {}) if (old or {}).get(k) != self.stamp.get(k))
-                raise ValueError(
+                raise CheckpointMismatch(
                     f"checkpoint folder {self.path} holds {len(blocks)} block(s) of another study "
                     f"(differs in: {', '.join(differ) or 'stamp'}); use another checkpoint folder, "
-                    "or discard them (CLI: --force)"
+                    "or discard them (CLI: --force)",
+                    self.path,
                 )
         if old is None or _digest(old) != self.digest:
             atomic_write_text(stamp_path, json.dumps(self.stamp, indent=1, sort_keys=True))
@@ -255,7 +269,7 @@ class CheckpointStore:
             checksum, stamp = str(arrays.pop("__sha256__")), str(arrays.pop("__stamp__"))
             if stamp != self.digest:
                 raise ValueError("it belongs to another study (stamp differs)")
-            if checksum != _arrays_digest(arrays, stamp):
+            if checksum != _arrays_digest(arrays, stamp, block, size):
                 raise ValueError("checksum mismatch")
             bad = [k for k, v in arrays.items() if v.ndim == 0 or v.shape[0] != size]
             if bad or not arrays:
@@ -266,7 +280,7 @@ class CheckpointStore:
         return arrays
 
     def save(self, block: int, size: int, arrays: dict[str, np.ndarray]) -> None:
-        meta = {"__sha256__": np.asarray(_arrays_digest(arrays, self.digest)), "__stamp__": np.asarray(self.digest)}
+        meta = {"__sha256__": np.asarray(_arrays_digest(arrays, self.digest, block, size)), "__stamp__": np.asarray(self.digest)}
         atomic_write_bytes(self.block_path(block, size), npz_bytes({**arrays, **meta}))
 
 
@@ -289,11 +303,14 @@ def fingerprint(obj):
         return [fingerprint(v) for v in obj]
     if isinstance(obj, dict):
         return {str(k): fingerprint(v) for k, v in sorted(obj.items(), key=lambda kv: str(kv[0]))}
-    if hasattr(obj, "describe") and callable(obj.describe) and not isinstance(obj, type):
-        return {"type": type(obj).__qualname__, "describe": fingerprint(obj.describe())}
+    described = hasattr(obj, "describe") and callable(obj.describe) and not isinstance(obj, type)
     if isinstance(obj, eqx.Module):
+        # The leaves and the static structure (every number), plus the readable record if any.
         leaves, treedef = jax.tree.flatten(obj)
-        return {"type": type(obj).__qualname__, "tree": str(treedef), "leaves": [fingerprint(v) for v in leaves]}
+        out = {"type": type(obj).__qualname__, "tree": str(treedef), "leaves": [fingerprint(v) for v in leaves]}
+        return {**out, "describe": fingerprint(obj.describe())} if described else out
+    if described:
+        return {"type": type(obj).__qualname__, "describe": fingerprint(obj.describe())}
     code = getattr(obj, "__code__", None)
     if code is not None:
         consts = [c for c in code.co_consts if isinstance(c, (int, float, str, bytes, type(None)))]

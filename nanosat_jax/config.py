@@ -44,6 +44,8 @@ from pathlib import Path
 
 import numpy as np
 
+from . import _checks
+
 DEFAULTS = {
     "satellite": {"preset": "samsat_qb50_like"},
     "atmosphere": {"model": "USSA76"},
@@ -62,15 +64,45 @@ _ALLOWED = {
 }
 
 
-def load(path: str | Path | None = None) -> dict:
-    """The configuration: defaults updated by the TOML file at ``path`` (if given), validated."""
+MAX_N = 100_000_000
+"""Largest ``[study] n`` accepted without ``allow_huge`` (the CLI's ``--allow-huge``): the samples
+are held in memory (`monte_carlo.MAX_SAMPLES`)."""
+
+F107_RANGE_SFU = (50.0, 400.0)
+"""Accepted F10.7 and F10.7a, sfu: the quietest observed days are ~63 sfu and the strongest daily
+values of the last solar cycles ~370; NRLMSIS was fitted within this span."""
+
+AP_RANGE = (0.0, 400.0)
+"""Accepted daily Ap: the Ap scale ends at 400."""
+
+_ALPHA_MAX_DEG = 180.0
+
+
+def load(path: str | Path | None = None, allow_huge: bool = False) -> dict:
+    """The configuration: defaults updated by the TOML file at ``path`` (if given), validated.
+
+    Every error is a one-line ValueError naming the section and key, the value and what is
+    allowed (a missing file: FileNotFoundError). ``allow_huge`` lifts the bound `MAX_N` on n.
+    """
     config = copy.deepcopy(DEFAULTS)
     if path is not None:
-        with open(path, "rb") as f:
-            user = tomllib.load(f)
+        path = Path(path)
+        if path.is_dir():
+            raise ValueError(f"config file {path} is a folder")
+        try:
+            with open(path, "rb") as f:
+                user = tomllib.load(f)
+        except FileNotFoundError:
+            raise FileNotFoundError(f"config file {path} not found") from None
+        except tomllib.TOMLDecodeError as e:
+            raise ValueError(f"config file {path} is not valid TOML: {e}") from None
+        except UnicodeDecodeError:
+            raise ValueError(f"config file {path} is not valid TOML: not UTF-8 text") from None
         for section, values in user.items():
             if section not in _ALLOWED:
                 raise ValueError(f"unknown config section [{section}]; known: {sorted(_ALLOWED)}")
+            if not isinstance(values, dict):
+                raise ValueError(f"config [{section}] must be a table of keys, got {values!r}")
             unknown = set(values) - _ALLOWED[section]
             if unknown:
                 raise ValueError(f"unknown keys {sorted(unknown)} in [{section}]; known: {sorted(_ALLOWED[section])}")
@@ -78,11 +110,118 @@ def load(path: str | Path | None = None) -> dict:
                 config["satellite"] = dict(values)
             else:
                 config[section].update(values)
-    if config["study"]["n"] <= 0:
-        raise ValueError(f"[study] n must be positive, got {config['study']['n']}")
-    if config["study"]["beta"] not in ("series", "exact"):
-        raise ValueError(f"[study] beta must be 'series' or 'exact', got {config['study']['beta']!r}")
+    validate(config, allow_huge)
     return config
+
+
+def _key(section, key):
+    return f"[{section}] {key}"
+
+
+def _real(section, key, value, lo=-np.inf, hi=np.inf, unit="", **kw):
+    return _checks.check_real(_key(section, key), value, lo, hi, unit=unit, **kw)
+
+
+def _reals(section, key, value, lo, hi, unit, length=None, lo_open=False):
+    if not isinstance(value, list) or not value or (length is not None and len(value) != length):
+        want = f"a list of {length} numbers" if length is not None else "a non-empty list of numbers"
+        raise ValueError(f"{_key(section, key)} must be {want}, got {value!r}")
+    return [_real(section, key, v, lo, hi, unit, lo_open=lo_open) for v in value]
+
+
+def _altitude_range_km(config) -> tuple[float, float]:
+    from .atmosphere import USSA76
+
+    if config["atmosphere"].get("model", "USSA76") == "USSA76":
+        atm = USSA76()
+        return atm.h_min / 1e3, atm.h_max / 1e3
+    return 80.0, 1000.0  # NRLMSIS's default table (NRLMSIS.__init__ h_min, h_max)
+
+
+def validate(config: dict, allow_huge: bool = False) -> None:
+    """ValueError (one line: section, key, value, allowed range) for any invalid entry of ``config``."""
+    sat = config["satellite"]
+    if "box" in sat and "preset" in sat:
+        raise ValueError("[satellite] takes either preset or box, not both")
+    if "preset" in sat:
+        _checks.check_choice(_key("satellite", "preset"), sat["preset"], ("samsat_qb50_like",))
+    if "box" in sat:
+        box = sat["box"]
+        required, optional = {"width", "length", "mass", "cm_offset"}, {"Jx", "Jn", "degree"}
+        if not isinstance(box, dict) or not required <= set(box) or set(box) - required - optional:
+            raise ValueError(f"[satellite] box must be a table with {sorted(required)} (optional {sorted(optional)}), got {box!r}")
+        _real("satellite", "box.width", box["width"], 0.0, 10.0, "m", lo_open=True)
+        length = _real("satellite", "box.length", box["length"], 0.0, 10.0, "m", lo_open=True)
+        _real("satellite", "box.mass", box["mass"], 0.0, 1000.0, "kg", lo_open=True)
+        _real("satellite", "box.cm_offset", box["cm_offset"], 0.0, length / 2, "m (inside the body, ahead of its centre)", lo_open=True, hi_open=True)
+        for k in ("Jx", "Jn"):
+            if k in box:
+                _real("satellite", f"box.{k}", box[k], 0.0, 1e3, "kg m^2", lo_open=True)
+        if "degree" in box:
+            _checks.check_count(_key("satellite", "box.degree"), box["degree"], 1, 12)
+
+    atm = config["atmosphere"]
+    model = _checks.check_choice(_key("atmosphere", "model"), atm.get("model", "USSA76"), ("USSA76", "NRLMSIS"))
+    if model == "USSA76" and set(atm) - {"model"}:
+        raise ValueError(f"[atmosphere] USSA76 takes no parameters, got {sorted(set(atm) - {'model'})}")
+    for k in ("f107", "f107a"):
+        if k in atm:
+            _real("atmosphere", k, atm[k], *F107_RANGE_SFU, "sfu")
+    if "ap" in atm:
+        _real("atmosphere", "ap", atm["ap"], *AP_RANGE)
+    if "date" in atm:
+        _date("atmosphere", "date", atm["date"])
+    if "space_weather" in atm and not isinstance(atm["space_weather"], str):
+        raise ValueError(f"[atmosphere] space_weather must be a file name (string), got {atm['space_weather']!r}")
+
+    smp = config["sampler"]
+    _checks.check_choice(_key("sampler", "law"), smp["law"], ("normal", "uniform", "rayleigh"))
+    _real("sampler", "sigma_deg_s", smp["sigma_deg_s"], 0.0, 360.0, "deg/s", lo_open=True)
+    if "sigma_x_deg_s" in smp:
+        _real("sampler", "sigma_x_deg_s", smp["sigma_x_deg_s"], 0.0, 360.0, "deg/s")
+    _real("sampler", "alpha0_deg", smp["alpha0_deg"], 0.0, _ALPHA_MAX_DEG, "deg", hi_open=True)
+    if "alpha0_range_deg" in smp:
+        lo, hi = _reals("sampler", "alpha0_range_deg", smp["alpha0_range_deg"], 0.0, _ALPHA_MAX_DEG, "deg", length=2)
+        if not lo <= hi or hi >= _ALPHA_MAX_DEG:
+            raise ValueError(f"[sampler] alpha0_range_deg must be [lo, hi] with 0 <= lo <= hi < 180 deg, got {smp['alpha0_range_deg']!r}")
+
+    study = config["study"]
+    _checks.check_count(_key("study", "n"), study["n"], 1, None if allow_huge else MAX_N)
+    _checks.check_count(_key("study", "seed"), study["seed"], 0, 2**32 - 1)
+    h_lo, h_hi = _altitude_range_km(config)
+    unit = f"km (the {model} range)"
+    alt = _real("study", "altitude_km", study["altitude_km"], h_lo, h_hi, unit)
+    _checks.check_choice(_key("study", "beta"), study["beta"], ("series", "exact"))
+
+    d = config["descent"]
+    h_end = _real("descent", "H_end_km", d["H_end_km"], h_lo, alt, f"km (the {model} range, below [study] altitude_km)", hi_open=True)
+    dH = _real("descent", "dH_km", d["dH_km"], 0.0, alt - h_end, "km (at most altitude_km - H_end_km)", lo_open=True)
+    steps = (alt - h_end) / dH
+    if abs(steps - round(steps)) > 1e-9 * max(1.0, steps):
+        raise ValueError(f"[descent] dH_km must divide altitude_km - H_end_km = {alt - h_end:g} km into whole steps, got {dH:g}")
+    for h in _reals("descent", "report_heights_km", d["report_heights_km"], h_end, alt, "km (between H_end_km and altitude_km)"):
+        k = (alt - h) / dH
+        if abs(k - round(k)) > 1e-6:
+            raise ValueError(f"[descent] report_heights_km: {h:g} km is not on the grid {alt:g}, {alt - dH:g}, ... {h_end:g} km")
+    if "solar_activity" in d and not isinstance(d["solar_activity"], dict):
+        raise ValueError(f"[descent] solar_activity must be a table, got {d['solar_activity']!r}")
+
+    sigmas = _reals("figures", "sigmas_deg_s", config["figures"]["sigmas_deg_s"], 0.0, 360.0, "deg/s", lo_open=True)
+    if len(set(sigmas)) != len(sigmas):
+        raise ValueError(f"[figures] sigmas_deg_s must not repeat a value, got {config['figures']['sigmas_deg_s']!r}")
+
+
+def _date(section, key, value) -> None:
+    import datetime
+
+    if isinstance(value, (datetime.date, datetime.datetime)):
+        return
+    if not isinstance(value, str):
+        raise ValueError(f"{_key(section, key)} must be an ISO date (\"2020-03-20T12:00:00\"), got {value!r}")
+    try:
+        np.datetime64(value, "s")
+    except ValueError:
+        raise ValueError(f"{_key(section, key)} must be an ISO date (\"2020-03-20T12:00:00\"), got {value!r}") from None
 
 
 def satellite(config: dict):

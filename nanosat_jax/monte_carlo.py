@@ -250,6 +250,7 @@ def run_chunks(
             "n": n,
             "block": BLOCK,
             "versions": provenance.versions(provenance.NUMERIC_PACKAGES),
+            "git_commit": provenance.git_commit(),
             "study": stamp or {},
         }
         store = _io.CheckpointStore(checkpoint_dir, full_stamp, discard=discard_checkpoints)
