@@ -238,13 +238,14 @@ def simulate_rigid_body(
 
 @eqx.filter_jit
 def _rigid_batch(model, omega0, e_V0, e_R0, t1, save, rtol, atol, dt, max_steps):
-    shape = _batch_shape(omega0[..., 0], e_V0[..., 0], e_R0[..., 0], model.a, model.inertia_ratio, model.orbital_rate)
+    params = (model.a, model.inertia_ratio, model.orbital_rate, model.asymmetry)
+    shape = _batch_shape(omega0[..., 0], e_V0[..., 0], e_R0[..., 0], *params)
 
-    def one(omega0, e_V0, e_R0, a, inertia_ratio, orbital_rate):
-        m = RigidBodyModel(a, inertia_ratio, orbital_rate, model.gravity_gradient)
+    def one(omega0, e_V0, e_R0, a, inertia_ratio, orbital_rate, asymmetry):
+        m = RigidBodyModel(a, inertia_ratio, orbital_rate, model.gravity_gradient, asymmetry)
         return _solve(m.vector_field, (omega0, e_V0, e_R0), t1, None, lambda y: angle_of_attack(y[1]), save, rtol, atol, dt, max_steps)
 
-    return _vmap_flat(one, shape, (omega0, e_V0, e_R0, model.a, model.inertia_ratio, model.orbital_rate))
+    return _vmap_flat(one, shape, (omega0, e_V0, e_R0, *params))
 
 
 def _descent_vector_field(t, y, args):

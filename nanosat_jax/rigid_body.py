@@ -1,16 +1,22 @@
-"""Non-singular rigid-body reference model: the motion eq. (1) reduces, and where it stops holding.
+"""The full rigid-body model: the motion eq. (1) reduces to, and where it stops holding.
 
 State, all in body axes: ω (absolute angular velocity, rad/s), e_V (unit flow/velocity direction)
 and e_R (unit radial direction, zenith). With e_N = e_R × e_V the orbit normal, the orbital frame
 rotates inertially at n e_N, so any of its vectors v obeys dv/dt|body = (n e_N − ω) × v. Euler's
-equations, divided by Jn (inertia diag(Jx, Jn, Jn) = Jn diag(ι, 1, 1), ι = Jx/Jn):
+equations divided by the mean transverse inertia Jn, with J = diag(Jx, Jy, Jz)/Jn = diag(ι, 1 + δ,
+1 − δ):
 
-    diag(ι,1,1) ω̇ = (diag(ι,1,1) ω) × ω − a (e_x × e_V) + 3 n² e_R × (diag(ι,1,1) e_R)
+    J ω̇ = (J ω) × ω − a (e_x × e_V) + 3 n² e_R × (J e_R)
 
 The aerodynamic term is the restoring moment m0 q S l sin α (a = m0 q S l / Jn < 0), which turns
-e_x towards e_V; the last term is the gravity-gradient torque. With n = 0 and no gravity gradient
-this is exactly the model behind eq. (1): R = ι ωx, G = (diag(ι,1,1) ω)·e_V and
-E = (ωy² + ωz² + R²)/2 + a e_Vx are conserved. Nothing here divides by sin α.
+e_x towards e_V; the last term is the gravity-gradient torque. With n = 0, δ = 0 and no gravity
+gradient this is exactly the model behind eq. (1): R = ι ωx, G = (J ω)·e_V and
+E = (ωy² + ωz² + R²)/2 + a e_Vx are conserved. With the orbit the torques are fixed in the
+uniformly rotating orbital frame, so the Jacobi integral C = ½ ω·Jω − n e_N·Jω + U(e_V, e_R) is
+conserved instead (`jacobi_integral`). Nothing here divides by sin α.
+
+Frames of the separation rates: a deployer riding the orbit imparts rates relative to the orbital
+frame, ω_rel; the absolute rate is ω = ω_rel + n e_N (`absolute_rates`).
 """
 
 import equinox as eqx
@@ -19,53 +25,97 @@ from jaxtyping import Array, ArrayLike, Float
 
 from .orbit import orbital_rate
 
+__all__ = [
+    "RigidBodyModel",
+    "absolute_rates",
+    "angle_of_attack",
+    "initial_state",
+    "invariants",
+    "jacobi_integral",
+    "osculating_state",
+    "relative_rates",
+]
+
+_E_X = (1.0, 0.0, 0.0)
+
 
 class RigidBodyModel(eqx.Module):
-    """Parameters of the rigid-body reference model.
+    """Parameters of the rigid-body model (per unit mean transverse inertia Jn).
 
     Attributes:
         a: aerodynamic coefficient a = m0 q S l / Jn, s⁻² (negative when stable).
         inertia_ratio: ι = Jx / Jn (0 < ι ≤ 2).
-        orbital_rate: n, rad/s, rotation rate of the flow direction (0: the article's model).
-        gravity_gradient: include the gravity-gradient torque (requires orbital_rate).
+        orbital_rate: n, rad/s, rotation rate of the orbital frame (0: the article's model).
+        gravity_gradient: include the gravity-gradient torque (needs orbital_rate).
+        asymmetry: δ = (Jy − Jz)/(Jy + Jz), so Jy = Jn (1 + δ), Jz = Jn (1 − δ); 0 for the
+            article's axisymmetric body.
     """
 
     a: Float[ArrayLike, ""]
     inertia_ratio: Float[ArrayLike, ""]
     orbital_rate: Float[ArrayLike, ""] = 0.0
     gravity_gradient: bool = eqx.field(static=True, default=False)
+    asymmetry: Float[ArrayLike, ""] = 0.0
 
     @classmethod
-    def from_satellite(cls, satellite, H, atmosphere, orbit: bool = False) -> "RigidBodyModel":
+    def from_satellite(cls, satellite, H, atmosphere, orbit: bool = False, asymmetry=0.0) -> "RigidBodyModel":
         """The model of ``satellite`` at altitude H (m); ``orbit=True`` adds n(H) and gravity gradient."""
         return cls(
             a=satellite.restoring_coefficient(H, atmosphere),
             inertia_ratio=satellite.Jx / satellite.Jn,
             orbital_rate=orbital_rate(H) if orbit else 0.0,
             gravity_gradient=orbit,
+            asymmetry=asymmetry,
         )
+
+    @property
+    def inertia(self) -> Float[Array, "3"]:
+        """diag(Jx, Jy, Jz)/Jn, dimensionless."""
+        d = jnp.asarray(self.asymmetry, dtype=jnp.float64)
+        return jnp.stack([jnp.asarray(self.inertia_ratio, dtype=jnp.float64) + 0.0 * d, 1.0 + d, 1.0 - d])
+
+    def components(self, omega, e_V, e_R):
+        """d(ω, e_V, e_R)/dt written component by component (tuples of three scalars each).
+
+        The scalar form vectorizes over a batch without the gathers of 3-vector cross products;
+        `vector_field` is the same map on (3,) arrays.
+        """
+        wx, wy, wz = omega
+        vx, vy, vz = e_V
+        rx, ry, rz = e_R
+        Jx, Jy, Jz = self.inertia
+        a, n = self.a, self.orbital_rate
+        # (J ω) × ω and the aerodynamic torque −a (e_x × e_V) = (0, a e_Vz, −a e_Vy).
+        tx = (Jy - Jz) * wy * wz
+        ty = (Jz - Jx) * wz * wx + a * vz
+        tz = (Jx - Jy) * wx * wy - a * vy
+        if self.gravity_gradient:
+            g = 3.0 * n**2
+            tx = tx + g * (Jz - Jy) * ry * rz
+            ty = ty + g * (Jx - Jz) * rz * rx
+            tz = tz + g * (Jy - Jx) * rx * ry
+        # Frame rate relative to the body: n e_N − ω, e_N = e_R × e_V.
+        px = n * (ry * vz - rz * vy) - wx
+        py = n * (rz * vx - rx * vz) - wy
+        pz = n * (rx * vy - ry * vx) - wz
+        cross = lambda x, y, z: (py * z - pz * y, pz * x - px * z, px * y - py * x)
+        return (tx / Jx, ty / Jy, tz / Jz), cross(vx, vy, vz), cross(rx, ry, rz)
 
     def vector_field(self, t, y, args=None):
         """d(ω, e_V, e_R)/dt for the state tuple y = (ω, e_V, e_R), each shape (3,)."""
         del t, args
-        omega, e_V, e_R = y
-        inertia = jnp.array([self.inertia_ratio, 1.0, 1.0])
-        e_x = jnp.array([1.0, 0.0, 0.0])
-        torque = -self.a * jnp.cross(e_x, e_V)
-        if self.gravity_gradient:
-            torque = torque + 3.0 * self.orbital_rate**2 * jnp.cross(e_R, inertia * e_R)
-        omega_dot = (jnp.cross(inertia * omega, omega) + torque) / inertia
-        frame_rate = self.orbital_rate * jnp.cross(e_R, e_V) - omega
-        return omega_dot, jnp.cross(frame_rate, e_V), jnp.cross(frame_rate, e_R)
+        return tuple(jnp.stack(c) for c in self.components(*(tuple(v) for v in y)))
 
 
 def initial_state(
     omega: Float[ArrayLike, "3"], alpha0, phi0, psi0=0.0
 ) -> tuple[Float[Array, "3"], Float[Array, "3"], Float[Array, "3"]]:
-    """State (ω, e_V, e_R) at separation from body rates ω (rad/s), α0 and φ0 (rad).
+    """State (ω, e_V, e_R) from body rates ω (rad/s), α0, φ0 and the zenith azimuth ψ0 (rad).
 
     e_V = (cos α0, −sin α0 sin φ0, sin α0 cos φ0); e_R is the unit vector perpendicular to e_V at
-    angle ψ0 (rad) about e_V from the direction of −∂e_V/∂α (it only matters with orbit effects).
+    angle ψ0 about e_V from u = −∂e_V/∂α (the direction of the body axis x projected on the plane
+    normal to the flow), towards e_V × u. ω is returned as given: convert rates relative to the
+    orbital frame with `absolute_rates` first.
     """
     ca, sa, cp, sp = jnp.cos(alpha0), jnp.sin(alpha0), jnp.cos(phi0), jnp.sin(phi0)
     e_V = jnp.stack([ca, -sa * sp, sa * cp])
@@ -75,6 +125,16 @@ def initial_state(
     return jnp.asarray(omega, dtype=jnp.float64), e_V, e_R
 
 
+def absolute_rates(omega_rel: Float[ArrayLike, "... 3"], e_V, e_R, n) -> Float[Array, "... 3"]:
+    """ω = ω_rel + n e_N (rad/s, body axes), e_N = e_R × e_V, from rates relative to the orbital frame."""
+    return jnp.asarray(omega_rel) + jnp.asarray(n)[..., None] * jnp.cross(e_R, e_V)
+
+
+def relative_rates(omega: Float[ArrayLike, "... 3"], e_V, e_R, n) -> Float[Array, "... 3"]:
+    """ω_rel = ω − n e_N (rad/s, body axes): the inverse of `absolute_rates`."""
+    return jnp.asarray(omega) - jnp.asarray(n)[..., None] * jnp.cross(e_R, e_V)
+
+
 def angle_of_attack(e_V: Float[ArrayLike, "... 3"]) -> Float[Array, "..."]:
     """Angle of attack α ∈ [0, π] between the body x axis and e_V, rad (accurate near 0 and π)."""
     e_V = jnp.asarray(e_V)
@@ -82,9 +142,42 @@ def angle_of_attack(e_V: Float[ArrayLike, "... 3"]) -> Float[Array, "..."]:
 
 
 def invariants(model: RigidBodyModel, y) -> tuple[Array, Array, Array]:
-    """(R, G, E) of the reduced motion evaluated on a rigid-body state (conserved when n = 0)."""
+    """(R, G, E) of the reduced motion on a state with absolute rates (conserved when n = 0, δ = 0)."""
     omega, e_V, _ = y
     R = model.inertia_ratio * omega[..., 0]
     G = R * e_V[..., 0] + omega[..., 1] * e_V[..., 1] + omega[..., 2] * e_V[..., 2]
     E = 0.5 * (omega[..., 1] ** 2 + omega[..., 2] ** 2 + R**2) + model.a * e_V[..., 0]
     return R, G, E
+
+
+def osculating_state(model: RigidBodyModel, y) -> tuple[Array, Array, Array, Array]:
+    """(α, α̇, ω⊥, R) of the article's model seen from the orbital frame, rad and rad/s.
+
+    The flow is fixed in the orbital frame, so the reduced motion is that of the rates relative to
+    it: R = ι ω_rel,x, and with φ from e_V = (cos α, −sin α sin φ, sin α cos φ), α̇ and ω⊥ are the
+    components of ω_rel along and across the plane of (e_x, e_V). Feed them to
+    `Oscillation.from_initial_state(α, α̇, ω⊥, R, a)` to hand over to the closed form.
+    """
+    omega, e_V, e_R = y
+    w = relative_rates(omega, e_V, e_R, model.orbital_rate)
+    alpha = angle_of_attack(e_V)
+    phi = jnp.arctan2(-e_V[..., 1], e_V[..., 2])
+    c, s = jnp.cos(phi), jnp.sin(phi)
+    alpha_dot = w[..., 1] * c + w[..., 2] * s
+    omega_perp = -w[..., 1] * s + w[..., 2] * c
+    return alpha, alpha_dot, omega_perp, model.inertia_ratio * w[..., 0]
+
+
+def jacobi_integral(model: RigidBodyModel, y) -> Array:
+    """C = ½ ω·Jω − n e_N·Jω + a e_Vx + (3/2) n² e_R·J e_R, s⁻² (per Jn; conserved by the model).
+
+    The torques derive from the potential U = a e_Vx (+ (3/2) n² e_R·J e_R with gravity gradient),
+    fixed in the orbital frame that turns uniformly at n: the energy in that frame is conserved.
+    """
+    omega, e_V, e_R = y
+    J = model.inertia
+    e_N = jnp.cross(e_R, e_V)
+    C = 0.5 * jnp.sum(J * omega**2, -1) - model.orbital_rate * jnp.sum(e_N * J * omega, -1) + model.a * e_V[..., 0]
+    if model.gravity_gradient:
+        C = C + 1.5 * model.orbital_rate**2 * jnp.sum(J * e_R**2, -1)
+    return C

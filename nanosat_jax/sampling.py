@@ -1,15 +1,24 @@
-"""Random separation states: body rates ω, α0 and φ0, drawn only through explicit PRNG keys.
+"""Random separation states: body rates ω, α0, φ0 and ψ0, drawn only through explicit PRNG keys.
 
 Every sampler is an equinox Module with ``sample(key, n)``; the same key gives the same draws.
 Rates in rad/s, angles in rad. Distribution parameters are pytree leaves, so a sensitivity study
 can differentiate a reparametrized Monte Carlo estimate with respect to σ.
+
+Frames. A deployer riding the orbit imparts rates relative to the orbital frame (e_R zenith, e_V
+flight direction, e_N = e_R × e_V), which turns at the mean motion n about e_N; the absolute rate is
+ω = ω_rel + n e_N. Samplers draw rates in ``frame`` ("orbital", the default, or "inertial"), and
+`SeparationStates.relative_rates` gives ω_rel in either case: the closed form, whose flow direction
+is fixed, uses ω_rel; the full model (`full_model`) integrates ω. ψ0 is the zenith azimuth about
+the flow (see `rigid_body.initial_state`): it matters only to the full model.
 """
 
 import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
-from jaxtyping import Array, Float, PRNGKeyArray
+from jaxtyping import Array, ArrayLike, Float, PRNGKeyArray
+
+from .rigid_body import absolute_rates, initial_state, relative_rates
 
 
 def _positive(name, value):
@@ -88,12 +97,52 @@ class RayleighRates(eqx.Module):
         return {"law": "rayleigh", "sigma_transverse_rad_s": float(self.sigma_transverse), "sigma_x_rad_s": float(self.sigma_x)}
 
 
+FRAMES = ("orbital", "inertial")
+"""Frames the separation rates can be given in."""
+
+_PSI_STREAM = 1000
+"""fold_in tag of ψ0's key: a stream apart from the split(key, 3) of the other draws, so adding
+ψ0 left the rates, α0 and φ0 of every key unchanged."""
+
+
 class SeparationStates(eqx.Module):
-    """A batch of separation states: ω (n, 3) rad/s, α0 (n,) rad, φ0 (n,) rad."""
+    """A batch of separation states.
+
+    Attributes:
+        omega: body rates (n, 3), rad/s, relative to ``frame``.
+        alpha0: initial angle of attack (n,), rad.
+        phi0: roll angle (n,), rad: e_V = (cos α0, −sin α0 sin φ0, sin α0 cos φ0).
+        psi0: zenith azimuth about the flow (n,), rad, or None (then only the closed form applies).
+        frame: "orbital" (rates relative to the orbital frame) or "inertial".
+    """
 
     omega: Float[Array, "n 3"]
     alpha0: Float[Array, " n"]
     phi0: Float[Array, " n"]
+    psi0: Float[Array, " n"] | None = None
+    frame: str = eqx.field(static=True, default="orbital")
+
+    def __check_init__(self):
+        if self.frame not in FRAMES:
+            raise ValueError(f"SeparationStates.frame must be one of {FRAMES}, got {self.frame!r}")
+        if np.ndim(self.omega) < 1 or np.shape(self.omega)[-1] != 3:
+            raise ValueError(f"SeparationStates.omega must have shape (..., 3), got {np.shape(self.omega)}")
+
+    def rigid_body_state(self, n: Float[ArrayLike, ""] = 0.0):
+        """(ω, e_V, e_R) in body axes with absolute rates ω (rad/s), for an orbital rate n (rad/s)."""
+        if self.psi0 is None:
+            raise ValueError("SeparationStates.psi0 is None: the full model needs the zenith azimuth ψ0")
+        omega, e_V, e_R = jax.vmap(initial_state)(self.omega, self.alpha0, self.phi0, self.psi0)
+        if self.frame == "orbital":
+            omega = absolute_rates(omega, e_V, e_R, jnp.broadcast_to(n, self.alpha0.shape))
+        return omega, e_V, e_R
+
+    def relative_rates(self, n: Float[ArrayLike, ""] = 0.0) -> Float[Array, "n 3"]:
+        """ω_rel = ω − n e_N (rad/s): the rates the closed form takes (= ω in the orbital frame)."""
+        if self.frame == "orbital":
+            return self.omega
+        omega, e_V, e_R = self.rigid_body_state()
+        return relative_rates(omega, e_V, e_R, jnp.broadcast_to(n, self.alpha0.shape))
 
 
 class SeparationSampler(eqx.Module):
@@ -106,13 +155,22 @@ class SeparationSampler(eqx.Module):
     """
 
     rates: eqx.Module
-    alpha0: float = eqx.field(static=True, default=float(np.deg2rad(1.0)))
-    alpha0_range: tuple[float, float] | None = eqx.field(static=True, default=None)
+    alpha0: float = eqx.field(static=True, default=float(np.deg2rad(1.0)), converter=float)
+    alpha0_range: tuple[float, float] | None = eqx.field(
+        static=True, default=None, converter=lambda r: None if r is None else (float(r[0]), float(r[1]))
+    )
+    psi0: float | None = eqx.field(static=True, default=None, converter=lambda v: None if v is None else float(v))
+    frame: str = eqx.field(static=True, default="orbital")
 
     def __check_init__(self):
         lo, hi = self.alpha0_range if self.alpha0_range is not None else (self.alpha0, self.alpha0)
-        if not (0 <= lo <= hi <= np.pi):
-            raise ValueError(f"initial angle of attack must lie in [0, π], got {self.alpha0_range or self.alpha0}")
+        if not (np.isfinite(lo) and np.isfinite(hi) and 0 <= lo <= hi <= np.pi):
+            field = "alpha0_range" if self.alpha0_range is not None else "alpha0"
+            raise ValueError(f"SeparationSampler.{field} must lie in [0, π] rad (lo ≤ hi), got {getattr(self, field)}")
+        if self.psi0 is not None and not np.isfinite(self.psi0):
+            raise ValueError(f"SeparationSampler.psi0 must be finite (rad) or None (uniform), got {self.psi0}")
+        if self.frame not in FRAMES:
+            raise ValueError(f"SeparationSampler.frame must be one of {FRAMES}, got {self.frame!r}")
 
     def sample(self, key: PRNGKeyArray, n: int) -> SeparationStates:
         if n <= 0:
@@ -124,7 +182,11 @@ class SeparationSampler(eqx.Module):
         else:
             alpha0 = jax.random.uniform(k_alpha, (n,), minval=self.alpha0_range[0], maxval=self.alpha0_range[1])
         phi0 = jax.random.uniform(k_phi, (n,), maxval=2 * jnp.pi)
-        return SeparationStates(omega, alpha0, phi0)
+        if self.psi0 is None:
+            psi0 = jax.random.uniform(jax.random.fold_in(key, _PSI_STREAM), (n,), maxval=2 * jnp.pi)
+        else:
+            psi0 = jnp.full((n,), self.psi0)
+        return SeparationStates(omega, alpha0, phi0, psi0, self.frame)
 
     def describe(self) -> dict:
         return {
@@ -132,4 +194,6 @@ class SeparationSampler(eqx.Module):
             "alpha0_rad": None if self.alpha0_range is not None else self.alpha0,
             "alpha0_range_rad": list(self.alpha0_range) if self.alpha0_range is not None else None,
             "phi0": "uniform [0, 2π)",
+            "psi0": "uniform [0, 2π)" if self.psi0 is None else self.psi0,
+            "frame": self.frame,
         }

@@ -1,0 +1,304 @@
+"""The full model at separation: the rigid body on its orbit, integrated over a stated horizon.
+
+The article's model (eq. 1 and its closed form) fixes the flow direction in inertial space and keeps
+only the aerodynamic moment. On a circular orbit the flow turns with the orbital frame at the mean
+motion n(H) and the gravity-gradient torque, ~3 n² (Jn − Jx)/Jn, competes with the aerodynamic one,
+|a|. `rigid_body.RigidBodyModel` holds both; this module integrates it for batches of separation
+states and reduces every trajectory to what the studies need:
+
+- α_max, α_min: the extremes of the angle of attack over the horizon [0, t1], rad;
+- β̄: the time average of β(α(t)) over the horizon, m²/kg (the full model has no period);
+- the final state, and from it the osculating constants (R, G, E) of the article's model, the
+  natural hand-over to the averaged descent once |a|/n² is large.
+
+Integration. Each trajectory takes N equal steps of the 8th-order Dormand–Prince method (diffrax's
+`Dopri8` tableau), with N chosen per trajectory so that a step turns the body by at most ``step``
+radians at the largest rate its energy allows (ωx is conserved for an axisymmetric body; the
+transverse rate can grow by the aerodynamic and gravity-gradient potential wells, 4|a| + 4n²(1 + |δ|)
+in ω², and with δ ≠ 0 energy can move between the axes). So a trajectory's numbers do not depend on
+the other trajectories in its batch, on the block size or on the device count. Between steps the
+extremes of cos α = e_Vx are found on the quintic Hermite interpolant of (cos α, its first and second
+time derivatives) at both step ends: the derivatives come from the vector field and one JVP of it,
+with an interpolation error of order (step)⁶ of the swing.
+
+Frames and ψ0 are the sampler's (`sampling`): rates relative to the orbital frame by default.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Callable
+
+import diffrax
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jaxtyping import Array, ArrayLike, Float
+
+from .averaging import Oscillation
+from .orbit import orbital_rate
+from .rigid_body import RigidBodyModel, angle_of_attack, jacobi_integral, osculating_state
+
+__all__ = [
+    "FullModel",
+    "Trajectory",
+    "horizon",
+    "integrate",
+    "rate_bound",
+    "separation_outputs",
+]
+
+DEFAULT_STEP = 0.05
+"""Radians turned per step at the bounding rate: ~125 steps per revolution. At this step α_max of
+a 10-orbit trajectory is within ~1e-9 rad of a tolerance-1e-12 adaptive reference (tests)."""
+
+MAX_STEPS = 2**22
+"""Step budget per trajectory: a guard against a runaway rate, reported as a non-finite result."""
+
+
+class FullModel(eqx.Module):
+    """Options of the full model (what is in it and how far it is integrated).
+
+    Attributes:
+        orbits: horizon, in orbital periods 2π/n(H) (> 0).
+        orbit_rotation: the flow turns with the orbital frame at n(H) (False: fixed, as in the
+            article).
+        gravity_gradient: the gravity-gradient torque (needs ``orbit_rotation``).
+        asymmetry: δ = (Jy − Jz)/(Jy + Jz) of the transverse inertias (|δ| < 1; the satellite's
+            Jn is their mean).
+        step: radians turned per integration step at the bounding rate (accuracy ~ step⁶).
+    """
+
+    orbits: float = eqx.field(static=True, default=10.0, converter=float)
+    orbit_rotation: bool = eqx.field(static=True, default=True)
+    gravity_gradient: bool = eqx.field(static=True, default=True)
+    asymmetry: float = eqx.field(static=True, default=0.0, converter=float)
+    step: float = eqx.field(static=True, default=DEFAULT_STEP, converter=float)
+
+    def __check_init__(self):
+        if not (math.isfinite(self.orbits) and 0 < self.orbits <= 1000):
+            raise ValueError(f"FullModel.orbits must lie in (0, 1000] orbital periods, got {self.orbits}")
+        if self.gravity_gradient and not self.orbit_rotation:
+            raise ValueError("FullModel.gravity_gradient needs orbit_rotation=True (both come from the orbit)")
+        if not (math.isfinite(self.asymmetry) and abs(self.asymmetry) < 1):
+            raise ValueError(f"FullModel.asymmetry must lie in (−1, 1), got {self.asymmetry}")
+        if not (math.isfinite(self.step) and 0 < self.step <= 0.5):
+            raise ValueError(f"FullModel.step must lie in (0, 0.5] rad, got {self.step}")
+
+    @classmethod
+    def article(cls, orbits: float = 10.0, **kwargs) -> "FullModel":
+        """The article's model integrated directly: no flow rotation, no gravity gradient."""
+        return cls(orbits=orbits, orbit_rotation=False, gravity_gradient=False, **kwargs)
+
+    def rigid_body(self, satellite, H, atmosphere) -> RigidBodyModel:
+        """The `RigidBodyModel` of ``satellite`` at altitude H (m) with these options."""
+        return RigidBodyModel(
+            a=satellite.restoring_coefficient(H, atmosphere),
+            inertia_ratio=satellite.Jx / satellite.Jn,
+            orbital_rate=orbital_rate(H) if self.orbit_rotation else 0.0,
+            gravity_gradient=self.gravity_gradient,
+            asymmetry=self.asymmetry,
+        )
+
+    def describe(self) -> dict:
+        return {
+            "orbits": self.orbits,
+            "orbit_rotation": self.orbit_rotation,
+            "gravity_gradient": self.gravity_gradient,
+            "asymmetry": self.asymmetry,
+            "step_rad": self.step,
+            "aerodynamic_moment": "m0 sin α (roll-averaged)",
+            "integrator": "Dopri8, fixed step per trajectory, quintic Hermite extremes",
+        }
+
+
+def horizon(H: Float[ArrayLike, "..."], orbits: float) -> Float[Array, "..."]:
+    """The horizon t1 = orbits · 2π/n(H), s, at altitude H (m)."""
+    return orbits * 2.0 * jnp.pi / orbital_rate(H)
+
+
+class Trajectory(eqx.Module):
+    """One integrated trajectory (or a batch of them), reduced.
+
+    Attributes:
+        alpha_max, alpha_min: extremes of the angle of attack over [0, t1], rad.
+        beta_bar: time average of β(α(t)) over [0, t1], m²/kg.
+        final: the state (ω, e_V, e_R) at t1 (absolute rates, body axes).
+        steps: the number of integration steps taken.
+    """
+
+    alpha_max: Array
+    alpha_min: Array
+    beta_bar: Array
+    final: tuple
+    steps: Array
+
+
+def rate_bound(model: RigidBodyModel, y0) -> Array:
+    """An upper estimate of the body's rate relative to the orbital frame over the motion, rad/s.
+
+    From the Jacobi integral: the relative kinetic energy can grow by at most the depth of the
+    potential wells, 2|a| + 2n²(1 + |δ|) per Jn. For δ = 0 ωx is conserved and only the transverse
+    rate grows; otherwise the energy may concentrate on the axis of least inertia.
+    """
+    omega, e_V, e_R = y0
+    n = jnp.asarray(model.orbital_rate, dtype=jnp.float64)
+    w = omega - n * jnp.cross(e_R, e_V)
+    J = model.inertia
+    delta = jnp.abs(jnp.asarray(model.asymmetry, dtype=jnp.float64))
+    gain = 4.0 * jnp.abs(model.a) + 4.0 * n**2 * (1.0 + delta)
+    axisymmetric = w[0] ** 2 + w[1] ** 2 + w[2] ** 2 + gain
+    general = (jnp.sum(J * w**2) + gain) / jnp.min(J)
+    return jnp.sqrt(jnp.where(delta == 0, axisymmetric, general)) + n
+
+
+def _hermite_extremes(c0, d0, s0, c1, d1, s1):
+    """(min, max) of the quintic Hermite interpolant on [0, 1] of values c, slopes d, curvatures s."""
+    b0, b1, b2 = c0, d0, 0.5 * s0
+    A = c1 - (b0 + b1 + b2)
+    B = d1 - (b1 + 2.0 * b2)
+    C = s1 - 2.0 * b2
+    b3 = 10.0 * A - 4.0 * B + 0.5 * C
+    b4 = -15.0 * A + 7.0 * B - C
+    b5 = 6.0 * A - 3.0 * B + 0.5 * C
+    p = lambda t: b0 + t * (b1 + t * (b2 + t * (b3 + t * (b4 + t * b5))))
+    dp = lambda t: b1 + t * (2.0 * b2 + t * (3.0 * b3 + t * (4.0 * b4 + t * 5.0 * b5)))
+    ddp = lambda t: 2.0 * b2 + t * (6.0 * b3 + t * (12.0 * b4 + t * 20.0 * b5))
+
+    def stationary(lo_side):
+        # A sign change of the slope brackets a stationary point; Newton from the secant root of
+        # the slope, kept inside the bracket by bisection when a step leaves it.
+        has = (d0 < 0) & (d1 > 0) if lo_side else (d0 > 0) & (d1 < 0)
+        denom = jnp.where(has, d0 - d1, 1.0)
+        t = jnp.where(has, d0 / denom, 0.5)
+        lo, hi = jnp.zeros_like(t), jnp.ones_like(t)
+        for _ in range(5):
+            g = dp(t)
+            left = (g < 0) if lo_side else (g > 0)
+            lo, hi = jnp.where(left, t, lo), jnp.where(left, hi, t)
+            curv = ddp(t)
+            newton = t - g / jnp.where(curv == 0, 1.0, curv)
+            inside = (newton > lo) & (newton < hi) & jnp.isfinite(newton)
+            t = jnp.where(inside, newton, 0.5 * (lo + hi))
+        return jnp.where(has, p(t), c0)
+
+    return jnp.minimum(jnp.minimum(c0, c1), stationary(True)), jnp.maximum(jnp.maximum(c0, c1), stationary(False))
+
+
+def _dopri8():
+    """Dormand–Prince 8(7) coefficients (diffrax's tableau), as Python floats for unrolled stages."""
+    tab = diffrax.Dopri8().tableau
+    return [np.asarray(a).tolist() for a in tab.a_lower], np.asarray(tab.b_sol).tolist()
+
+
+_A, _B = _dopri8()
+
+
+def _rk_step(field, y, dt):
+    """One explicit Runge–Kutta step of the Dopri8 tableau on a tuple of scalars."""
+    ks = [field(y)]
+    for row in _A:
+        yi = tuple(yj + dt * sum(c * k[j] for c, k in zip(row, ks) if c != 0.0) for j, yj in enumerate(y))
+        ks.append(field(yi))
+    return tuple(yj + dt * sum(b * k[j] for b, k in zip(_B, ks) if b != 0.0) for j, yj in enumerate(y))
+
+
+def integrate(
+    model: RigidBodyModel,
+    y0: tuple,
+    t1: Float[ArrayLike, ""],
+    beta: Callable[[tuple], Array],
+    step: float = DEFAULT_STEP,
+) -> Trajectory:
+    """Integrate one trajectory of the full model over [0, t1] (s) and reduce it.
+
+    Args:
+        model: the `RigidBodyModel` (its fields scalars).
+        y0: initial state (ω, e_V, e_R), shape (3,) each, absolute rates in rad/s, body axes.
+        t1: horizon, s (> 0).
+        beta: β as a function of the components (e_Vx, e_Vy, e_Vz) of the flow direction, m²/kg,
+            for the time average β̄.
+        step: radians per step at `rate_bound` (sets the number of steps).
+
+    Returns:
+        A `Trajectory`. Not reverse-differentiable (a data-dependent loop); forward mode works.
+    """
+    t1 = jnp.asarray(t1, dtype=jnp.float64)
+    n_steps = jnp.clip(jnp.ceil(t1 * rate_bound(model, y0) / step), 1, MAX_STEPS)
+    dt = t1 / n_steps
+
+    def field(y):
+        w, v, r = model.components(y[0:3], y[3:6], y[6:9])
+        return (*w, *v, *r, beta(y[3:6]))
+
+    def derivatives(y):
+        # cos α = e_Vx and its first two time derivatives along the flow.
+        f = field(y)
+        _, df = jax.jvp(field, (y,), (f,))
+        return y[3], f[3], df[3]
+
+    y = tuple(jnp.asarray(x, dtype=jnp.float64) for v in y0 for x in v) + (jnp.zeros((), jnp.float64),)
+    c, d, s = derivatives(y)
+
+    def body(carry):
+        k, y, c, d, s, lo, hi = carry
+        y1 = _rk_step(field, y, dt)
+        c1, d1, s1 = derivatives(y1)
+        step_lo, step_hi = _hermite_extremes(c, d * dt, s * dt**2, c1, d1 * dt, s1 * dt**2)
+        return k + 1, y1, c1, d1, s1, jnp.minimum(lo, step_lo), jnp.maximum(hi, step_hi)
+
+    carry = (jnp.zeros((), jnp.float64), y, c, d, s, c, c)
+    k, y, _, _, _, lo, hi = jax.lax.while_loop(lambda carry: carry[0] < n_steps, body, carry)
+    return Trajectory(
+        alpha_max=jnp.arccos(jnp.clip(lo, -1.0, 1.0)),
+        alpha_min=jnp.arccos(jnp.clip(hi, -1.0, 1.0)),
+        beta_bar=y[9] / t1,
+        final=(jnp.stack(y[0:3]), jnp.stack(y[3:6]), jnp.stack(y[6:9])),
+        steps=k,
+    )
+
+
+def _beta_of_flow(satellite, beta_fn):
+    if beta_fn is None:
+        coeffs = satellite.ballistic_coeffs
+        return lambda e_V: jnp.polyval(coeffs[::-1], e_V[0])
+    return lambda e_V: beta_fn(jnp.arctan2(jnp.hypot(e_V[1], e_V[2]), e_V[0]))
+
+
+def separation_outputs(
+    satellite, states, H, atmosphere, beta_fn: Callable | None = None, model: FullModel = FullModel()
+) -> dict:
+    """Per-sample α_max, α_min (rad), β̄ (m²/kg) over the horizon, and the hand-over to the closed form.
+
+    Args:
+        satellite: a `Satellite`. states: `SeparationStates` (with ψ0). H: altitude, m.
+        atmosphere: density model. beta_fn: exact β(α) (m²/kg, α in rad) or None for eq. (3)'s
+            cos-series. model: the `FullModel` options.
+
+    Returns:
+        ``alpha_max``, ``alpha_min``, ``beta_bar`` over the horizon; ``osculating_alpha_max``, the
+        closed-form α_max of the osculating (R, G, E) at the end of the horizon (rates relative to
+        the orbital frame); ``R``, ``G``, ``E`` of that state (rad/s, rad/s, s⁻²); ``jacobi_drift``,
+        the relative change of the Jacobi integral (an accuracy check); ``steps``.
+    """
+    rb = model.rigid_body(satellite, H, atmosphere)
+    y0 = states.rigid_body_state(rb.orbital_rate)
+    t1 = horizon(H, model.orbits)
+    beta = _beta_of_flow(satellite, beta_fn)
+    traj = jax.vmap(lambda y: integrate(rb, y, t1, beta, model.step))(y0)
+    alpha, alpha_dot, omega_perp, R = osculating_state(rb, traj.final)
+    osc = Oscillation.from_initial_state(alpha, alpha_dot, omega_perp, R, rb.a)
+    C0, C1 = jacobi_integral(rb, y0), jacobi_integral(rb, traj.final)
+    scale = jnp.abs(rb.a) + jnp.sum(rb.inertia * y0[0] ** 2, -1)
+    return {
+        "alpha_max": traj.alpha_max,
+        "alpha_min": traj.alpha_min,
+        "beta_bar": traj.beta_bar,
+        "osculating_alpha_max": osc.alpha_max,
+        "R": osc.R,
+        "G": osc.G,
+        "E": 0.5 * (alpha_dot**2 + omega_perp**2 + R**2) + rb.a * jnp.cos(alpha),
+        "jacobi_drift": (C1 - C0) / scale,
+        "steps": traj.steps,
+    }
