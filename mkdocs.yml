@@ -41,6 +41,7 @@ nav:
       - presets: api/presets.md
       - motion: api/motion.md
       - rigid_body: api/rigid_body.md
+      - full_model: api/full_model.md
       - integrate: api/integrate.md
       - elliptic: api/elliptic.md
       - averaging: api/averaging.md
