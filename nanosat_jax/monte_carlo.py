@@ -114,7 +114,7 @@ def descent_outputs(
     a = satellite.restoring_coefficient(H, atmosphere)
     osc = descent.track(osc0, a, coupling, satellite.ballistic_coeffs, beta_fn, substeps)
     alpha_max, beta, stabilized = osc.alpha_max, mean_beta(osc, satellite, beta_fn), osc.stabilized
-    rate = 2.0 * beta * dynamic_pressure(H, atmosphere) * circular_velocity(H) / gravity(H)
+    rate = 2.0 * beta * (dynamic_pressure(H, atmosphere) * circular_velocity(H) / gravity(H))
     inv = 1.0 / rate
     dH = -jnp.diff(heights)[:, None]
     t = jnp.concatenate([jnp.zeros_like(inv[:1]), jnp.cumsum(dH * _log_mean(inv[:-1], inv[1:]), axis=0)])
