@@ -42,6 +42,7 @@ nav:
       - motion: api/motion.md
       - rigid_body: api/rigid_body.md
       - full_model: api/full_model.md
+      - validity: api/validity.md
       - integrate: api/integrate.md
       - elliptic: api/elliptic.md
       - averaging: api/averaging.md

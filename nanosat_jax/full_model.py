@@ -38,14 +38,16 @@ from jaxtyping import Array, ArrayLike, Float
 
 from .averaging import Oscillation
 from .orbit import orbital_rate
-from .rigid_body import RigidBodyModel, angle_of_attack, jacobi_integral, osculating_state
+from .rigid_body import RigidBodyModel, jacobi_integral, osculating_state
 
 __all__ = [
     "FullModel",
     "Trajectory",
     "horizon",
+    "handover",
     "integrate",
     "rate_bound",
+    "run",
     "separation_outputs",
 ]
 
@@ -266,6 +268,27 @@ def _beta_of_flow(satellite, beta_fn):
     return lambda e_V: beta_fn(jnp.arctan2(jnp.hypot(e_V[1], e_V[2]), e_V[0]))
 
 
+def run(satellite, states, H, atmosphere, beta_fn: Callable | None = None, model: FullModel = FullModel()):
+    """Integrate every separation state over the horizon: (`Trajectory` batch, `RigidBodyModel`, y0).
+
+    ``atmosphere`` may give each sample its own density (a(H) of shape (n,)).
+    """
+    rb = model.rigid_body(satellite, H, atmosphere)
+    y0 = states.rigid_body_state(rb.orbital_rate)
+    t1 = horizon(H, model.orbits)
+    beta = _beta_of_flow(satellite, beta_fn)
+    a = jnp.broadcast_to(rb.a, states.alpha0.shape)
+    one = lambda y, a: integrate(eqx.tree_at(lambda m: m.a, rb, a), y, t1, beta, model.step)
+    return jax.vmap(one)(y0, a), eqx.tree_at(lambda m: m.a, rb, a), y0
+
+
+def handover(rb: RigidBodyModel, final) -> Oscillation:
+    """The article's oscillation osculating the full-model state ``final`` (rates relative to the
+    orbital frame, a of ``rb``): the hand-over to the closed form and the averaged descent."""
+    alpha, alpha_dot, omega_perp, R = osculating_state(rb, final)
+    return Oscillation.from_initial_state(alpha, alpha_dot, omega_perp, R, rb.a)
+
+
 def separation_outputs(
     satellite, states, H, atmosphere, beta_fn: Callable | None = None, model: FullModel = FullModel()
 ) -> dict:
@@ -278,17 +301,14 @@ def separation_outputs(
 
     Returns:
         ``alpha_max``, ``alpha_min``, ``beta_bar`` over the horizon; ``osculating_alpha_max``, the
-        closed-form α_max of the osculating (R, G, E) at the end of the horizon (rates relative to
-        the orbital frame); ``R``, ``G``, ``E`` of that state (rad/s, rad/s, s⁻²); ``jacobi_drift``,
-        the relative change of the Jacobi integral (an accuracy check); ``steps``.
+        closed-form α_max of the osculating (R, G, E) at the end of the horizon (`handover`);
+        ``R``, ``G`` (rad/s) and ``E`` (s⁻²) of that state; ``stabilized``: the osculating
+        oscillation stays below 180°; ``jacobi_drift``, the change of the Jacobi integral over
+        the horizon relative to |a| + ω·Jω (an accuracy check); ``steps``.
     """
-    rb = model.rigid_body(satellite, H, atmosphere)
-    y0 = states.rigid_body_state(rb.orbital_rate)
-    t1 = horizon(H, model.orbits)
-    beta = _beta_of_flow(satellite, beta_fn)
-    traj = jax.vmap(lambda y: integrate(rb, y, t1, beta, model.step))(y0)
+    traj, rb, y0 = run(satellite, states, H, atmosphere, beta_fn, model)
+    osc = handover(rb, traj.final)
     alpha, alpha_dot, omega_perp, R = osculating_state(rb, traj.final)
-    osc = Oscillation.from_initial_state(alpha, alpha_dot, omega_perp, R, rb.a)
     C0, C1 = jacobi_integral(rb, y0), jacobi_integral(rb, traj.final)
     scale = jnp.abs(rb.a) + jnp.sum(rb.inertia * y0[0] ** 2, -1)
     return {
@@ -296,9 +316,10 @@ def separation_outputs(
         "alpha_min": traj.alpha_min,
         "beta_bar": traj.beta_bar,
         "osculating_alpha_max": osc.alpha_max,
-        "R": osc.R,
+        "R": R,
         "G": osc.G,
         "E": 0.5 * (alpha_dot**2 + omega_perp**2 + R**2) + rb.a * jnp.cos(alpha),
+        "stabilized": osc.stabilized,
         "jacobi_drift": (C1 - C0) / scale,
         "steps": traj.steps,
     }

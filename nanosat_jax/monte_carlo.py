@@ -31,11 +31,11 @@ import numpy as np
 from jaxtyping import Array, Float, PRNGKeyArray
 from tqdm.auto import tqdm
 
-from . import _checks, _io, descent, provenance, statistics
+from . import _checks, _io, descent, full_model, provenance, statistics, validity
 from .atmosphere import USSA76
 from .averaging import Oscillation
 from .motion import initial_rates
-from .orbit import circular_velocity, dynamic_pressure, gravity
+from .orbit import circular_velocity, dynamic_pressure, gravity, orbital_rate
 from .sampling import SeparationStates
 
 BLOCK = 65_536
@@ -51,9 +51,14 @@ def sample_block(sampler, key: PRNGKeyArray, block: int, n: int) -> SeparationSt
 
 
 def oscillation_at_separation(satellite, states: SeparationStates, H, atmosphere) -> Oscillation:
-    """The closed-form oscillation of every sample at altitude H (m), built without forming E."""
-    alpha_dot0, omega_perp0 = initial_rates(states.omega, states.phi0)
-    R = satellite.Jx * states.omega[..., 0] / satellite.Jn
+    """The closed-form oscillation of every sample at altitude H (m), built without forming E.
+
+    The flow direction is fixed in the closed form, so it takes the rates relative to the orbital
+    frame (`SeparationStates.relative_rates`).
+    """
+    omega = states.relative_rates(orbital_rate(H))
+    alpha_dot0, omega_perp0 = initial_rates(omega, states.phi0)
+    R = satellite.Jx * omega[..., 0] / satellite.Jn
     a = satellite.restoring_coefficient(H, atmosphere)
     return Oscillation.from_initial_state(states.alpha0, alpha_dot0, omega_perp0, R, a)
 
@@ -95,6 +100,7 @@ def descent_outputs(
     beta_fn=None,
     substeps: int = 1,
     coupling: str = "drag",
+    model: "full_model.FullModel | None" = None,
 ) -> dict:
     """α_max(H), β̄(H) and the time t(H) (s) to descend from heights[0] to each height (m).
 
@@ -106,11 +112,22 @@ def descent_outputs(
     the article does. The direct integration of eqs. (1)+(2) in the tests agrees with the first
     and not with the second.
 
+    ``model``: None (the closed form at heights[0]) or a `full_model.FullModel`: the full model is
+    integrated over its horizon at heights[0] and the osculating oscillation at its end
+    (`full_model.handover`) starts the averaged descent; the outputs then add ``full_alpha_max``
+    and ``full_beta_bar`` over the horizon.
+
     ``atmosphere`` may give each sample its own density: one whose ``density(H)`` maps H of shape
     (h, 1) to (h, n), e.g. `space_weather.DensityTable.at` (per-sample space weather).
     """
     H = heights[:, None]  # (h, 1): broadcasts against a per-sample atmosphere's (h, n)
-    osc0 = oscillation_at_separation(satellite, states, heights[0], atmosphere)
+    extra = {}
+    if model is None:
+        osc0 = oscillation_at_separation(satellite, states, heights[0], atmosphere)
+    else:
+        traj, rb, _ = full_model.run(satellite, states, heights[0], atmosphere, beta_fn, model)
+        osc0 = full_model.handover(rb, traj.final)
+        extra = {"full_alpha_max": traj.alpha_max, "full_beta_bar": traj.beta_bar}
     a = satellite.restoring_coefficient(H, atmosphere)
     osc = descent.track(osc0, a, coupling, satellite.ballistic_coeffs, beta_fn, substeps)
     alpha_max, beta, stabilized = osc.alpha_max, mean_beta(osc, satellite, beta_fn), osc.stabilized
@@ -118,7 +135,7 @@ def descent_outputs(
     inv = 1.0 / rate
     dH = -jnp.diff(heights)[:, None]
     t = jnp.concatenate([jnp.zeros_like(inv[:1]), jnp.cumsum(dH * _log_mean(inv[:-1], inv[1:]), axis=0)])
-    return {"alpha_max": alpha_max.T, "beta_bar": beta.T, "time": t.T, "stabilized": stabilized.T}
+    return {"alpha_max": alpha_max.T, "beta_bar": beta.T, "time": t.T, "stabilized": stabilized.T, **extra}
 
 
 # ------------------------------------------------------------------------ chunked driver
@@ -376,6 +393,30 @@ def _check_study_inputs(where, satellite, sampler, key, n, atmosphere, beta_fn, 
     return n
 
 
+MODELS = ("closed_form", "full")
+"""The models a study can run: the article's closed form, or the rigid body on its orbit."""
+
+
+def _full_model_of(model, orbits) -> "full_model.FullModel | None":
+    """None for the closed form, else the `full_model.FullModel` that ``model`` names or is."""
+    if isinstance(model, full_model.FullModel):
+        return model
+    _checks.check_choice("model", model, MODELS)
+    return None if model == "closed_form" else full_model.FullModel(orbits=orbits)
+
+
+def _validity(satellite, H, atmosphere, full) -> dict:
+    """|a|/n² at H and, for the closed form below `validity.MIN_RATIO`, a warning (also on stderr)."""
+    record = {"abs_a_over_n2": validity.ratio(satellite, H, atmosphere), "min_ratio_closed_form": validity.MIN_RATIO}
+    message = None if full is not None else validity.closed_form_warning(satellite, H, atmosphere)
+    if message is not None:
+        import warnings
+
+        warnings.warn(message, stacklevel=3)
+        record["warning"] = message
+    return record
+
+
 def _degrees_summary(alpha):
     s = statistics.summarize(np.rad2deg(alpha))
     s["unit"] = "deg"
@@ -395,6 +436,8 @@ def separation_study(
     alpha_limits_deg=(30.0, 60.0, 90.0, 150.0),
     worker: tuple[int, int] | None = None,
     max_samples: int | None = MAX_SAMPLES,
+    model: "str | full_model.FullModel" = "closed_form",
+    orbits: float = 10.0,
 ) -> StudyResult | None:
     """α_max and β̄ of n random separations at altitude H (m).
 
@@ -406,16 +449,27 @@ def separation_study(
         alpha_limits_deg: thresholds of the reported P(α_max > limit).
         worker: (index, count) to compute only this worker's share of the blocks into
             ``checkpoint_dir`` (multi-host runs; returns None) — see `run_chunks`.
+        model: "closed_form" (the article's model, eqs. 4–6), "full" (the rigid body with the flow
+            turning at n(H) and gravity gradient, `full_model`, over ``orbits`` orbital periods)
+            or a `full_model.FullModel` with its own options.
 
-    Summary: statistics of α_max (deg) and β̄ (m²/kg), P(α_max > limit), and the fraction not
-    stabilized (α reaches 180°).
+    Summary: statistics of α_max (deg) and β̄ (m²/kg), P(α_max > limit), the fraction not
+    stabilized (α reaches 180°; for the full model, of the osculating oscillation at the end of the
+    horizon) and ``validity``: |a|/n² at H, with a warning where the closed form is run below
+    `validity.MIN_RATIO`. Under the full model α_max is the maximum over the horizon and β̄ the time
+    average over it.
     """
     atmosphere = USSA76() if atmosphere is None else atmosphere
     n = _check_study_inputs("separation_study", satellite, sampler, key, n, atmosphere, beta_fn, max_samples, {"H": H})
     for x in alpha_limits_deg:
         _checks.check_real("separation_study: alpha_limits_deg", x, 0.0, 180.0, lo_open=True, hi_open=True, unit="deg")
+    full = _full_model_of(model, orbits)
     args = (satellite, jnp.asarray(H, jnp.float64), atmosphere, beta_fn)
-    samples = run_chunks(separation_outputs, args, sampler, key, n, progress, checkpoint_dir, worker=worker, max_samples=max_samples)
+    fn = separation_outputs if full is None else full_model.separation_outputs
+    if full is not None:
+        args = args + (full,)
+    valid = _validity(satellite, H, atmosphere, full)
+    samples = run_chunks(fn, args, sampler, key, n, progress, checkpoint_dir, worker=worker, max_samples=max_samples)
     if samples is None:
         return None
     summary = {
@@ -423,12 +477,13 @@ def separation_study(
         "beta_bar": {**statistics.summarize(samples["beta_bar"]), "unit": "m^2/kg"},
         "fraction_not_stabilized": float(np.mean(~samples["stabilized"])),
         "probability_alpha_max_above_deg": {str(x): float(np.mean(samples["alpha_max"] > np.deg2rad(x))) for x in alpha_limits_deg},
+        "validity": valid,
     }
     prov = provenance.record(
         study="separation", n=n, key=np.asarray(jax.random.key_data(key)).tolist(), altitude_m=H,
         satellite=satellite.describe(), sampler=sampler.describe(), atmosphere=atmosphere.describe(),
         beta="exact quadrature of beta_fn" if beta_fn is not None else "eq. (6) on the cos-series",
-        block=BLOCK,
+        block=BLOCK, model="closed_form" if full is None else full.describe(),
     )
     return StudyResult(samples, summary, prov)
 
@@ -451,6 +506,8 @@ def descent_study(
     worker: tuple[int, int] | None = None,
     max_samples: int | None = MAX_SAMPLES,
     solar_activity=None,
+    model: "str | full_model.FullModel" = "closed_form",
+    orbits: float = 10.0,
 ) -> StudyResult | None:
     """α_max(H), β̄(H), time to each height and orbital lifetime down to H_end, for n samples.
 
@@ -458,6 +515,12 @@ def descent_study(
     phase-dependent descent rate; "article" holds J fixed as the article does (see
     `descent_outputs`). ``substeps``: RK4 steps per grid interval of the drift equation.
     ``worker``: as in `separation_study`.
+
+    ``model``: "closed_form" starts the descent from the article's oscillation at H0; "full" (or a
+    `full_model.FullModel`) integrates the full model over ``orbits`` orbital periods at H0 and
+    hands the osculating constants (R, G, E of the final state, rates relative to the orbital
+    frame) to the averaged descent; the samples then add ``full_alpha_max`` and ``full_beta_bar``
+    over that horizon, and the provenance says so. The descent during the horizon is neglected.
 
     Altitudes in m on the grid H0, H0 − dH, …, H_end (H_end must lie on it, as must every
     report height). Samples: ``alpha_max``, ``beta_bar``, ``time`` of shape (n, len(grid)) and
@@ -491,7 +554,9 @@ def descent_study(
         from . import space_weather
 
         fn, run_sampler, run_atmosphere = space_weather.descent_inputs(solar_activity, sampler, atmosphere, H_end, H0)
-    args = (satellite, grid, run_atmosphere, beta_fn, substeps, coupling)
+    full = _full_model_of(model, orbits)
+    valid = _validity(satellite, H0, atmosphere, full)
+    args = (satellite, grid, run_atmosphere, beta_fn, substeps, coupling) + (() if full is None else (full,))
     samples = run_chunks(fn, args, run_sampler, key, n, progress, checkpoint_dir, worker=worker, max_samples=max_samples)
     if samples is None:
         return None
@@ -508,12 +573,15 @@ def descent_study(
         "at_height": at,
         "mean_beta_bar_vs_height": {"heights_m": heights.tolist(), "mean": samples["beta_bar"].mean(axis=0).tolist()},
         "lifetime_to_H_end": {**statistics.summarize(samples["lifetime"]), "unit": "s", "H_end_m": H_end},
+        "validity": valid,
     }
     prov = provenance.record(
         study="descent", n=n, key=np.asarray(jax.random.key_data(key)).tolist(), H0_m=H0, H_end_m=H_end, dH_m=dH,
         satellite=satellite.describe(), sampler=sampler.describe(), atmosphere=run_atmosphere.describe(),
         beta="exact quadrature of beta_fn" if beta_fn is not None else "eq. (6) on the cos-series",
         substeps=substeps, coupling=coupling, block=BLOCK,
+        model="closed_form" if full is None else {
+            **full.describe(), "handover": "osculating R, G, E at the end of the horizon (rates relative to the orbital frame)"},
         **({} if solar_activity is None else {"solar_activity": solar_activity.describe()}),
     )
     return StudyResult(samples, summary, prov)
