@@ -56,8 +56,8 @@ def check_real(
     v = float(arr)
     ok = math.isfinite(v) and (v > lo if lo_open else v >= lo) and (v < hi if hi_open else v <= hi)
     if not ok:
-        left = "(" if lo_open else "["
-        right = ")" if hi_open else "]"
+        left = "(" if lo_open or lo == -math.inf else "["
+        right = ")" if hi_open or hi == math.inf else "]"
         u = f" {unit}" if unit else ""
         got = f" {unit.split()[0]}" if unit else ""
         raise ValueError(f"{name} must be finite and in {left}{lo:g}, {hi:g}{right}{u}, got {v!r}{got}")

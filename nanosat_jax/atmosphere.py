@@ -22,6 +22,8 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, ArrayLike, Float
 
+from . import _checks
+
 
 class Atmosphere(eqx.Module):
     """Common interface: density rho(H) in kg/m³ for altitude H in m, within [h_min, h_max]."""
@@ -249,6 +251,15 @@ def _not_a_knot_slopes(x: np.ndarray, y: np.ndarray) -> np.ndarray:
     return slopes
 
 
+F107_RANGE = (50.0, 400.0)
+"""Accepted F10.7 and F10.7a, sfu: the quietest observed days are ~63 sfu and the strongest daily
+values of recent solar cycles ~370; NRLMSIS 2.1 was fitted within this span."""
+AP_RANGE = (0.0, 400.0)
+"""Accepted daily Ap (the scale ends at 400)."""
+H_MAX_MSIS = 1000e3
+"""Highest altitude of an NRLMSIS table, m (the model's upper limit, exospheric above)."""
+
+
 class NRLMSIS(Atmosphere):
     """NRLMSIS 2.1 total mass density (``pymsis``) tabulated into a smooth profile, kg/m³.
 
@@ -298,12 +309,22 @@ class NRLMSIS(Atmosphere):
     ):
         import pymsis  # only needed to build the table
 
-        if not all(np.isfinite(v) and v >= 0 for v in (f107, f107a, ap)):
-            raise ValueError(f"NRLMSIS: f107, f107a, ap must be finite, >= 0; got {f107, f107a, ap}")
+        # Outside these NRLMSIS returns NaN density (F10.7 = 0, 1e6) or extrapolates unphysically.
+        for name, value, (lo, hi) in (("f107", f107, F107_RANGE), ("f107a", f107a, F107_RANGE), ("ap", ap, AP_RANGE)):
+            _checks.check_real(f"NRLMSIS: {name}", value, lo, hi, unit="sfu" if name != "ap" else "")
         if (lat is None) != (lon is None):
             raise ValueError("NRLMSIS: give both lat and lon, or neither (global mean)")
-        if not 0.0 <= h_min < h_max:
-            raise ValueError(f"NRLMSIS: need 0 <= h_min < h_max; got [{h_min:g}, {h_max:g}] m")
+        if lat is not None:
+            _checks.check_real("NRLMSIS: lat", lat, -90.0, 90.0, unit="deg")
+            _checks.check_real("NRLMSIS: lon", lon, -360.0, 360.0, unit="deg")
+        _checks.check_real("NRLMSIS: h_min", h_min, 0.0, H_MAX_MSIS, unit="m")
+        _checks.check_real("NRLMSIS: h_max", h_max, 0.0, H_MAX_MSIS, unit="m")
+        if not h_min < h_max:
+            raise ValueError(f"NRLMSIS: need h_min < h_max; got [{h_min:g}, {h_max:g}] m")
+        try:
+            np.datetime64(date, "s")
+        except (ValueError, TypeError):
+            raise ValueError(f"NRLMSIS: date must be a UTC date (ISO string, datetime or datetime64), got {date!r}") from None
         self.f107, self.f107a, self.ap = float(f107), float(f107a), float(ap)
         when = np.datetime64(date, "s")
         self.date = str(when)

@@ -24,6 +24,9 @@ Domain (no NaN anywhere, finite gradients):
   Then α_max = π. For a ≥ 0 the other outputs are placeholders: period = inf, ⟨cos^i α⟩ the
   isotropic-tumbling values 1/(i + 1) (i even) / 0 (i odd), J = 0. For a < 0 with α reaching π the
   u-motion formulas stay exact (period, averages, J).
+- NaN in any input gives NaN out (α_max, β̄, period, J), with ``stabilized`` True there: it is
+  False only for a real a ≥ 0 or a real motion over the top, so a NaN never counts as tumbling.
+  Angles (α0, α_max) outside [0, π] are a ValueError where concrete.
 - Gradients are discontinuous where the set {G = R} is crossed (J has a kink −(π/2)|G − R|).
 
 Roots: safeguarded Newton/bisection with a fixed trip count on the cubic expanded about an interior
@@ -338,6 +341,21 @@ def _moments_small_m(m, n, centred):
     return out
 
 
+def _nan_if_any(a, *xs):
+    """``a``, or NaN where any of ``xs`` is NaN (or where their sum is, as for inf − inf)."""
+    return jnp.where(jnp.isnan(sum(xs)), jnp.nan, a)
+
+
+def _check_angle(name, x):
+    """ValueError if a concrete angle lies outside [0, π] (NaN passes: it propagates to NaN)."""
+    if isinstance(x, jax.core.Tracer):
+        return
+    v = np.asarray(x)
+    bad = (v < 0) | (v > np.pi)
+    if np.any(bad):
+        raise ValueError(f"{name} must lie in [0, π] rad, got {v[bad].ravel()[:3].tolist()}")
+
+
 class Oscillation(eqx.Module):
     """One libration of u = cos α between x1 = cos α_max and x2 = cos α_min (eqs. 4, 5).
 
@@ -439,6 +457,10 @@ class Oscillation(eqx.Module):
 
     @classmethod
     def _assemble(cls, R, G, a, a_ok, amp, v2, w1, d10, w0):
+        # The constructors put NaN into a for any NaN input; the root searches' selects and clips
+        # would turn it into a plausible root, so the roots are NaN there.
+        nan_in = jnp.isnan(a)
+        amp, v2, w1, d10, w0 = (jnp.where(nan_in, jnp.nan, v) for v in (amp, v2, w1, d10, w0))
         v1 = amp + v2
         x1 = jnp.where(w1 < v1, w1 - 1.0, 1.0 - v1)
         x2 = jnp.where(v2 < amp + w1, 1.0 - v2, amp + w1 - 1.0)
@@ -447,7 +469,8 @@ class Oscillation(eqx.Module):
         m1 = jnp.where(two_eta > 0, _safe_div(d10, two_eta), 1.0)
         eta = 0.5 * two_eta
         gamma = _safe_sqrt(-a * eta)
-        stabilized = a_ok & (w1 > 0)
+        # False only for a real a ≥ 0 or a real 1 + x1 ≤ 0 (over the top): NaN is not tumbling.
+        stabilized = a_ok & ~(w1 <= 0)
         x1, x2, m, m1, gamma = _materialize(x1, x2, m, m1, gamma)
         rf, rd = _k_e_series(m1)
         return cls(R, G, a, x1, x2, w0 - 1.0, amp, v2, w1, d10, w0, m, m1, eta, gamma, rf, rd, a_ok, stabilized)
@@ -460,7 +483,8 @@ class Oscillation(eqx.Module):
         motion (f < 0 on [−1, 1]) give a zero-amplitude oscillation at that maximum.
         """
         R, G, a, E = jnp.broadcast_arrays(*(jnp.asarray(v, jnp.float64) for v in (R, G, a, E)))
-        a_ok = a < 0
+        a = _nan_if_any(a, R, G, E)
+        a_ok = ~(a >= 0)  # NaN stays NaN (propagates), never the a ≥ 0 placeholder
         a = jnp.where(a_ok, a, -1.0)
         # Larger root of f′(u) = 6a u² − 4E u + 2(RG − a) (the maximum of f), stable formula.
         qa, qb, qc = 6.0 * a, -4.0 * E, 2.0 * (R * G - a)
@@ -493,8 +517,10 @@ class Oscillation(eqx.Module):
         al, ad, wp, R, a = jnp.broadcast_arrays(
             *(jnp.asarray(v, jnp.float64) for v in (alpha0, alpha_dot0, omega_perp0, R, a))
         )
+        _check_angle("Oscillation.from_initial_state: alpha0", al)
         al = jnp.where(jnp.abs(al) < 1e-60, 0.0, al)
-        a_ok = a < 0
+        a = _nan_if_any(a, al, ad, wp, R)
+        a_ok = ~(a >= 0)  # NaN stays NaN (propagates), never the a ≥ 0 placeholder
         a = jnp.where(a_ok, a, -1.0)
         # One sine and cosine of α0/2 give all four (XLA:CPU would otherwise recompute them in
         # every kernel that needs them: _materialize makes them computed once).
@@ -527,7 +553,9 @@ class Oscillation(eqx.Module):
         angle would be an α_min) gives zero amplitude there.
         """
         al, R, G, a = jnp.broadcast_arrays(*(jnp.asarray(v, jnp.float64) for v in (alpha_max, R, G, a)))
-        a_ok = a < 0
+        _check_angle("Oscillation.from_alpha_max: alpha_max", al)
+        a = _nan_if_any(a, al, R, G)
+        a_ok = ~(a >= 0)  # NaN stays NaN (propagates), never the a ≥ 0 placeholder
         a = jnp.where(a_ok, a, -1.0)
         sh, ch = _sincos(0.5 * al)
         v1, w1 = 2.0 * sh * sh, 2.0 * ch * ch
@@ -556,15 +584,15 @@ class Oscillation(eqx.Module):
     # ------------------------------------------------------------------- properties
     @property
     def alpha_max(self) -> Float[Array, "..."]:
-        """α_max (rad); π where not stabilized."""
+        """α_max (rad); π where not stabilized; NaN for NaN input."""
         v1 = self.amp + self.v2
         al = _half_angle(v1, self.w1)
-        return jnp.where(self.stabilized, al, jnp.pi)
+        return self._nan(jnp.where(self.stabilized, al, jnp.pi))
 
     @property
     def alpha_min(self) -> Float[Array, "..."]:
         """α_min (rad)."""
-        return _half_angle(self.v2, self.amp + self.w1)
+        return self._nan(_half_angle(self.v2, self.amp + self.w1))
 
     @property
     def K(self) -> Float[Array, "..."]:
@@ -578,7 +606,12 @@ class Oscillation(eqx.Module):
         For planar motion through α = 0 (G = R) this is half the period of the signed swing.
         """
         T = _safe_div(2.0 * self.K, self.gamma)
-        return jnp.where(self.restoring & (self.gamma > 0), T, jnp.inf)
+        return self._nan(jnp.where(self.restoring & (self.gamma > 0), T, jnp.inf))
+
+    def _nan(self, x):
+        # NaN where the inputs were (the constructors mark them in a): the safe square roots
+        # and divisions of the formulas would return 0 there.
+        return jnp.where(jnp.isnan(self.a), jnp.nan, x)
 
     def _jacobi(self, t, t0):
         tau = self.gamma * (jnp.asarray(t, jnp.float64) - t0)
@@ -810,7 +843,8 @@ class Oscillation(eqx.Module):
         J0 = self.action() if action is None else jnp.asarray(action, jnp.float64)
         a_new = jnp.asarray(a_new, jnp.float64)
         R, G, J0, a_new, al0, a0 = jnp.broadcast_arrays(self.R, self.G, J0, a_new, self.alpha_max, self.a)
-        ok = a_new < 0
+        a_new = _nan_if_any(a_new, J0)
+        ok = ~(a_new >= 0)  # NaN propagates (see the constructors)
         a_s = jnp.where(ok, a_new, -1.0)
         hi_al = jnp.pi * (1.0 - 1e-9)
         Rs, Gs, a_ss, J0s = _SG(R), _SG(G), _SG(a_s), _SG(J0)
@@ -910,7 +944,7 @@ def turning_points(R: Scalar, G: Scalar, a: Scalar, E: Scalar):
 
 
 def alpha_max(R: Scalar, G: Scalar, a: Scalar, E: Scalar) -> Float[Array, "..."]:
-    """α_max (rad); π where not stabilized (a ≥ 0, or α reaches 180°)."""
+    """α_max (rad); π where not stabilized (a ≥ 0, or α reaches 180°); NaN for NaN input."""
     return Oscillation.from_constants(R, G, a, E).alpha_max
 
 

@@ -44,7 +44,7 @@ from pathlib import Path
 
 import numpy as np
 
-from . import _checks
+from . import _checks, atmosphere as _atmosphere
 
 DEFAULTS = {
     "satellite": {"preset": "samsat_qb50_like"},
@@ -68,12 +68,11 @@ MAX_N = 100_000_000
 """Largest ``[study] n`` accepted without ``allow_huge`` (the CLI's ``--allow-huge``): the samples
 are held in memory (`monte_carlo.MAX_SAMPLES`)."""
 
-F107_RANGE_SFU = (50.0, 400.0)
-"""Accepted F10.7 and F10.7a, sfu: the quietest observed days are ~63 sfu and the strongest daily
-values of the last solar cycles ~370; NRLMSIS was fitted within this span."""
+F107_RANGE_SFU = _atmosphere.F107_RANGE
+"""Accepted F10.7 and F10.7a, sfu (`atmosphere.F107_RANGE`)."""
 
-AP_RANGE = (0.0, 400.0)
-"""Accepted daily Ap: the Ap scale ends at 400."""
+AP_RANGE = _atmosphere.AP_RANGE
+"""Accepted daily Ap (`atmosphere.AP_RANGE`)."""
 
 _ALPHA_MAX_DEG = 180.0
 

@@ -21,6 +21,8 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, ArrayLike, Float
 
+from . import _checks
+
 UNIT_LENGTH = 0.1135
 """Length of one CubeSat unit along the axis, m (CubeSat Design Specification: 1U is 113.5 mm;
 2U 227 mm, 3U 340.5 mm)."""
@@ -221,6 +223,13 @@ def box(length, width, mass, cm_offset=0.0, height=None, inertia=None) -> Geomet
     offset (as in `Satellite.from_box`). S = width × height, l = length.
     """
     height = width if height is None else height
+    for name, value in (("length", length), ("width", width), ("height", height), ("mass", mass)):
+        if _checks.is_concrete(value):
+            _checks.check_real(f"geometry.box: {name}", value, 0.0, lo_open=True)
+    if _checks.is_concrete((cm_offset, length)):
+        half = float(length) / 2
+        _checks.check_real("geometry.box: cm_offset", cm_offset, -half, half, lo_open=True, hi_open=True,
+                           unit="m (inside the body: |cm_offset| < length/2)")
     dims = jnp.stack([_f64(length), _f64(width), _f64(height)])
     J = _box_inertia(_f64(mass), dims) if inertia is None else inertia
     cm = jnp.array([1.0, 0.0, 0.0]) * _f64(cm_offset)
@@ -229,7 +238,9 @@ def box(length, width, mass, cm_offset=0.0, height=None, inertia=None) -> Geomet
 
 def cubesat_length(units: int) -> float:
     """Axial length of a 1U, 2U, 3U (or 6U) CubeSat, m."""
-    if units == 6:
+    if isinstance(units, bool) or units == 6:
+        if units is True:
+            raise ValueError(f"units must be 1, 2, 3 or 6, got {units!r}")
         return SIX_U[0]
     if units not in (1, 2, 3):
         raise ValueError(f"units must be 1, 2, 3 or 6, got {units}")
@@ -276,6 +287,15 @@ def cubesat(
     Reference area S = box cross-section, reference length l = deployed box length; the
     geometric centre of the deployed box is the origin.
     """
+    _checks.check_count("cubesat: feather_count", feather_count, 0, 64)
+    for name, value, positive in (
+        ("mass", mass, True), ("deployed_units", deployed_units, False), ("deployed_mass", deployed_mass, False),
+        ("feather_length", feather_length, False), ("feather_mass", feather_mass, False), ("ballast_mass", ballast_mass, False),
+    ):  # fmt: skip
+        if _checks.is_concrete(value):
+            _checks.check_real(f"cubesat: {name}", value, 0.0, lo_open=positive)
+    if feather_count and feather_width is not None and _checks.is_concrete(feather_width):
+        _checks.check_real("cubesat: feather_width", feather_width, 0.0, lo_open=True, unit="m")
     if units == 6:
         stowed, width, height = SIX_U
     else:

@@ -92,7 +92,7 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, ArrayLike, Float, PRNGKeyArray
 
-from . import descent
+from . import _checks, descent
 from .averaging import Oscillation, _safe_div, _safe_sqrt
 from .motion import initial_rates
 from .sampling import NormalRates, RayleighRates, SeparationSampler, SeparationStates, UniformRates
@@ -457,6 +457,19 @@ def _at_separation(H, H_star) -> bool:
                               and float(H_star) == float(H))
 
 
+def _check_entry(where, alpha_star=None, p=None, H=None, H_star=None):
+    """The estimators' argument checks (x64; α* in (0, π] rad, p in (0, 1), H, H* > 0 m),
+    on concrete values: traced ones (inside grad/jit) were checked where they were made."""
+    _checks.require_x64(where)
+    if alpha_star is not None and _checks.is_concrete(alpha_star) and np.ndim(alpha_star) == 0:
+        _checks.check_real(f"{where}: alpha_star", alpha_star, 0.0, np.pi, lo_open=True, unit="rad")
+    if p is not None and _checks.is_concrete(p) and np.ndim(p) == 0:
+        _checks.check_real(f"{where}: p", p, 0.0, 1.0, lo_open=True, hi_open=True)
+    for name, h in (("H", H), ("H_star", H_star)):
+        if h is not None and _checks.is_concrete(h) and np.ndim(h) == 0:
+            _checks.check_real(f"{where}: {name}", h, 0.0, lo_open=True, unit="m")
+
+
 def probability(satellite, draws: RateNoise, rates, alpha_star, H, atmosphere, H_star=None, coupling="drag",
                 n_heights: int = DESCENT_HEIGHTS, n_newton: int = DESCENT_NEWTON) -> tuple[Array, Array]:
     """Conditional-MC estimate of P(α_max ≤ α*) and its standard error.
@@ -465,6 +478,7 @@ def probability(satellite, draws: RateNoise, rates, alpha_star, H, atmosphere, H
     after the adiabatic descent from H (`descent_probability_samples`: ``coupling``,
     ``n_heights``, ``n_newton``).
     """
+    _check_entry("probability", alpha_star=alpha_star, H=H, H_star=H_star)
     if _at_separation(H, H_star):
         return _mean_se(probability_samples(satellite, draws, rates, alpha_star, H, atmosphere))
     samples = descent_probability_samples(satellite, draws, rates, alpha_star, H, H_star, atmosphere, coupling,
@@ -535,6 +549,7 @@ def quantile(satellite, draws: RateNoise, rates, p, H, atmosphere, n_iter: int =
     `descent_oscillations` (``coupling``, ``n_heights``); see the module docstring for its bias
     and why it is not the conditional CDF's root.
     """
+    _check_entry("quantile", p=p, H=H, H_star=H_star)
     if not _at_separation(H, H_star):
         osc = descent_oscillations(satellite, draws, rates, H, H_star, atmosphere, coupling, n_heights)
         return kernel_quantile(osc.alpha_max, p, osc.stabilized, n_iter)
@@ -609,6 +624,10 @@ def plain_monte_carlo(satellite, sampler: SeparationSampler, key: PRNGKeyArray, 
 
     With ``H_star`` (m, < H) α_max and β̄ are those at H*, after `descent.track` from H on a
     height grid of step ≤ ``dH`` (m) with ``coupling``."""
+    _check_entry("plain_monte_carlo", alpha_star=alpha_star, H=H, H_star=H_star)
+    n = _checks.check_count("plain_monte_carlo: n", n, 1)
+    block = _checks.check_count("plain_monte_carlo: block", block, 1)
+    _checks.check_real("plain_monte_carlo: dH", dH, 0.0, lo_open=True, unit="m")
     stats = []
     block = min(block, n)
     alpha_star, H = jnp.asarray(alpha_star, jnp.float64), jnp.asarray(H, jnp.float64)

@@ -6,7 +6,7 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, ArrayLike, Float
 
-from . import aero
+from . import _checks, aero
 from .orbit import dynamic_pressure
 
 
@@ -121,13 +121,15 @@ class Satellite(eqx.Module):
 
         The reference area is S = a² (so C_xa(0) = 2).
         """
-        if not (np.isfinite(cm_offset) and cm_offset > 0):
-            raise ValueError(
-                f"cm_offset must be positive (centre of mass ahead of the centre of pressure), got {cm_offset}"
-            )
         for name, value in (("width", width), ("length", length), ("mass", mass)):
-            if not (np.isfinite(value) and value > 0):
-                raise ValueError(f"{name} must be positive and finite, got {value}")
+            _checks.check_real(f"Satellite.from_box: {name}", value, 0.0, lo_open=True)
+        # Ahead of the centre of pressure (stable) and inside the body.
+        _checks.check_real("Satellite.from_box: cm_offset", cm_offset, 0.0, length / 2, lo_open=True, hi_open=True,
+                           unit="m (ahead of the centre, inside the body: < length/2)")
+        for name, value in (("Jx", Jx), ("Jn", Jn)):
+            if value is not None:
+                _checks.check_real(f"Satellite.from_box: {name}", value, 0.0, lo_open=True, unit="kg m^2")
+        _checks.check_count("Satellite.from_box: degree", degree, 1, 20)
         Jx = mass * width**2 / 6.0 if Jx is None else Jx
         Jn = mass * (width**2 + length**2) / 12.0 if Jn is None else Jn
         coeffs, _ = aero.fit_cos_series(

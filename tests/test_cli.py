@@ -1,0 +1,173 @@
+"""The command line in-process (`cli.main`): one-line errors before any computation, safe outputs,
+resumed runs. Tiny n; the compiled block functions are shared by all tests of the module."""
+
+import errno
+import json
+
+import numpy as np
+import pytest
+
+from nanosat_jax import _io, cli
+
+SMALL = "[study]\nn = 200\n"
+DESCENT = "[study]\nn = 40\n[descent]\nH_end_km = 370.0\ndH_km = 5.0\nreport_heights_km = [380.0, 375.0]\n"
+
+
+def _config(tmp_path, text, name="c.toml"):
+    path = tmp_path / name
+    path.write_text(text)
+    return str(path)
+
+
+def _error_line(capsys):
+    err = [ln for ln in capsys.readouterr().err.splitlines() if ln.strip()]
+    assert err, "no error message"
+    assert err[-1].startswith("error: ")
+    assert not any("Traceback" in ln for ln in err)
+    return err[-1]
+
+
+@pytest.mark.parametrize(
+    "text, key",
+    [
+        ('[study]\nn = "100"\n', "[study] n"),
+        ("[study]\nn = true\n", "[study] n"),
+        ("[study]\nseed = 1.5\n", "[study] seed"),
+        ("[descent]\ndH_km = 0\n", "[descent] dH_km"),
+        ("[figures]\nsigmas_deg_s = []\n", "[figures] sigmas_deg_s"),
+        ("[study]\naltitude_km = 1200.0\n", "[study] altitude_km"),
+        ("[sampler]\nalpha0_deg = 180.0\n", "[sampler] alpha0_deg"),
+        ('[atmosphere]\nmodel = "NRLMSIS"\nf107 = 1e6\nf107a = 150\nap = 15\n', "[atmosphere] f107"),
+        ("[study\nn = 1\n", "not valid TOML"),
+        ("[stdy]\nn = 1\n", "unknown config section"),
+    ],
+)
+def test_config_errors_are_one_line_and_leave_nothing(tmp_path, capsys, text, key):
+    out = tmp_path / "out"
+    rc = cli.main(["separation", "--config", _config(tmp_path, text), "--out", str(out), "--quiet"])
+    assert rc == cli.EXIT_USER_ERROR
+    assert key in _error_line(capsys)
+    assert not out.exists()  # validated before the output folder (or a checkpoint stamp) is made
+
+
+def test_missing_config_and_bad_out(tmp_path, capsys):
+    assert cli.main(["descent", "--config", str(tmp_path / "nope.toml"), "--out", str(tmp_path / "o")]) == 2
+    assert "not found" in _error_line(capsys)
+    blocker = tmp_path / "a_file"
+    blocker.write_text("x")
+    assert cli.main(["separation", "--out", str(blocker), "--quiet"]) == 2
+    assert "not a folder" in _error_line(capsys)
+    assert cli.main(["separation", "--out", str(blocker / "sub"), "--quiet"]) == 2
+    assert "not writable" in _error_line(capsys)
+
+
+@pytest.mark.parametrize(
+    "argv, what",
+    [
+        (["--alpha0-deg", "200"], "--alpha0-deg"),
+        (["--sigma-deg", "0"], "--sigma-deg"),
+        (["--altitude-km", "2000"], "--altitude-km"),
+        (["--samples", "0"], "--samples"),
+        (["--samples", str(10**12)], "--samples"),
+    ],
+)
+def test_demo_refuses_bad_arguments_before_integrating(tmp_path, capsys, argv, what):
+    out = tmp_path / "demo"
+    assert cli.main(["demo", *argv, "--out", str(out), "--quiet"]) == 2
+    assert what in _error_line(capsys)
+    assert not out.exists()
+
+
+def test_demo_refuses_an_output_file_before_integrating(tmp_path, capsys):
+    blocker = tmp_path / "demo_out"
+    blocker.write_text("mine")
+    assert cli.main(["demo", "--samples", "2", "--out", str(blocker), "--quiet"]) == 2
+    assert "not a folder" in _error_line(capsys)
+    assert blocker.read_text() == "mine"
+
+
+def test_debug_shows_the_traceback(tmp_path):
+    with pytest.raises(ValueError, match=r"\[study\] n"):
+        cli.main(["separation", "--config", _config(tmp_path, "[study]\nn = 0\n"), "--out", str(tmp_path / "o"), "--debug"])
+
+
+def _summary(out):
+    return json.loads((out / "summary.json").read_text())
+
+
+def test_separation_results_refusals_force_and_resume(tmp_path, capsys, monkeypatch):
+    cfg = _config(tmp_path, SMALL)
+    out = tmp_path / "sep"
+    assert cli.main(["separation", "--config", cfg, "--out", str(out), "--quiet"]) == 0
+    first = _summary(out)
+    with np.load(out / "samples.npz") as data:
+        samples = {k: data[k] for k in data.files}
+    units = json.loads(str(samples.pop("units")))
+    assert units["alpha_max"] == "rad" and first["units"] == units
+    assert samples["alpha_max"].shape == (200,) and first["provenance"]["resumed_blocks"] == 0
+    assert first["provenance"]["versions"]["jaxlib"] and "argv" in first["provenance"]
+    # A committed result is refused; --force recomputes nothing (the checkpoint is reused).
+    assert cli.main(["separation", "--config", cfg, "--out", str(out), "--quiet"]) == 2
+    assert "already holds results" in _error_line(capsys)
+    assert cli.main(["separation", "--config", cfg, "--out", str(out), "--quiet", "--force"]) == 0
+    assert _summary(out)["provenance"]["resumed_blocks"] == 1
+
+    # Disk full while writing the samples: an error line, the checkpoint intact, and the rerun
+    # (no --force needed: nothing was committed) resumes to the same numbers.
+    real = _io._write_all
+
+    def full(path, f, data):
+        if path.name == "samples.npz":
+            raise OSError(errno.ENOSPC, "No space left on device")
+        return real(path, f, data)
+
+    monkeypatch.setattr(_io, "_write_all", full)
+    assert cli.main(["separation", "--config", cfg, "--out", str(out), "--quiet", "--force"]) == 2
+    assert "No space left" in _error_line(capsys)
+    assert not (out / "summary.json").exists()
+    monkeypatch.setattr(_io, "_write_all", real)
+    assert cli.main(["separation", "--config", cfg, "--out", str(out), "--quiet"]) == 0
+    with np.load(out / "samples.npz") as data:
+        np.testing.assert_array_equal(data["alpha_max"], samples["alpha_max"])
+    assert _summary(out)["provenance"]["resumed_blocks"] == 1
+
+    # Another study into the same folder: its checkpoints are refused, --force discards only them.
+    note = out / "checkpoints" / "separation" / "notes.txt"
+    note.write_text("mine")
+    other = _config(tmp_path, "[study]\nn = 200\n[sampler]\nsigma_deg_s = 0.05\n", "other.toml")
+    (out / "summary.json").unlink()
+    assert cli.main(["separation", "--config", other, "--out", str(out), "--quiet"]) == 2
+    assert "another study" in _error_line(capsys)
+    assert cli.main(["separation", "--config", other, "--out", str(out), "--quiet", "--force"]) == 0
+    assert note.read_text() == "mine"
+    with np.load(out / "samples.npz") as data:
+        assert not np.array_equal(data["alpha_max"], samples["alpha_max"])
+
+
+def test_users_files_are_never_overwritten_without_force(tmp_path, capsys):
+    out = tmp_path / "mine"
+    out.mkdir()
+    (out / "alpha_max.png").write_bytes(b"my own figure")
+    cfg = _config(tmp_path, SMALL)
+    assert cli.main(["separation", "--config", cfg, "--out", str(out), "--quiet"]) == 2
+    assert "alpha_max.png exists and was not written by nanosat_jax" in _error_line(capsys)
+    assert (out / "alpha_max.png").read_bytes() == b"my own figure"
+    assert not (out / "checkpoints").exists()
+
+
+def test_descent_and_figures_commands(tmp_path):
+    cfg = _config(tmp_path, DESCENT)
+    out = tmp_path / "desc"
+    assert cli.main(["descent", "--config", cfg, "--out", str(out), "--quiet"]) == 0
+    with np.load(out / "samples.npz") as data:
+        units = json.loads(str(data["units"]))
+        heights = data["heights"]
+    np.testing.assert_array_equal(heights, [380e3, 375e3, 370e3])
+    assert units["time"] == "s" and units["heights"] == "m" and units["lifetime"] == "s"
+    cfg = _config(tmp_path, DESCENT + "[figures]\nsigmas_deg_s = [0.1, 0.2]\n", "fig.toml")
+    out = tmp_path / "figs"
+    assert cli.main(["figures", "--config", cfg, "--out", str(out), "--quiet"]) == 0
+    assert {p.name for p in out.glob("*.png")} == {"figure1.png", "figure2.png", "figure3.png", "lifetime.png"}
+    with np.load(out / "samples.npz") as data:
+        assert data["beta_bar_sigma_0.1"].shape == (40, 3)
+        assert json.loads(str(data["units"]))["beta_bar_sigma_0.2"] == "m^2/kg"
