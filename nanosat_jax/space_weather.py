@@ -30,7 +30,7 @@ explicit PRNG key: `SolarActivity.lognormal` (F10.7a = F10.7, Ap fixed), `SolarA
 NRLMSIS profile once on a small tensor grid of nodes spanning the law's support, in the
 coordinates
 
-    s = ln F10.7a,   r = ln(F10.7 / F10.7a),   p = ln(Ap + 4)
+    s = ln F10.7a,   f = ln F10.7 (or one node of a fixed F10.7/F10.7a),   p = ln(Ap + 4)
 
 (NRLMSIS's geomagnetic term is a function of Ap − 4), and interpolates log ρ between nodes by a
 tensor product of not-a-knot cubic splines (C², pure ``jax.numpy``: differentiable in the indices
@@ -91,7 +91,7 @@ ACTIVITY_STREAM = 0x5017A
 separation states', which therefore stay the same with or without solar activity."""
 
 DEFAULT_STEPS = (0.2, 0.2, 0.6)
-"""Largest node spacing of `DensityTable` in s = ln F10.7a, r = ln(F10.7/F10.7a), p = ln(Ap + 4)."""
+"""Largest node spacing of `DensityTable` in ln F10.7a, ln F10.7 and ln(Ap + 4)."""
 
 _AP_SHIFT = 4.0
 """Ap offset of the table coordinate p = ln(Ap + 4), Ap − 4 being NRLMSIS's geomagnetic variable."""
@@ -257,8 +257,8 @@ class SolarActivity(eqx.Module):
         """n draws of (F10.7 sfu, F10.7a sfu, Ap); the same key gives the same draws."""
 
     @abc.abstractmethod
-    def support(self) -> tuple[tuple[float, float], tuple[float, float], tuple[float, float]]:
-        """Bounds of (F10.7a sfu, F10.7/F10.7a, Ap) over which the draws range (concrete floats)."""
+    def support(self) -> dict[str, tuple[float, float]]:
+        """Bounds (concrete floats) of the draws' ``f107``, ``f107a`` (sfu), ``ratio`` F10.7/F10.7a and ``ap``."""
 
     @abc.abstractmethod
     def describe(self) -> dict:
@@ -271,7 +271,12 @@ class SolarActivity(eqx.Module):
 
     @staticmethod
     def from_history(sw: SpaceWeather | str | Path, start=None, end=None) -> HistoryActivity:
-        """Days of a file (`SpaceWeather.history` in [start, end]) drawn uniformly with replacement."""
+        """Days of a file (`SpaceWeather.history` in [start, end]) drawn uniformly with replacement.
+
+        Each sample keeps its day's indices for its whole descent. A descent of weeks averages
+        the day-to-day variation out, so this law overstates the lifetime spread that comes from
+        it; the spread between quiet and active windows (``start``/``end``) is the robust part.
+        """
         sw = sw if isinstance(sw, SpaceWeather) else SpaceWeather.from_csv(sw)
         h = sw.history(start, end)
         source = f"{sw.path}: {h['dates'].size} observed days {h['dates'][0]}..{h['dates'][-1]}"
@@ -324,7 +329,7 @@ class LognormalActivity(SolarActivity):
         return f107, f107, jnp.full((n,), self.ap)
 
     def support(self):
-        return (self.f107_range, (1.0, 1.0), (self.ap, self.ap))
+        return {"f107": self.f107_range, "f107a": self.f107_range, "ratio": (1.0, 1.0), "ap": (self.ap, self.ap)}
 
     def describe(self):
         return {
@@ -356,8 +361,8 @@ class HistoryActivity(SolarActivity):
 
     def support(self):
         f107, f107a, ap = (np.asarray(v) for v in (self.f107, self.f107a, self.ap))
-        ratio = f107 / f107a
-        return ((f107a.min(), f107a.max()), (ratio.min(), ratio.max()), (ap.min(), ap.max()))
+        bounds = lambda v: (float(v.min()), float(v.max()))  # noqa: E731
+        return {"f107": bounds(f107), "f107a": bounds(f107a), "ratio": bounds(f107 / f107a), "ap": bounds(ap)}
 
     def describe(self):
         rows = np.stack([np.asarray(v) for v in (self.f107, self.f107a, self.ap)])
@@ -371,11 +376,6 @@ class HistoryActivity(SolarActivity):
 
 
 # ------------------------------------------------------------------- the density table
-def _coordinates(f107, f107a, ap):
-    """Table coordinates (s, r, p) = (ln F10.7a, ln(F10.7/F10.7a), ln(Ap + 4))."""
-    return jnp.log(f107a), jnp.log(f107 / f107a), jnp.log(ap + _AP_SHIFT)
-
-
 def _slope_matrix(x: np.ndarray) -> np.ndarray:
     """M with nodal slopes M @ y of the not-a-knot cubic spline through (x, y): for 3 nodes the
     parabola through them, for 2 the straight line."""
@@ -402,15 +402,29 @@ def _cardinal_weights(x: Float[Array, "..."], nodes: Float[Array, " k"], M: Floa
     return col(h00) * eye[i] + col(h01) * eye[i + 1] + col(dx) * (col(h10) * M[i] + col(h11) * M[i + 1])
 
 
+def _axis_nodes(lo: float, hi: float, count: int | None, step: float, name: str) -> np.ndarray:
+    """Node values on [lo, hi] (> 0), evenly spaced in the logarithm; [lo] when lo = hi."""
+    width = math.log(hi / lo)
+    if count is None:
+        count = 1 if width <= 1e-12 else max(3, math.ceil(width / step) + 1)
+    if count > 1 and width <= 1e-12:
+        raise ValueError(f"DensityTable: the law does not vary {name}, but {count} nodes were asked for it")
+    if count == 1 and width > 1e-12:
+        raise ValueError(f"DensityTable: the law varies {name} over [{lo:g}, {hi:g}]: one node cannot hold it")
+    return np.array([lo]) if count == 1 else np.geomspace(lo, hi, count)
+
+
 class DensityTable(eqx.Module):
     """NRLMSIS log ρ(H) on a tensor grid of space-weather nodes, interpolated per sample.
 
     Built from a law (`SolarActivity.support`) and a template ``NRLMSIS`` whose date and location
     (global mean or lat/lon) every node keeps; its own indices are not used. Node profiles are
-    the ``NRLMSIS`` tables over [h_min, h_max] (m; 0.5 km knots). Nodes per axis: one where the law
-    does not vary the coordinate, else ``max(3, ⌈range/step⌉ + 1)`` with ``steps`` (default
-    `DEFAULT_STEPS`) in s = ln F10.7a, r = ln(F10.7/F10.7a), p = ln(Ap + 4); or ``nodes`` given.
-    Construction costs one NRLMSIS global mean per node (about 0.2 s per 230 km of altitude).
+    ``NRLMSIS`` tables over [h_min, h_max] (m; 0.5 km knots), so every node lies in NRLMSIS's
+    accepted ranges. Axes: s = ln F10.7a; f = ln F10.7, or, when the law fixes F10.7/F10.7a
+    (e.g. the lognormal law, F10.7 = F10.7a), a single node of that ratio; p = ln(Ap + 4). Nodes per
+    axis: one where the law does not vary it, else ``max(3, ⌈range/step⌉ + 1)`` with ``steps``
+    (default `DEFAULT_STEPS`), or the counts ``nodes``. Construction costs one NRLMSIS global mean
+    per node (about 0.2 s per 230 km of altitude on one core).
     """
 
     axes: tuple[Float[Array, " k"], Float[Array, " k"], Float[Array, " k"]]
@@ -418,6 +432,7 @@ class DensityTable(eqx.Module):
     knots: Float[Array, " h"]
     log_rho: Float[Array, "N h"]
     slopes: Float[Array, "N h"]
+    ratio_axis: bool = eqx.field(static=True)
     node_values: tuple[tuple[float, ...], tuple[float, ...], tuple[float, ...]] = eqx.field(static=True)
     template: str = eqx.field(static=True)
     law: str = eqx.field(static=True)
@@ -440,34 +455,33 @@ class DensityTable(eqx.Module):
         if not template.h_min <= h_min < h_max <= template.h_max:
             raise ValueError(f"DensityTable: [h_min, h_max] = [{h_min:g}, {h_max:g}] m must lie in the template's [{template.h_min:g}, {template.h_max:g}] m")
         if nodes is not None and (len(nodes) != 3 or any(int(k) < 1 for k in nodes)):
-            raise ValueError(f"DensityTable: nodes must be 3 positive counts (s, r, p), got {nodes}")
-        (a_lo, a_hi), (r_lo, r_hi), (p_lo, p_hi) = law.support()
-        # Physical node values: an axis of one node holds the law's value exactly (no exp(log x)).
-        bounds = [(a_lo, a_hi), (r_lo, r_hi), (p_lo + _AP_SHIFT, p_hi + _AP_SHIFT)]
-        physical = []
-        for j, (lo, hi) in enumerate(bounds):
-            width = math.log(hi / lo)
-            if nodes is not None:
-                count = int(nodes[j])
-            else:
-                count = 1 if width <= 1e-12 else max(3, math.ceil(width / steps[j]) + 1)
-            if count > 1 and width <= 1e-12:
-                raise ValueError(f"DensityTable: axis {'srp'[j]} has zero width but {count} nodes were asked")
-            physical.append(np.array([lo]) if count == 1 else np.geomspace(lo, hi, count))
-        f107a_n, ratio_n, ap_n = physical[0], physical[1], physical[2] - _AP_SHIFT
-        if ap_n.size == 1:
-            ap_n = np.array([p_lo])
+            raise ValueError(f"DensityTable: nodes must be 3 positive counts (F10.7a, F10.7, Ap), got {nodes}")
+        count = (None, None, None) if nodes is None else tuple(int(k) for k in nodes)
+        support = law.support()
+        r_lo, r_hi = support["ratio"]
+        self.ratio_axis = math.log(r_hi / r_lo) <= 1e-12
+        # Physical node values; an axis of one node holds the law's own value (no exp(log x)).
+        f107a_n = _axis_nodes(*support["f107a"], count[0], steps[0], "F10.7a")
+        if self.ratio_axis:
+            second = _axis_nodes(r_lo, r_lo, count[1], steps[1], "F10.7/F10.7a")
+        else:
+            second = _axis_nodes(*support["f107"], count[1], steps[1], "F10.7")
+        ap_lo, ap_hi = support["ap"]
+        ap_n = np.array([ap_lo]) if ap_lo == ap_hi and count[2] in (None, 1) else (
+            _axis_nodes(ap_lo + _AP_SHIFT, ap_hi + _AP_SHIFT, count[2], steps[2], "Ap") - _AP_SHIFT
+        )  # fmt: skip
+        f107_of = (lambda a, r: a if r == 1.0 else a * r) if self.ratio_axis else (lambda a, f: f)
         profiles = [
-            NRLMSIS(a * r if r != 1.0 else a, a, p, template.date, template.lat, template.lon, h_min, h_max)
-            for a, r, p in itertools.product(f107a_n, ratio_n, ap_n)
+            NRLMSIS(f107_of(a, x), a, p, template.date, template.lat, template.lon, h_min, h_max)
+            for a, x, p in itertools.product(f107a_n, second, ap_n)
         ]
-        coords = (np.log(f107a_n), np.log(ratio_n), np.log(ap_n + _AP_SHIFT))
+        coords = (np.log(f107a_n), np.log(second), np.log(ap_n + _AP_SHIFT))
         self.axes = tuple(jnp.asarray(c) for c in coords)
         self.slope_matrices = tuple(jnp.asarray(_slope_matrix(c) if c.size > 1 else np.ones((1, 1))) for c in coords)
         self.knots = profiles[0].knots
         self.log_rho = jnp.stack([p.log_rho for p in profiles])
         self.slopes = jnp.stack([p.slopes for p in profiles])
-        self.node_values = (tuple(f107a_n.tolist()), tuple(ratio_n.tolist()), tuple(ap_n.tolist()))
+        self.node_values = (tuple(f107a_n.tolist()), tuple(second.tolist()), tuple(ap_n.tolist()))
         # Static fields must be hashable: the descriptions are kept as JSON text.
         described = template.describe()
         keys = ("model", "package", "date_utc", "location", "interpolation", "grid_step_m")
@@ -475,26 +489,28 @@ class DensityTable(eqx.Module):
         self.law = json.dumps(law.describe())
         self.h_min, self.h_max = h_min, h_max
 
+    def _coordinates(self, f107, f107a, ap):
+        """Table coordinates (ln F10.7a, ln F10.7 or ln(F10.7/F10.7a), ln(Ap + 4))."""
+        second = jnp.log(f107 / f107a) if self.ratio_axis else jnp.log(f107)
+        return jnp.broadcast_arrays(jnp.log(f107a), second, jnp.log(ap + _AP_SHIFT))
+
     def weights(self, f107, f107a, ap) -> Float[Array, "... N"]:
         """Interpolation weights over the N nodes for indices of any (common) shape."""
-        coords = _coordinates(*(jnp.asarray(v, jnp.float64) for v in (f107, f107a, ap)))
-        coords = jnp.broadcast_arrays(*coords)
+        coords = self._coordinates(*(jnp.asarray(v, jnp.float64) for v in (f107, f107a, ap)))
         w = [_cardinal_weights(c, ax, M) for c, ax, M in zip(coords, self.axes, self.slope_matrices)]
         full = w[0][..., :, None, None] * w[1][..., None, :, None] * w[2][..., None, None, :]
         return full.reshape(full.shape[:-3] + (-1,))
 
     def _check_indices(self, f107, f107a, ap):
         """The indices, or an error if any lies outside the table's nodes (slack: rounding)."""
-        coords = _coordinates(f107, f107a, ap)
+        coords = self._coordinates(f107, f107a, ap)
         outside = jnp.zeros(jnp.shape(coords[0]), bool)
         for c, ax in zip(coords, self.axes):
             slack = 1e-9 * (1.0 + jnp.abs(ax[-1]))
             outside = outside | ~((c >= ax[0] - slack) & (c <= ax[-1] + slack))
-        (a, r, p) = self.node_values
-        message = (
-            f"DensityTable: indices outside the table's F10.7a in [{a[0]:g}, {a[-1]:g}] sfu, "
-            f"F10.7/F10.7a in [{r[0]:g}, {r[-1]:g}], Ap in [{p[0]:g}, {p[-1]:g}]"
-        )
+        (a, x, p) = self.node_values
+        second = f"F10.7/F10.7a = {x[0]:g}" if self.ratio_axis else f"F10.7 in [{x[0]:g}, {x[-1]:g}] sfu"
+        message = f"DensityTable: indices outside the table's F10.7a in [{a[0]:g}, {a[-1]:g}] sfu, {second}, Ap in [{p[0]:g}, {p[-1]:g}]"
         if isinstance(outside, jax.core.Tracer):
             return eqx.error_if((f107, f107a, ap), outside, message)
         if np.any(np.asarray(outside)):
@@ -515,12 +531,14 @@ class DensityTable(eqx.Module):
 
     def describe(self) -> dict:
         template = json.loads(self.template)
+        second = "f107_over_f107a" if self.ratio_axis else "f107_sfu"
         return {
             **template,
             "model": f"{template['model']}, per-sample space weather",
             "law": json.loads(self.law),
-            "nodes": dict(zip(("f107a_sfu", "f107_over_f107a", "ap"), (list(v) for v in self.node_values))),
-            "index_interpolation": "tensor not-a-knot cubic splines in ln F10.7a, ln(F10.7/F10.7a), ln(Ap + 4)",
+            "nodes": dict(zip(("f107a_sfu", second, "ap"), (list(v) for v in self.node_values))),
+            "index_interpolation": "tensor not-a-knot cubic splines in ln F10.7a, "
+            + ("ln(F10.7/F10.7a)" if self.ratio_axis else "ln F10.7") + ", ln(Ap + 4)",
             "h_min_m": self.h_min,
             "h_max_m": self.h_max,
         }

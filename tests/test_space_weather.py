@@ -199,22 +199,20 @@ def history_table(sw):
 
 def test_history_table_off_grid_vs_direct_pymsis(history_table):
     law, table = history_table
-    (a_lo, a_hi), (r_lo, r_hi), (p_lo, p_hi) = law.support()
+    support = law.support()
     rng = np.random.default_rng(3)
-    f107a = rng.uniform(a_lo, a_hi, 8)
-    f107 = f107a * np.exp(rng.uniform(np.log(r_lo), np.log(r_hi), 8))
-    ap = rng.uniform(p_lo, p_hi, 8)
+    f107, f107a, ap = (rng.uniform(*support[k], 8) for k in ("f107", "f107a", "ap"))
     alts_km = np.array([300.0, 350.0, 400.0])
     got = np.log(table.at(f107, f107a, ap).density(alts_km[:, None] * 1e3))
     expected = np.stack([direct_global_log_rho("2000-07-15", alts_km, *v) for v in zip(f107, f107a, ap)], axis=1)
-    # 3 × 5 × 5 nodes over the file's support (F10.7a 173-196 sfu, F10.7/F10.7a 0.69-1.7,
-    # Ap 2-164): measured 7e-4 in log ρ at these points (1.5e-3 at the file's own extreme days;
-    # the default 3 × 6 × 7 nodes: 1e-4 and 2e-4).
+    # 3 × 5 × 5 nodes over the file's support (F10.7a 173-196 sfu, F10.7 127-315 sfu, Ap 2-164):
+    # measured 9e-4 in log ρ at such points (1.5e-3 at the file's own extreme days; with the
+    # default 3 × 6 × 7 nodes 1.7e-4 and 2e-4).
     np.testing.assert_allclose(got, expected, rtol=0, atol=1.5e-3)
     # At a node the interpolant is the node's own NRLMSIS profile.
-    a, r, p = (v[1] for v in table.node_values)
-    node = NRLMSIS(a * r, a, p, "2000-07-15", h_min=300e3, h_max=400e3)
-    np.testing.assert_allclose(table.at(a * r, a, p).density(np.array([[312e3]]))[0, 0], node.density(312e3), rtol=1e-12)
+    a, f, p = (v[1] for v in table.node_values)
+    node = NRLMSIS(f, a, p, "2000-07-15", h_min=300e3, h_max=400e3)
+    np.testing.assert_allclose(table.at(f, a, p).density(np.array([[312e3]]))[0, 0], node.density(312e3), rtol=1e-12)
 
 
 def test_density_gradient_in_indices_vs_central_differences(history_table):
