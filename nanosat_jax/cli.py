@@ -1,8 +1,11 @@
 """Command line ``nanosat-jax``.
 
 - ``demo``: direct integration of eq. (1) for separations of the preset (the main job);
-- ``separation``, ``descent``, ``figures``: the closed-form Monte Carlo studies driven by a TOML
-  config (`nanosat_jax.config`; embedded defaults without ``--config``). Each writes
+- ``separation``, ``descent``, ``figures``: the Monte Carlo studies driven by a TOML
+  config (`nanosat_jax.config`; embedded defaults without ``--config``), by the closed form or, with
+  ``--model full --orbits N``, the full model (`full_model`);
+- ``validity``: the closed form against the full model over altitudes and rate dispersions
+  (`validity.validity_map`): where the article's model holds. Each writes
   ``samples.npz``, PNG figures and then ``summary.json`` (statistics + provenance: config,
   versions, git commit, models; written last, it marks a complete result) into ``--out``, each
   file atomically. It refuses to overwrite a result, or any file it did not write, without
@@ -206,6 +209,50 @@ def _models(config):
     return sat, atm, beta_fn, jax.random.PRNGKey(config["study"]["seed"])
 
 
+def _model(args):
+    """The study model of ``--model``/``--orbits``: "closed_form" or a `full_model.FullModel`."""
+    from . import full_model
+
+    if getattr(args, "model", "closed_form") == "closed_form":
+        return "closed_form"
+    return full_model.FullModel(orbits=args.orbits)
+
+
+def _say_validity(res) -> None:
+    v = res.summary.get("validity", {})
+    if "warning" in v:
+        print(f"warning: {v['warning']}", file=sys.stderr)
+
+
+def validity_command(args) -> int:
+    """The closed form against the full model over (H, σ): table, figure and the |a|/n² threshold."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    from . import _checks, config as cfg, figures, full_model, validity
+
+    config = cfg.load(args.config, allow_huge=args.allow_huge)
+    sat, atm, _, key = _models(config)
+    heights = [_checks.check_real("--heights-km", h, 0.0, lo_open=True, unit="km") * 1e3 for h in args.heights_km]
+    for H in heights:
+        validity.ratio(sat, H, atm)  # the atmosphere names an altitude outside its range
+    sigmas = [_checks.check_real("--sigmas-deg", s_, 0.0, 10.0, lo_open=True, unit="deg/s") for s_ in args.sigmas_deg]
+    model = full_model.FullModel(orbits=args.orbits)
+    out = _output(args, ["validity.json", "validity.png"])
+    vmap = validity.validity_map(sat, key, heights, sigmas, args.n, atmosphere=atm, model=model, progress=not args.quiet)
+    vmap.provenance["inputs"]["config"] = config
+    threshold = vmap.threshold(validity.TOLERANCE_DEG)
+    out.savefig("validity.png", figures.validity_map(vmap.table, validity.TOLERANCE_DEG, threshold))
+    out.write_json("validity.json", {"table": vmap.table, "threshold_ratio": threshold,
+                                     "tolerance_p90_deg": validity.TOLERANCE_DEG, "provenance": vmap.provenance})
+    for p in vmap.table:
+        print(f"{p['H_m'] / 1e3:6.0f} km  σ = {p['sigma_deg_s']:.3g}°/s  |a|/n² = {p['ratio']:7.3g}  "
+              f"Δmean = {p['delta_mean_deg']:+6.2f}°  Δp90 = {p['delta_p90_deg']:+6.2f}°  KS = {p['ks']:.3f}")
+    print(f"closed form within {validity.TOLERANCE_DEG:g}° (p90) above |a|/n² = {threshold:.3g} on this map; "
+          f"wrote {out.path / 'validity.json'} and validity.png")
+    return 0
+
+
 def separation(args) -> int:
     """α_max and β̄ at separation (closed form, no integration)."""
     import matplotlib
@@ -218,7 +265,9 @@ def separation(args) -> int:
     res = _run_study(args, lambda: monte_carlo.separation_study(
         sat, cfg.sampler(config), key, study["n"], study["altitude_km"] * 1e3, atm, beta_fn, progress=not args.quiet,
         checkpoint_dir=ckpt, max_samples=None if args.allow_huge else monte_carlo.MAX_SAMPLES,
+        model=_model(args),
     ))  # fmt: skip
+    _say_validity(res)
     res.provenance["inputs"]["config"] = config
     label = f"σ = {config['sampler']['sigma_deg_s']}°/s"
     figs = {
@@ -239,6 +288,7 @@ def _descent(args, config, sat, atm, beta_fn, key, sampler, ckpt):
         sat, sampler, key, study["n"], study["altitude_km"] * 1e3, d["H_end_km"] * 1e3, d["dH_km"] * 1e3,
         [h * 1e3 for h in d["report_heights_km"]], atm, beta_fn, progress=not args.quiet, checkpoint_dir=ckpt,
         solar_activity=cfg.solar_activity(config), max_samples=None if args.allow_huge else monte_carlo.MAX_SAMPLES,
+        model=_model(args),
     ))  # fmt: skip
 
 
@@ -336,7 +386,20 @@ def main(argv=None) -> int:
         p = sub.add_parser(name, parents=[common], help=help_)
         p.add_argument("--config", help="TOML file (see nanosat_jax.config); default: embedded defaults")
         p.add_argument("--out", default=f"nanosat_jax_{name}")
+        if name != "figures":
+            p.add_argument("--model", choices=("closed_form", "full"), default="closed_form",
+                           help="closed_form: the article's model; full: the rigid body with the flow turning at n(H) "
+                                "and gravity gradient, integrated over --orbits (descent: hands its final state over)")
+            p.add_argument("--orbits", type=float, default=10.0, help="full-model horizon in orbital periods")
         p.set_defaults(func=func)
+    p = sub.add_parser("validity", parents=[common], help="where the closed form holds: closed form vs full model over (H, σ)")
+    p.add_argument("--config", help="TOML file for the satellite and atmosphere; default: embedded defaults")
+    p.add_argument("--out", default="nanosat_jax_validity")
+    p.add_argument("--n", type=int, default=300, help="draws per (H, σ) point (the same draws for both models)")
+    p.add_argument("--orbits", type=float, default=10.0, help="full-model horizon in orbital periods")
+    p.add_argument("--heights-km", type=float, nargs="+", default=[400, 380, 350, 320, 290, 275, 265, 250])
+    p.add_argument("--sigmas-deg", type=float, nargs="+", default=[0.05, 0.1, 0.2], help="rate σ, deg/s (σx = σ/3)")
+    p.set_defaults(func=validity_command)
     args = parser.parse_args(argv)
     try:
         return args.func(args)

@@ -88,3 +88,34 @@ def alpha_max_distribution(alpha_max: dict, planar=None):
     a1.legend(fontsize=8)
     fig.tight_layout()
     return fig
+
+
+def validity_map(table: list[dict], tolerance_deg: float = 1.0, min_ratio: float | None = None):
+    """The closed form against the full model: Δmean, Δp90 of α_max (deg) and the KS distance
+    against |a|/n², one line per rate σ (`validity.ValidityMap.table`)."""
+    fig, (ax_delta, ax_ks) = _axes(2)
+    sigmas = sorted({p["sigma_deg_s"] for p in table})
+    for i, sigma in enumerate(sigmas):
+        rows = sorted((p for p in table if p["sigma_deg_s"] == sigma), key=lambda p: p["ratio"])
+        r = [p["ratio"] for p in rows]
+        color = f"C{i}"
+        ax_delta.plot(r, [abs(p["delta_p90_deg"]) for p in rows], "o-", color=color, label=f"|Δp90|, σ = {sigma:g}°/s")
+        ax_delta.plot(r, [abs(p["delta_mean_deg"]) for p in rows], "s--", color=color, alpha=0.6, label=f"|Δmean|, σ = {sigma:g}°/s")
+        ax_ks.plot(r, [p["ks"] for p in rows], "o-", color=color, label=f"σ = {sigma:g}°/s")
+    ax_delta.axhline(tolerance_deg, color="k", lw=0.8, ls=":", label=f"{tolerance_deg:g}° tolerance")
+    from matplotlib.ticker import NullFormatter, ScalarFormatter
+
+    for ax in (ax_delta, ax_ks):
+        ax.set_xscale("log")
+        ax.xaxis.set_major_formatter(ScalarFormatter())
+        ax.xaxis.set_minor_formatter(NullFormatter())
+        if min_ratio is not None:
+            ax.axvline(min_ratio, color="k", lw=0.8)
+        ax.set_xlabel("|a|/n²  (aerodynamic stiffness over orbital rate²)")
+    ax_delta.set_yscale("log")
+    ax_delta.set(ylabel="full model − closed form, deg", title="α_max: closed form vs full model")
+    ax_ks.set(ylabel="KS distance of the α_max distributions", title="same draws, both models")
+    ax_delta.legend(fontsize=7, ncol=2)
+    ax_ks.legend(fontsize=8)
+    fig.tight_layout()
+    return fig

@@ -12,8 +12,11 @@ distance between the two α_max distributions, against |a|/n². `ValidityMap.thr
 into the ratio above which the closed form is within a tolerance.
 
 `MIN_RATIO` is that threshold for a 1° tolerance in p90, from the map of the SamSat-QB50-like preset
-(`nanosat-jax validity` on the embedded defaults: 300 draws per point, 10 orbits, H = 250–400 km,
-σ = 0.05–0.2°/s). The closed-form studies record |a|/n² and warn below it.
+(`validity_map` on its defaults: 300 draws per point, 10 orbits, USSA76, α0 = 1°). On that map the
+closed form misses the full model's p90 by 19° / 12° at 400 / 380 km (σ = 0.05°/s, |a|/n² = 2.1 / 3.0),
+by 1.7–2.8° at 320 km (9.3), by up to 3.0° at 290 km (17) and 1.5° at 275 km (25, σ = 0.2°/s), and by
+at most 0.4° from 265 km (31) down; the mean of α_max is always larger under the full model.
+The closed-form studies record |a|/n² and warn below `MIN_RATIO`.
 """
 
 from __future__ import annotations
@@ -46,7 +49,8 @@ TOLERANCE_DEG = 1.0
 
 MIN_RATIO = 30.0
 """|a|/n² below which the closed form may miss the full model's p90 of α_max by more than
-`TOLERANCE_DEG` (from the preset's map; see the module docstring)."""
+`TOLERANCE_DEG`: the preset's map violates the tolerance at 24.5 and keeps it from 30.8 up (see the
+module docstring)."""
 
 
 def ratio(satellite, H, atmosphere) -> float:
@@ -107,7 +111,7 @@ class ValidityMap:
 def validity_map(
     satellite,
     key,
-    heights=(400e3, 380e3, 350e3, 320e3, 290e3, 250e3),
+    heights=(400e3, 380e3, 350e3, 320e3, 290e3, 275e3, 265e3, 250e3),
     sigmas_deg_s=(0.05, 0.1, 0.2),
     n: int = 300,
     *,
