@@ -238,18 +238,18 @@ def validity_command(args) -> int:
         validity.ratio(sat, H, atm)  # the atmosphere names an altitude outside its range
     sigmas = [_checks.check_real("--sigmas-deg", s_, 0.0, 10.0, lo_open=True, unit="deg/s") for s_ in args.sigmas_deg]
     model = full_model.FullModel(orbits=args.orbits)
-    out = _output(args, ["validity.json", "validity.png"])
+    out = _output(args, ["validity.png", "summary.json"])
     vmap = validity.validity_map(sat, key, heights, sigmas, args.n, atmosphere=atm, model=model, progress=not args.quiet)
     vmap.provenance["inputs"]["config"] = config
     threshold = vmap.threshold(validity.TOLERANCE_DEG)
     out.savefig("validity.png", figures.validity_map(vmap.table, validity.TOLERANCE_DEG, threshold))
-    out.write_json("validity.json", {"table": vmap.table, "threshold_ratio": threshold,
+    out.write_json("summary.json", {"table": vmap.table, "threshold_ratio": threshold,
                                      "tolerance_p90_deg": validity.TOLERANCE_DEG, "provenance": vmap.provenance})
     for p in vmap.table:
         print(f"{p['H_m'] / 1e3:6.0f} km  σ = {p['sigma_deg_s']:.3g}°/s  |a|/n² = {p['ratio']:7.3g}  "
               f"Δmean = {p['delta_mean_deg']:+6.2f}°  Δp90 = {p['delta_p90_deg']:+6.2f}°  KS = {p['ks']:.3f}")
     print(f"closed form within {validity.TOLERANCE_DEG:g}° (p90) above |a|/n² = {threshold:.3g} on this map; "
-          f"wrote {out.path / 'validity.json'} and validity.png")
+          f"wrote {out.path / 'validity.png'} and summary.json")
     return 0
 
 

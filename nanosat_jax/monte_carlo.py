@@ -556,6 +556,8 @@ def descent_study(
         fn, run_sampler, run_atmosphere = space_weather.descent_inputs(solar_activity, sampler, atmosphere, H_end, H0)
     full = _full_model_of(model, orbits)
     valid = _validity(satellite, H0, atmosphere, full)
+    if solar_activity is not None:
+        valid["atmosphere"] = "the template atmosphere's own indices (solar activity is drawn per sample)"
     args = (satellite, grid, run_atmosphere, beta_fn, substeps, coupling) + (() if full is None else (full,))
     samples = run_chunks(fn, args, run_sampler, key, n, progress, checkpoint_dir, worker=worker, max_samples=max_samples)
     if samples is None:
