@@ -70,6 +70,14 @@ def energy(alpha: Float[ArrayLike, "..."], alpha_dot: Float[ArrayLike, "..."], R
     return 0.5 * jnp.asarray(alpha_dot) ** 2 + effective_potential(alpha, R, G, a)
 
 
+def _rates(omega) -> Array:
+    """ω as an array of shape (..., 3); a last axis of another length is an error (shapes are static)."""
+    omega = jnp.asarray(omega)
+    if omega.ndim == 0 or omega.shape[-1] != 3:
+        raise ValueError(f"omega must have shape (..., 3) (ωx, ωy, ωz in rad/s), got shape {omega.shape}")
+    return omega
+
+
 def initial_rates(
     omega: Float[ArrayLike, "... 3"], phi0: Float[ArrayLike, "..."]
 ) -> tuple[Float[Array, "..."], Float[Array, "..."]]:
@@ -77,7 +85,7 @@ def initial_rates(
 
     α̇ = ωy cos φ + ωz sin φ (the article), ω⊥ = −ωy sin φ + ωz cos φ (orthogonal to it).
     """
-    omega = jnp.asarray(omega)
+    omega = _rates(omega)
     phi0 = jnp.asarray(phi0)
     wy, wz = omega[..., 1], omega[..., 2]
     return wy * jnp.cos(phi0) + wz * jnp.sin(phi0), -wy * jnp.sin(phi0) + wz * jnp.cos(phi0)
@@ -107,7 +115,7 @@ def motion_constants(
         E = (α̇0² + ω⊥0² + R²)/2 + a cos α0, and a = m0 q(H) S l / Jn (s⁻²).
     """
     atmosphere = USSA76() if atmosphere is None else atmosphere
-    omega = jnp.asarray(omega)
+    omega = _rates(omega)
     alpha0 = jnp.asarray(alpha0)
     a = satellite.restoring_coefficient(H, atmosphere)
     alpha_dot0, omega_perp0 = initial_rates(omega, phi0)

@@ -85,3 +85,15 @@ def test_restoring_coefficient_units():
     np.testing.assert_allclose(sat.restoring_coefficient(H, USSA76()), expected, rtol=1e-13)
     # SamSat-like at 380 km: aerodynamic frequency comparable to the orbital rate (docs/physics.md).
     assert 1e-4 < np.sqrt(-expected) < 1e-2
+
+
+def test_rates_of_the_wrong_shape_are_refused():
+    import pytest
+
+    from nanosat_jax.motion import initial_rates, motion_constants
+    from nanosat_jax.presets import samsat_qb50_like
+
+    with pytest.raises(ValueError, match=r"omega must have shape \(\.\.\., 3\)"):
+        motion_constants(np.zeros((4, 2)), 0.1, 0.2, samsat_qb50_like(), 300e3)
+    with pytest.raises(ValueError, match="omega"):
+        initial_rates(np.zeros(2), 0.0)
