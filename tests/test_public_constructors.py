@@ -1,0 +1,37 @@
+"""Public constructors as the README calls them raise no warning (warnings are errors here)."""
+
+import warnings
+
+import jax
+import numpy as np
+
+import nanosat_jax as nj
+from nanosat_jax import aero, full_model, geometry, presets, space_weather
+from nanosat_jax import design as D
+from nanosat_jax import probability as P
+
+
+def test_readme_constructors_are_warning_free():
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        sat = presets.samsat_qb50_like()
+        nj.Satellite.from_box(width=0.1, length=0.34, mass=2.0, cm_offset=0.05)
+        atm = nj.USSA76()
+        nj.NRLMSIS(f107=150, f107a=150, ap=15)
+        sampler = nj.SeparationSampler(nj.NormalRates.article(np.deg2rad(0.2)), alpha0=np.deg2rad(1.0))
+        nj.SeparationSampler(nj.NormalRates.article(4e-3), alpha0_range=(0.0, np.deg2rad(10)))
+        nj.SeparationSampler(nj.RayleighRates(np.deg2rad(0.2)), psi0=np.float64(0.3), frame="inertial")
+        nj.SeparationSampler(nj.UniformRates(1e-3, 2e-3, 2e-3))
+        full_model.FullModel(orbits=10)
+        full_model.FullModel.article(np.float64(3.0))
+        nj.Oscillation.from_alpha_max(np.deg2rad(40.0), 1e-3, 1.2e-3, sat.restoring_coefficient(380e3, atm))
+        geometry.cubesat(units=2, deployed_units=1, mass=2.0, deployed_mass=0.1, feather_count=4,
+                         feather_length=0.2, feather_cant=0.35, feather_mass=0.05)
+        aero.FlowModel(surface=aero.Diffuse.at_altitude(300e3, wall_temperature=300, accommodation=1.0),
+                       shadowing=aero.Shadowing(samples=4, width=0.0), roll=aero.RollQuadrature(8, 8))
+        req = D.Requirement(np.deg2rad(45), 0.9, 300e3, sampler, atm)
+        D.Requirement(np.deg2rad(45), 0.9, 300e3, sampler, atm, H_star=250e3)
+        base = D.CubeSatDesign(cm_x=0.0, feather_length=0.2, feather_cant=0.35, num=31)
+        D.Bounds(base.replace(cm_x=-0.02), base.replace(cm_x=0.10))
+        P.RateNoise.draw(req.sampler, jax.random.key(0), 16)
+        space_weather.SolarActivity.lognormal(median_f107=150, sigma_log=0.3, ap=15)
