@@ -93,7 +93,9 @@ def run(
     t = time.perf_counter()
     dH = 10e3
     report = (H, H_end_km * 1e3)
-    des = monte_carlo.descent_study(satellite, sampler, key, n, H, H_end_km * 1e3, dH, report, atmosphere, progress=progress)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # the same validity warning as the separation's
+        des = monte_carlo.descent_study(satellite, sampler, key, n, H, H_end_km * 1e3, dH, report, atmosphere, progress=progress)
     timings["descent_s"] = time.perf_counter() - t
 
     # 4. P(α_max ≤ α*) and its derivative with respect to the static margin Δ/l (m0 = −2Δ/l).
