@@ -51,9 +51,12 @@ __all__ = [
     "separation_outputs",
 ]
 
-DEFAULT_STEP = 0.05
-"""Radians turned per step at the bounding rate: ~125 steps per revolution. At this step α_max of
-a 10-orbit trajectory is within ~1e-9 rad of a tolerance-1e-12 adaptive reference (tests)."""
+DEFAULT_STEP = 0.35
+"""Radians turned per step at the bounding rate: ~18 steps per revolution. At this step α_max of
+a 10-orbit trajectory at 320 km (σ = 0.2°/s) is within ~1e-8 rad (99th percentile; ~1e-7 at
+worst) of a step-0.05 run, on the trajectories whose α_max is determined at all (tumblers near
+the separatrix are chaotic over 10 orbits: rounding alone moves their α_max).
+"""
 
 MAX_STEPS = 2**22
 """Step budget per trajectory: a guard against a runaway rate, reported as a non-finite result."""
@@ -155,55 +158,85 @@ def rate_bound(model: RigidBodyModel, y0) -> Array:
     return jnp.sqrt(jnp.where(delta == 0, axisymmetric, general)) + n
 
 
-def _hermite_extremes(c0, d0, s0, c1, d1, s1):
-    """(min, max) of the quintic Hermite interpolant on [0, 1] of values c, slopes d, curvatures s."""
-    b0, b1, b2 = c0, d0, 0.5 * s0
-    A = c1 - (b0 + b1 + b2)
-    B = d1 - (b1 + 2.0 * b2)
-    C = s1 - 2.0 * b2
-    b3 = 10.0 * A - 4.0 * B + 0.5 * C
-    b4 = -15.0 * A + 7.0 * B - C
-    b5 = 6.0 * A - 3.0 * B + 0.5 * C
-    p = lambda t: b0 + t * (b1 + t * (b2 + t * (b3 + t * (b4 + t * b5))))
-    dp = lambda t: b1 + t * (2.0 * b2 + t * (3.0 * b3 + t * (4.0 * b4 + t * 5.0 * b5)))
-    ddp = lambda t: 2.0 * b2 + t * (6.0 * b3 + t * (12.0 * b4 + t * 20.0 * b5))
+def _hermite_extremes(ends0, ends1, iters: int = 3):
+    """(min, max) over [0, 1] of the septic Hermite interpolant of (p, p', p'', p''') at both ends.
 
-    def stationary(lo_side):
-        # A sign change of the slope brackets a stationary point; Newton from the secant root of
-        # the slope, kept inside the bracket by bisection when a step leaves it.
-        has = (d0 < 0) & (d1 > 0) if lo_side else (d0 > 0) & (d1 < 0)
-        denom = jnp.where(has, d0 - d1, 1.0)
-        t = jnp.where(has, d0 / denom, 0.5)
-        lo, hi = jnp.zeros_like(t), jnp.ones_like(t)
-        for _ in range(5):
-            g = dp(t)
-            left = (g < 0) if lo_side else (g > 0)
-            lo, hi = jnp.where(left, t, lo), jnp.where(left, hi, t)
-            curv = ddp(t)
-            newton = t - g / jnp.where(curv == 0, 1.0, curv)
-            inside = (newton > lo) & (newton < hi) & jnp.isfinite(newton)
-            t = jnp.where(inside, newton, 0.5 * (lo + hi))
-        return jnp.where(has, p(t), c0)
+    ``ends0``, ``ends1``: the value and its first three derivatives, in units of the interval.
+    Only a sign change of the slope brackets an extremum (a step spans a fraction of a swing),
+    so one search serves both: Newton from the secant root of the slope, kept inside the shrinking
+    bracket by bisection. The bracket ends are accepted as Newton iterates: a converged iterate
+    that lands on one must stay there, not be bisected away.
+    """
+    (c0, d0, s0, j0), (c1, d1, s1, j1) = ends0, ends1
+    b = [c0, d0, 0.5 * s0, j0 / 6.0]
+    A = c1 - (b[0] + b[1] + b[2] + b[3])
+    B = d1 - (b[1] + 2.0 * b[2] + 3.0 * b[3])
+    C = s1 - (2.0 * b[2] + 6.0 * b[3])
+    D = j1 - 6.0 * b[3]
+    b += [
+        35.0 * A - 15.0 * B + 2.5 * C - D / 6.0,
+        -84.0 * A + 39.0 * B - 7.0 * C + 0.5 * D,
+        70.0 * A - 34.0 * B + 6.5 * C - 0.5 * D,
+        -20.0 * A + 10.0 * B - 2.0 * C + D / 6.0,
+    ]
+    slope = [k * bk for k, bk in enumerate(b)][1:]
+    curvature = [k * bk for k, bk in enumerate(slope)][1:]
 
-    return jnp.minimum(jnp.minimum(c0, c1), stationary(True)), jnp.maximum(jnp.maximum(c0, c1), stationary(False))
+    def horner(cs, t):
+        r = cs[-1]
+        for ck in cs[-2::-1]:
+            r = ck + t * r
+        return r
+
+    has = d0 * d1 < 0
+    is_min = d0 < 0
+    sign = jnp.where(is_min, 1.0, -1.0)  # sign · slope < 0 left of the stationary point
+    t = jnp.where(has, d0 / jnp.where(has, d0 - d1, 1.0), 0.5)
+    lo, hi = jnp.zeros_like(t), jnp.ones_like(t)
+    for _ in range(iters):
+        g = horner(slope, t)
+        left = sign * g < 0
+        lo, hi = jnp.where(left, t, lo), jnp.where(left, hi, t)
+        curv = horner(curvature, t)
+        newton = t - g / jnp.where(curv == 0, 1.0, curv)
+        inside = (newton >= lo) & (newton <= hi) & jnp.isfinite(newton)
+        t = jnp.where(inside, newton, 0.5 * (lo + hi))
+    p = horner(b, t)
+    ends_lo, ends_hi = jnp.minimum(c0, c1), jnp.maximum(c0, c1)
+    return jnp.where(has & is_min, jnp.minimum(ends_lo, p), ends_lo), jnp.where(has & ~is_min, jnp.maximum(ends_hi, p), ends_hi)
 
 
 def _dopri8():
-    """Dormand–Prince 8(7) coefficients (diffrax's tableau), as Python floats for unrolled stages."""
+    """Dormand–Prince 8(7) (diffrax's tableau): the stage matrix A (s × s, zero on and above the
+    diagonal) and the weights b, as NumPy arrays."""
     tab = diffrax.Dopri8().tableau
-    return [np.asarray(a).tolist() for a in tab.a_lower], np.asarray(tab.b_sol).tolist()
+    s = len(tab.a_lower) + 1
+    A = np.zeros((s, s))
+    for i, row in enumerate(tab.a_lower):
+        A[i + 1, : len(row)] = np.asarray(row)
+    return A, np.asarray(tab.b_sol, dtype=float)
 
 
 _A, _B = _dopri8()
 
 
-def _rk_step(field, y, dt):
-    """One explicit Runge–Kutta step of the Dopri8 tableau on a tuple of scalars."""
-    ks = [field(y)]
-    for row in _A:
-        yi = tuple(yj + dt * sum(c * k[j] for c, k in zip(row, ks) if c != 0.0) for j, yj in enumerate(y))
-        ks.append(field(yi))
-    return tuple(yj + dt * sum(b * k[j] for b, k in zip(_B, ks) if b != 0.0) for j, yj in enumerate(y))
+def _rk_step(field, y, dt, k1):
+    """One Dopri8 step on a tuple of scalars, given the first stage k1 = field(y).
+
+    The stages are a scan (unrolled) over the rows of A with each component's stages in a
+    buffer: writing a stage into the buffer makes XLA keep it, instead of re-deriving it inside
+    every later stage's fused kernel (a fully unrolled sum compiled for minutes and recomputed
+    the step many times over). The zeros of A above the diagonal multiply stages not yet written.
+    """
+    A, B = jnp.asarray(_A), jnp.asarray(_B)
+    stages = tuple(jnp.zeros(A.shape[0], jnp.float64).at[0].set(k) for k in k1)
+
+    def stage(stages, i):
+        yi = tuple(yj + dt * jnp.sum(A[i] * kj) for yj, kj in zip(y, stages))
+        return tuple(kj.at[i].set(f) for kj, f in zip(stages, field(yi))), None
+
+    stages, _ = jax.lax.scan(stage, stages, jnp.arange(1, A.shape[0]), unroll=A.shape[0] - 1)
+    return tuple(yj + dt * jnp.sum(B * kj) for yj, kj in zip(y, stages))
 
 
 def integrate(
@@ -234,24 +267,29 @@ def integrate(
         w, v, r = model.components(y[0:3], y[3:6], y[6:9])
         return (*w, *v, *r, beta(y[3:6]))
 
-    def derivatives(y):
-        # cos α = e_Vx and its first two time derivatives along the flow.
+    def acceleration(y):
+        return jax.jvp(field, (y,), (field(y),))[1]
+
+    def ends(y):
+        # The field at y (the next step's first stage) and cos α = e_Vx with its first three
+        # time derivatives along the flow, scaled to the step: d^k/dt^k · dt^k.
         f = field(y)
-        _, df = jax.jvp(field, (y,), (f,))
-        return y[3], f[3], df[3]
+        d2 = jax.jvp(field, (y,), (f,))[1]
+        d3 = jax.jvp(acceleration, (y,), (f,))[1]
+        return f, (y[3], f[3] * dt, d2[3] * dt**2, d3[3] * dt**3)
 
     y = tuple(jnp.asarray(x, dtype=jnp.float64) for v in y0 for x in v) + (jnp.zeros((), jnp.float64),)
-    c, d, s = derivatives(y)
+    f, e = ends(y)
 
     def body(carry):
-        k, y, c, d, s, lo, hi = carry
-        y1 = _rk_step(field, y, dt)
-        c1, d1, s1 = derivatives(y1)
-        step_lo, step_hi = _hermite_extremes(c, d * dt, s * dt**2, c1, d1 * dt, s1 * dt**2)
-        return k + 1, y1, c1, d1, s1, jnp.minimum(lo, step_lo), jnp.maximum(hi, step_hi)
+        k, y, f, e, lo, hi = carry
+        y1 = _rk_step(field, y, dt, f)
+        f1, e1 = ends(y1)
+        step_lo, step_hi = _hermite_extremes(e, e1)
+        return k + 1, y1, f1, e1, jnp.minimum(lo, step_lo), jnp.maximum(hi, step_hi)
 
-    carry = (jnp.zeros((), jnp.float64), y, c, d, s, c, c)
-    k, y, _, _, _, lo, hi = jax.lax.while_loop(lambda carry: carry[0] < n_steps, body, carry)
+    carry = (jnp.zeros((), jnp.float64), y, f, e, e[0], e[0])
+    k, y, _, _, lo, hi = jax.lax.while_loop(lambda carry: carry[0] < n_steps, body, carry)
     return Trajectory(
         alpha_max=jnp.arccos(jnp.clip(lo, -1.0, 1.0)),
         alpha_min=jnp.arccos(jnp.clip(hi, -1.0, 1.0)),
