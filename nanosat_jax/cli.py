@@ -1,6 +1,6 @@
 """Command line ``nanosat-jax``.
 
-- ``demo``: direct integration of eq. (1) for separations of the preset (the main job);
+- ``demo``: the main job, the mission of the preset end to end (`nanosat_jax.demo`);
 - ``separation``, ``descent``, ``figures``: the Monte Carlo studies driven by a TOML
   config (`nanosat_jax.config`; embedded defaults without ``--config``), by the closed form or, with
   ``--model full --orbits N``, the full model (`full_model`);
@@ -27,7 +27,8 @@ import numpy as np
 EXIT_USER_ERROR = 2
 EXIT_INTERNAL_ERROR = 1
 
-DEMO_UNITS = {"alpha_max_deg": "deg", "omega": "rad/s", "phi0": "rad", "alpha0": "rad"}
+DEMO_UNITS = {"alpha_max": "rad", "beta_bar": "m^2/kg", "alpha_max_eq1_subsample": "rad", "alpha_max_full_subsample": "rad",
+              "beta_bar_full_subsample": "m^2/kg", "heights": "m", "mean_beta_bar_vs_height": "m^2/kg", "lifetime": "s"}
 """Units of the arrays of the demo's samples.npz."""
 
 
@@ -41,111 +42,55 @@ def _check_demo_args(args):
     from . import _checks, config as cfg
     from .atmosphere import USSA76
 
-    _checks.check_count("--samples", args.samples, 1, None if args.allow_huge else cfg.MAX_N)
-    _checks.check_count("--chunk", args.chunk, 1)
-    _checks.check_count("--periods", args.periods, 1, 10_000)
+    _checks.check_count("--samples", args.samples, 2, None if args.allow_huge else cfg.MAX_N)
+    if args.subsample is None:
+        args.subsample = min(200, args.samples)
+    _checks.check_count("--subsample", args.subsample, 1, min(args.samples, 65_536))
+    _checks.check_real("--orbits", args.orbits, 0.0, 1000.0, lo_open=True, unit="orbital periods")
+    _checks.check_real("--alpha-star-deg", args.alpha_star_deg, 0.0, 180.0, lo_open=True, hi_open=True, unit="deg")
     _checks.check_count("--seed", args.seed, 0, 2**32 - 1)
     _checks.check_real("--sigma-deg", args.sigma_deg, 0.0, 360.0, lo_open=True, unit="deg/s")
     _checks.check_real("--alpha0-deg", args.alpha0_deg, 0.0, 180.0, hi_open=True, unit="deg")
     atm = USSA76()
     _checks.check_real("--altitude-km", args.altitude_km, atm.h_min / 1e3, atm.h_max / 1e3, unit="km (the USSA76 range)")
+    _checks.check_real("--h-end-km", args.h_end_km, atm.h_min / 1e3, args.altitude_km, hi_open=True,
+                       unit="km (in the USSA76 range, below --altitude-km)")
 
 
 def demo(args) -> int:
-    """Separation of a SamSat-QB50-like CubeSat: direct integration of eq. (1) for N samples."""
+    """The mission end to end on the embedded defaults (`nanosat_jax.demo`)."""
     _check_demo_args(args)
-    out = _output(args, ["demo.png", "summary.json", "samples.npz"])
-    import jax
-    import jax.numpy as jnp
+    out = _output(args, ["demo.png", "samples.npz", "summary.json"])
     import matplotlib
 
     matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-    from tqdm.auto import tqdm
-
-    from . import _checks, integrate, motion, provenance
-    from .atmosphere import USSA76
-    from .presets import samsat_qb50_like
+    from . import _checks, demo as demo_module
 
     _checks.require_x64("nanosat-jax demo")
-    satellite, atmosphere = samsat_qb50_like(), USSA76()
-    sigma = np.deg2rad(args.sigma_deg)
-    key = jax.random.PRNGKey(args.seed)
-    k_omega, k_phi = jax.random.split(key)
-    # The article's sampler: normal rate components, σ_x = σ/3, α0 = 1°, φ0 uniform.
-    omega = sigma * jax.random.normal(k_omega, (args.samples, 3)) * jnp.array([1 / 3, 1.0, 1.0])
-    phi0 = jax.random.uniform(k_phi, (args.samples,), maxval=2 * np.pi)
-    alpha0 = jnp.full((args.samples,), np.deg2rad(args.alpha0_deg))
-    a = float(satellite.restoring_coefficient(args.altitude_km * 1e3, atmosphere))
-    t1 = args.periods * 2 * np.pi / np.sqrt(-a)
-    save = integrate.SaveExtremes(num=256 * args.periods)
-
-    start = time.perf_counter()
-    alpha_max = []
-    with tqdm(total=args.samples, unit="sample", disable=args.quiet, file=sys.stderr, desc="integrating") as bar:
-        for lo in range(0, args.samples, args.chunk):
-            sl = slice(lo, lo + args.chunk)
-            res = integrate.simulate_separation(
-                satellite, omega[sl], alpha0[sl], phi0[sl], args.altitude_km * 1e3, t1, atmosphere, save, rtol=1e-8, atol=1e-10
-            )
-            alpha_max.append(np.asarray(res.alpha_max))
-            bar.update(alpha_max[-1].size)
-    alpha_max = np.rad2deg(np.concatenate(alpha_max))
-    elapsed = time.perf_counter() - start
-    if np.isnan(alpha_max).any():
-        raise ValueError(f"the integration gave NaN α_max for {int(np.isnan(alpha_max).sum())} samples: inputs outside the model's domain")
-
-    # One trajectory in time, for the figure.
-    ts = jnp.linspace(0.0, t1, 2000)
-    R, G, _, _ = motion.motion_constants(omega[0], alpha0[0], phi0[0], satellite, args.altitude_km * 1e3, atmosphere)
-    alpha_dot0, _ = motion.initial_rates(omega[0], phi0[0])
-    trace = integrate.simulate_angle_of_attack(R, G, a, alpha0[0], alpha_dot0, t1, integrate.SaveSeries(ts))
-
-    fig, (ax1, ax2) = plt.subplots(1, 2, figsize=(11, 4))
-    ax1.plot(np.asarray(ts) / 3600, np.rad2deg(np.abs(np.asarray(trace[0]))))
-    ax1.set(xlabel="time, h", ylabel="angle of attack α, deg", title="one separation, eq. (1)")
-    x = np.sort(alpha_max)
-    ax2.step(x, np.arange(1, x.size + 1) / x.size, where="post")
-    ax2.set(xlabel="α_max, deg", ylabel="P(α_max ≤ α)", title=f"{args.samples} samples, σ = {args.sigma_deg}°/s")
-    for ax in (ax1, ax2):
-        ax.grid(alpha=0.3)
-    fig.tight_layout()
-
-    summary = {
-        "alpha_max_deg": {
-            "mean": float(alpha_max.mean()),
-            "std": float(alpha_max.std()),
-            "p50": float(np.percentile(alpha_max, 50)),
-            "p90": float(np.percentile(alpha_max, 90)),
-            "p99": float(np.percentile(alpha_max, 99)),
-            "fraction_above_90": float(np.mean(alpha_max > 90.0)),
-        },
-        "a_per_s2": a,
-        "integrated_time_s": t1,
-        "wall_time_s": elapsed,
-        "units": DEMO_UNITS,
-        "provenance": provenance.record(
-            command="demo",
-            samples=args.samples,
-            seed=args.seed,
-            sigma_deg_per_s=args.sigma_deg,
-            sigma_x_deg_per_s=args.sigma_deg / 3,
-            alpha0_deg=args.alpha0_deg,
-            altitude_km=args.altitude_km,
-            periods=args.periods,
-            satellite=satellite.describe(),
-            atmosphere=atmosphere.describe(),
-            integrator="diffrax Dopri8, PID rtol=1e-8 atol=1e-10, SaveExtremes",
-        ),
-    }
-    samples = {"alpha_max_deg": alpha_max, "omega": np.asarray(omega), "phi0": np.asarray(phi0), "alpha0": np.asarray(alpha0)}
+    summary, samples, fig = demo_module.run(
+        n=args.samples, subsample=args.subsample, sigma_deg=args.sigma_deg, alpha0_deg=args.alpha0_deg,
+        altitude_km=args.altitude_km, H_end_km=args.h_end_km, alpha_star_deg=args.alpha_star_deg,
+        orbits=args.orbits, seed=args.seed, progress=not args.quiet,
+    )  # fmt: skip
+    summary["units"] = DEMO_UNITS
     _write(out, summary, samples, {"demo": fig}, DEMO_UNITS, announce=False)
-    s = summary["alpha_max_deg"]
+    sep, cc, des, req = summary["separation"], summary["cross_check"], summary["descent"], summary["requirement"]
+    if "warning" in sep["validity"]:
+        print(f"warning: {sep['validity']['warning']}", file=sys.stderr)
     print(
-        f"SamSat-QB50-like at {args.altitude_km:g} km, σ = {args.sigma_deg}°/s, {args.samples} samples in {elapsed:.1f} s:\n"
-        f"  α_max mean {s['mean']:.1f}°, median {s['p50']:.1f}°, 90% {s['p90']:.1f}°, 99% {s['p99']:.1f}°; "
-        f"{100 * s['fraction_above_90']:.1f}% above 90°\n"
-        f"  wrote {out.path / 'demo.png'}, {out.path / 'summary.json'}, {out.path / 'samples.npz'}"
+        f"SamSat-QB50-like at {args.altitude_km:g} km, σ = {args.sigma_deg}°/s, {args.samples} separations "
+        f"in {summary['timings_s']['total']:.0f} s:\n"
+        f"  closed form: α_max mean {sep['alpha_max_deg']['mean']:.1f}°, 90% {sep['alpha_max_deg']['p90']:.1f}°; "
+        f"β̄ mean {sep['beta_bar_mean_m2_kg']:.4f} m²/kg (|a|/n² = {sep['validity']['abs_a_over_n2']:.2g})\n"
+        f"  first {cc['subsample']}: eq. (1) integrated = closed form to {cc['eq1_minus_closed_form_max_abs_rad']:.1e} rad "
+        f"({cc['eq1_compared_below_178_deg']} below 178°); "
+        f"full model (orbit rotation, gravity gradient) α_max mean {cc['full_model_alpha_max_deg']['mean']:.1f}° "
+        f"vs {cc['closed_form_alpha_max_deg']['mean']:.1f}°\n"
+        f"  descent to {des['H_end_km']:g} km: lifetime median {des['lifetime_days']['p50']:.1f} days "
+        f"(5–95%: {des['lifetime_days']['p5']:.1f}–{des['lifetime_days']['p95']:.1f})\n"
+        f"  P(α_max ≤ {req['alpha_star_deg']:g}°) = {req['P_alpha_max_le_alpha_star']:.3f} ± {req['standard_error']:.1e}, "
+        f"dP/d(Δ/l) = {req['dP_d_static_margin']:.2f}\n"
+        f"  wrote {out.path / 'demo.png'}, {out.path / 'samples.npz'}, {out.path / 'summary.json'}"
     )
     return 0
 
@@ -368,14 +313,16 @@ def main(argv=None) -> int:
     common.add_argument("--allow-huge", action="store_true", help="allow more samples than the default bound (1e8)")
     parser = argparse.ArgumentParser(prog="nanosat-jax", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     sub = parser.add_subparsers(dest="command", required=True)
-    p = sub.add_parser("demo", parents=[common], help="separation study of the SamSat-QB50-like preset by direct integration")
-    p.add_argument("--samples", type=int, default=1000)
-    p.add_argument("--chunk", type=int, default=250, help="samples per compiled batch (bounds memory)")
+    p = sub.add_parser("demo", parents=[common], help="the mission of the SamSat-QB50-like preset end to end (about a minute)")
+    p.add_argument("--samples", type=int, default=10_000, help="separations by the closed form")
+    p.add_argument("--subsample", type=int, default=None, help="of them, integrated directly (eq. 1 and the full model); default min(200, --samples)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--sigma-deg", type=float, default=0.2, help="σ of ωy, ωz in deg/s (σx = σ/3)")
     p.add_argument("--alpha0-deg", type=float, default=1.0, help="initial angle of attack, deg, in [0, 180)")
-    p.add_argument("--altitude-km", type=float, default=380.0)
-    p.add_argument("--periods", type=int, default=10, help="integrated time in small-amplitude periods")
+    p.add_argument("--altitude-km", type=float, default=380.0, help="separation altitude")
+    p.add_argument("--h-end-km", type=float, default=230.0, help="end of the descent")
+    p.add_argument("--alpha-star-deg", type=float, default=90.0, help="the requirement's α*, deg")
+    p.add_argument("--orbits", type=float, default=10.0, help="horizon of the direct integrations, orbital periods")
     p.add_argument("--out", default="nanosat_jax_demo")
     p.set_defaults(func=demo)
     for name, func, help_ in (

@@ -88,6 +88,7 @@ def run(
     # Eq. (1) continues α past π on a swing over the top; the angle of attack then reaches π.
     eq1_max = np.minimum(np.asarray(eq1.alpha_max), np.pi)
     full_max = np.asarray(full["alpha_max"])
+    below = cf_sub < np.deg2rad(178.0)
 
     # 3. Descent by the averaged (drag-coupled adiabatic) path.
     t = time.perf_counter()
@@ -125,7 +126,10 @@ def run(
             "subsample": subsample, "horizon_orbits": orbits,
             "closed_form_alpha_max_deg": _percentiles_deg(cf_sub),
             "eq1_direct_alpha_max_deg": _percentiles_deg(eq1_max),
-            "eq1_minus_closed_form_max_abs_rad": float(np.max(np.abs(eq1_max - cf_sub))),
+            # Near 180° the direct integration meets the stiff centrifugal barrier (G ≈ −R) and
+            # loses digits; the closed form does not. The agreement is stated below 178°.
+            "eq1_minus_closed_form_max_abs_rad": float(np.max(np.abs(eq1_max - cf_sub)[below], initial=0.0)),
+            "eq1_compared_below_178_deg": int(below.sum()),
             "full_model_alpha_max_deg": _percentiles_deg(full_max),
             "full_model_beta_bar_mean_m2_kg": float(np.mean(full["beta_bar"])),
         },

@@ -36,6 +36,7 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, ArrayLike, Float
 
+from . import _checks
 from .averaging import Oscillation
 from .orbit import orbital_rate
 from .rigid_body import RigidBodyModel, jacobi_integral, osculating_state
@@ -344,6 +345,8 @@ def separation_outputs(
         oscillation stays below 180°; ``jacobi_drift``, the change of the Jacobi integral over
         the horizon relative to |a| + ω·Jω (an accuracy check); ``steps``.
     """
+    _checks.require_x64("full_model.separation_outputs")
+    _checks.check_float64("full_model.separation_outputs: inputs", (satellite, states))
     traj, rb, y0 = run(satellite, states, H, atmosphere, beta_fn, model)
     osc = handover(rb, traj.final)
     alpha, alpha_dot, omega_perp, R = osculating_state(rb, traj.final)

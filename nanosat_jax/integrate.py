@@ -21,6 +21,7 @@ import jax
 import jax.numpy as jnp
 from jaxtyping import Array, ArrayLike, Float
 
+from . import _checks
 from .motion import angular_acceleration, motion_constants, initial_rates
 from .orbit import circular_velocity, dynamic_pressure, gravity
 from .rigid_body import RigidBodyModel, angle_of_attack
@@ -177,7 +178,14 @@ def simulate_angle_of_attack(
         The state (α, α̇) as saved, with the batch shape leading; α is a signed planar angle when
         the motion passes through α = 0 (G = R), so the angle of attack is |α|.
     """
+    _guard("simulate_angle_of_attack", (R, G, a, alpha0, alpha_dot0))
     return _aoa_batch(R, G, a, alpha0, alpha_dot0, _time(t1), save, rtol, atol, dt, max_steps)
+
+
+def _guard(where, inputs):
+    # float64 on, and no float32 array made before it was: the physics needs 15 digits.
+    _checks.require_x64(where)
+    _checks.check_float64(f"{where}: inputs", inputs)
 
 
 def _time(t1):
@@ -211,6 +219,7 @@ def simulate_separation(
     The batch entry point: computes (R, G, E, a) by `motion_constants` and calls
     `simulate_angle_of_attack` (``solver_options`` go there). Returns what ``save`` keeps.
     """
+    _guard("simulate_separation", (omega, alpha0, phi0, satellite))
     R, G, _, a = motion_constants(omega, alpha0, phi0, satellite, H, atmosphere)
     alpha_dot0, _ = initial_rates(omega, phi0)
     return simulate_angle_of_attack(R, G, a, alpha0, alpha_dot0, t1, save, **solver_options)
@@ -233,6 +242,7 @@ def simulate_rigid_body(
     ``model``'s array fields may carry the same batch shape (or broadcast). Returns the state tuple
     (ω, e_V, e_R) as saved (`SaveExtremes` tracks α = angle between x and e_V).
     """
+    _guard("simulate_rigid_body", (model, omega0, e_V0, e_R0))
     return _rigid_batch(model, jnp.asarray(omega0), jnp.asarray(e_V0), jnp.asarray(e_R0), _time(t1), save, rtol, atol, dt, max_steps)
 
 
@@ -276,6 +286,7 @@ def simulate_descent(
     Eq. (2): Ḣ = −2 β(α) q(H) V(H) / g(H), β(α) from ``satellite.ballistic_coefficient``;
     R and G stay constant (docs/physics.md). Units: rad, rad/s, m, s. Returns the state as saved.
     """
+    _guard("simulate_descent", (satellite, R, G, alpha0, alpha_dot0, H0))
     return _descent_batch(satellite, atmosphere, R, G, alpha0, alpha_dot0, H0, _time(t1), save, rtol, atol, dt, max_steps)
 
 

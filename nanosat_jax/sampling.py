@@ -173,8 +173,9 @@ class SeparationSampler(eqx.Module):
             raise ValueError(f"SeparationSampler.frame must be one of {FRAMES}, got {self.frame!r}")
 
     def sample(self, key: PRNGKeyArray, n: int) -> SeparationStates:
-        if n <= 0:
-            raise ValueError(f"number of samples must be positive, got {n}")
+        from . import _checks
+
+        n = _checks.check_count("SeparationSampler.sample: n", n, 1)
         k_rates, k_alpha, k_phi = jax.random.split(key, 3)
         omega = self.rates.sample(k_rates, n)
         if self.alpha0_range is None:

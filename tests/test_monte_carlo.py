@@ -13,7 +13,7 @@ import pytest
 from scipy import stats
 
 import nanosat_jax as nj
-from nanosat_jax import cli, integrate, monte_carlo, motion, sampling
+from nanosat_jax import _io, cli, integrate, monte_carlo, motion, sampling
 from nanosat_jax.presets import samsat_qb50_like
 
 SAT = samsat_qb50_like()
@@ -99,10 +99,11 @@ def test_checkpoints_are_reused_on_resume(tmp_path):
     for k in full:
         np.testing.assert_array_equal(full[k], resumed[k])
     # The first block really is read back, not recomputed: a marked checkpoint shows through.
-    with np.load(blocks[0]) as data:
-        marked = {k: data[k] for k in data.files}
+    # (Written through the store, so its checksum is valid: a hand-edited file would be recomputed.)
+    store = _io.CheckpointStore(tmp_path, json.loads((tmp_path / "stamp.json").read_text()))
+    marked = store.load(0, monte_carlo.BLOCK)
     marked["beta_bar"] = marked["beta_bar"] * 0 - 1.0
-    np.savez(blocks[0], **marked)
+    store.save(0, monte_carlo.BLOCK, marked)
     again = monte_carlo.run_chunks(fn, args, smp, jax.random.PRNGKey(1), n, progress=False, checkpoint_dir=tmp_path)
     assert np.all(again["beta_bar"][: monte_carlo.BLOCK] == -1.0)
 
