@@ -49,10 +49,12 @@ nav:
       - descent: api/descent.md
       - sampling: api/sampling.md
       - monte_carlo: api/monte_carlo.md
+      - multifidelity: api/multifidelity.md
       - statistics: api/statistics.md
       - figures: api/figures.md
       - probability: api/probability.md
       - design: api/design.md
+      - demo: api/demo.md
       - config: api/config.md
       - cli: api/cli.md
       - provenance: api/provenance.md
