@@ -5,6 +5,9 @@ keys are errors (a typo must not silently fall back to a default). Example::
 
     [satellite]
     preset = "samsat_qb50_like"        # or: box = { width = 0.1, length = 0.34, mass = 2.0, cm_offset = 0.034 }
+    # or a CAD model (nanosat_jax.mesh; a relative path is taken from the working directory):
+    # mesh = { file = "sat.stl", units = "mm", axis = "z", mass = 4.0, center_of_mass = [0.02, 0, 0] }
+    # (optional: mass_model = "solid" | "shell", rotation = [[...], [...], [...]], inertia, ref_area, ref_length)
 
     [atmosphere]
     model = "USSA76"                   # or "NRLMSIS" with f107 = 150, f107a = 150, ap = 15
@@ -55,7 +58,7 @@ DEFAULTS = {
     "figures": {"sigmas_deg_s": [0.05, 0.1, 0.2, 0.3]},
 }
 _ALLOWED = {
-    "satellite": {"preset", "box"},
+    "satellite": {"preset", "box", "mesh"},
     "atmosphere": {"model", "f107", "f107a", "ap", "date", "space_weather"},
     "sampler": {"law", "sigma_deg_s", "sigma_x_deg_s", "alpha0_deg", "alpha0_range_deg"},
     "study": {"n", "seed", "altitude_km", "beta"},
@@ -140,8 +143,17 @@ def _altitude_range_km(config) -> tuple[float, float]:
 def validate(config: dict, allow_huge: bool = False) -> None:
     """ValueError (one line: section, key, value, allowed range) for any invalid entry of ``config``."""
     sat = config["satellite"]
-    if "box" in sat and "preset" in sat:
-        raise ValueError("[satellite] takes either preset or box, not both")
+    if len({"box", "preset", "mesh"} & set(sat)) > 1:
+        raise ValueError(f"[satellite] takes one of preset, box or mesh, got {sorted(sat)}")
+    if "mesh" in sat:
+        m = sat["mesh"]
+        required = {"file", "mass"}
+        optional = {"units", "axis", "rotation", "center_of_mass", "inertia", "mass_model", "ref_area", "ref_length"}
+        if not isinstance(m, dict) or not required <= set(m) or set(m) - required - optional:
+            raise ValueError(f"[satellite] mesh must be a table with {sorted(required)} (optional {sorted(optional)}), got {m!r}")
+        if not isinstance(m["file"], str) or not Path(m["file"]).is_file():
+            raise ValueError(f"[satellite] mesh.file: no mesh file at {m['file']!r}")
+        _real("satellite", "mesh.mass", m["mass"], 0.0, 1000.0, "kg", lo_open=True)
     if "preset" in sat:
         _checks.check_choice(_key("satellite", "preset"), sat["preset"], ("samsat_qb50_like",))
     if "box" in sat:
@@ -229,6 +241,12 @@ def satellite(config: dict):
     from .satellite import Satellite
 
     sat_cfg = config["satellite"]
+    if "mesh" in sat_cfg:
+        from . import mesh
+
+        kwargs = dict(sat_cfg["mesh"])
+        geo = mesh.from_file(kwargs.pop("file"), **kwargs)
+        return Satellite.from_geometry(geo), lambda alpha: aero.ballistic_coefficient(geo, alpha)
     if "box" in sat_cfg:
         b = sat_cfg["box"]
         sat = Satellite.from_box(**b)

@@ -407,9 +407,31 @@ def optimise_multistart(objective, constraints, starts: Sequence[CubeSatDesign],
     return min(feasible, key=lambda r: r.objective), results
 
 
-def confirm(design: CubeSatDesign, req: Requirement, key: PRNGKeyArray, n: int = 100_000) -> dict:
-    """Independent plain Monte Carlo of an optimum: fresh samples, indicator counts (no
-    conditioning, no smoothing). Returns P̂, its standard error, E[β̄] and its standard error."""
+def confirm(design: CubeSatDesign, req: Requirement, key: PRNGKeyArray, n: int = 100_000, model=None,
+            n_full: int = 1_000) -> dict:
+    """Independent check of an optimum on fresh samples: P̂ = P(α_max ≤ α*), its standard error
+    ``p_se``, E[β̄] (m²/kg) and ``beta_se``.
+
+    ``model=None``: plain Monte Carlo of the closed form on n samples, indicator counts (no
+    conditioning, no smoothing). ``model=full_model.FullModel(...)``: the same quantities under
+    the full model (flow turning with the orbit, gravity gradient, over its horizon) by the
+    multi-fidelity estimate `multifidelity.separation_estimates` — the closed form on the n
+    samples as the control variate of the full model on the first ``n_full`` of them (difference
+    estimator, exactly unbiased) — with its ``correlation`` and ``variance_reduction`` (for P);
+    at the separation altitude only (``req.H_star`` None or H)."""
+    if model is not None:
+        from . import multifidelity
+
+        if req.H_star is not None and req.H_star != req.H:
+            raise ValueError(f"confirm: the full model runs at the separation altitude H = {req.H} m, "
+                             f"got a requirement at H_star = {req.H_star} m")
+        est = multifidelity.separation_estimates(design.satellite(), req.sampler, key, N=n, n=n_full, H=req.H,
+                                                 atmosphere=req.atmosphere, model=model, alpha_star=req.alpha_star,
+                                                 percentiles=())
+        p = est.probability[req.alpha_star]
+        return {"p": p.value, "p_se": p.se, "beta": est.beta_bar.value, "beta_se": est.beta_bar.se, "n": n,
+                "n_full": n_full, "correlation": p.correlation, "variance_reduction": p.variance_reduction,
+                "estimator": "multi-fidelity (difference, λ = 1)", "model": model.describe()}
     out = probability.plain_monte_carlo(design.satellite(), req.sampler, key, n, req.alpha_star, req.H, req.atmosphere,
                                         H_star=req.H_star, coupling=req.coupling)
     out.pop("alpha_max")

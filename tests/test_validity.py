@@ -92,3 +92,22 @@ def test_cli_separation_full_model(tmp_path):
     summary = json.loads((out / "summary.json").read_text())
     assert summary["provenance"]["inputs"]["model"]["orbits"] == 0.5
     assert "warning" not in summary["summary"]["validity"]
+
+
+def test_cli_study_of_a_cad_model(tmp_path):
+    """[satellite] mesh: the shipped 3U OBJ with its centre of mass 2 cm ahead is the box satellite
+    (m0 = −2Δ/l of the box primitive) in a CLI study."""
+    from pathlib import Path
+
+    obj = Path(__file__).parent.parent / "examples" / "meshes" / "cubesat_3u.obj"
+    config = tmp_path / "c.toml"
+    config.write_text(f'[satellite]\nmesh = {{ file = "{obj}", units = "mm", axis = "z", mass = 4.0, '
+                      'center_of_mass = [0.02, 0.0, 0.0] }\n[study]\nn = 16\naltitude_km = 250.0\n'
+                      '[descent]\nH_end_km = 240.0\ndH_km = 10.0\nreport_heights_km = [250, 240]\n')
+    out = tmp_path / "s"
+    assert cli.main(["separation", "--config", str(config), "--out", str(out), "--quiet"]) == 0
+    sat = json.loads((out / "summary.json").read_text())["provenance"]["inputs"]["satellite"]
+    np.testing.assert_allclose(sat["m0"], -2 * 0.02 / 0.3405, rtol=1e-6)
+    np.testing.assert_allclose(sat["mass"], 4.0)
+    config.write_text(f'[satellite]\nmesh = {{ file = "{tmp_path / "missing.stl"}", mass = 4.0 }}\n')
+    assert cli.main(["separation", "--config", str(config), "--out", str(tmp_path / "t"), "--quiet"]) == 2
