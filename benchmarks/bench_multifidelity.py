@@ -9,7 +9,7 @@ cost ratio at equal standard error (plain Monte Carlo needs n × variance reduct
 samples; the estimate took n full-model and N closed-form samples, each at its measured wall
 time per sample). The weights: λ = 1 (the default) and, from the same samples, λ̂*.
 
-    python benchmarks/bench_multifidelity.py [--N 1048576] [--n 512] [--orbits 10]
+    python benchmarks/bench_multifidelity.py [--N 65536] [--n 512] [--orbits 10]
 """
 
 import argparse
@@ -64,7 +64,7 @@ def report(name, out):
 
 def main():
     parser = argparse.ArgumentParser()
-    parser.add_argument("--N", type=int, default=2**20)
+    parser.add_argument("--N", type=int, default=2**16)
     parser.add_argument("--n", type=int, default=512)
     parser.add_argument("--orbits", type=float, default=10.0)
     parser.add_argument("--seed", type=int, default=0)

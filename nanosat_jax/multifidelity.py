@@ -1,8 +1,9 @@
 """Multi-fidelity Monte Carlo: the closed form on N draws as a control variate for the full model on n ≪ N.
 
 The closed form (`monte_carlo.separation_outputs`: the article's model, flow fixed, no gravity
-gradient) costs ~1e-7 s a sample; the full model (`full_model.separation_outputs`: the rigid body
-on its orbit over a horizon) ~1e-3–1e-2 s. Both are evaluated on the same draws X_1, …, X_N: the
+gradient) costs ~2·10⁻⁶ s a sample on one loaded CPU device; the full model
+(`full_model.separation_outputs`: the rigid body on its orbit over a horizon) ~4–7·10⁻³ s at 10
+orbits (benchmarks/bench_multifidelity.py). Both are evaluated on the same draws X_1, …, X_N: the
 closed form Y_c on all N, the full model Y_f on the first n. For any output g,
 
     μ̂_λ = mean_n(Y_f) + λ (mean_N(Y_c) − mean_n(Y_c))
