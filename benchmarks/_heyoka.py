@@ -98,3 +98,68 @@ def ensemble_grid(ta, R, G, alpha0, alpha_dot0, H0, grid):
             raise RuntimeError(f"heyoka stopped early: {run[1]}")
     states = np.stack([run[-1] for run in runs])
     return states[:, :, 0], MEGAMETRE * states[:, :, 2]
+
+
+class _Extremes:
+    """Non-terminal event callback: the running min and max of e_Vx at the stationary points of
+    e_Vx, read from heyoka's dense output at the event time."""
+
+    def __init__(self):
+        self.lo, self.hi = np.inf, -np.inf
+
+    def __call__(self, ta, time, d_sgn):
+        ta.update_d_output(time)
+        c = ta.d_output[3]
+        self.lo, self.hi = min(self.lo, c), max(self.hi, c)
+
+
+def full_model_integrator(model, beta_coeffs, t1: float, tol: float, compact_mode: bool = False):
+    """A `heyoka.taylor_adaptive` of the full model: `rigid_body.RigidBodyModel.components`
+    term for term (state ω, e_V, e_R in body axes, absolute rates) plus b with ḃ = β(e_Vx)/t1, so
+    b(t1) = β̄ stays O(1) in heyoka's mixed absolute/relative error norm. The extremes of
+    cos α = e_Vx are found by a non-terminal event on d(e_Vx)/dt = 0 (`_Extremes`)."""
+    wx, wy, wz, vx, vy, vz, rx, ry, rz, b = hy.make_vars("wx", "wy", "wz", "vx", "vy", "vz", "rx", "ry", "rz", "b")
+    a, n = float(model.a), float(model.orbital_rate)
+    d = float(model.asymmetry)
+    Jx, Jy, Jz = float(model.inertia_ratio), 1.0 + d, 1.0 - d
+    tx = (Jy - Jz) * wy * wz
+    ty = (Jz - Jx) * wz * wx + a * vz
+    tz = (Jx - Jy) * wx * wy - a * vy
+    if model.gravity_gradient:
+        g = 3.0 * n**2
+        tx = tx + g * (Jz - Jy) * ry * rz
+        ty = ty + g * (Jx - Jz) * rz * rx
+        tz = tz + g * (Jy - Jx) * rx * ry
+    px = n * (ry * vz - rz * vy) - wx
+    py = n * (rz * vx - rx * vz) - wy
+    pz = n * (rx * vy - ry * vx) - wz
+    beta = float(beta_coeffs[-1])
+    for k in beta_coeffs[-2::-1]:
+        beta = beta * vx + float(k)
+    rhs = [tx / Jx, ty / Jy, tz / Jz, py * vz - pz * vy, pz * vx - px * vz, px * vy - py * vx,
+           py * rz - pz * ry, pz * rx - px * rz, px * ry - py * rx, beta / t1]
+    system = list(zip([wx, wy, wz, vx, vy, vz, rx, ry, rz, b], rhs))
+    event = hy.nt_event(rhs[3], _Extremes())
+    return hy.taylor_adaptive(system, [0.0] * 10, tol=tol, nt_events=[event], compact_mode=compact_mode)
+
+
+def full_model_ensemble(ta, y0, t1: float):
+    """Propagate one copy of ``ta`` per initial state ``y0`` = (ω, e_V, e_R), each (n, 3), over
+    [0, t1] (s) with heyoka's thread-parallel ensemble; returns α_max, α_min (rad) and β̄."""
+    state = np.concatenate([np.asarray(x, dtype=float) for x in y0], axis=1)
+
+    def gen(ta, i):
+        ta.time = 0.0
+        ta.state[:] = np.concatenate([state[i], [0.0]])
+        ta.nt_events[0].callback.lo = ta.nt_events[0].callback.hi = state[i, 3]
+        return ta
+
+    runs = hy.ensemble_propagate_until(ta, t1, state.shape[0], gen)
+    lo, hi, bb = (np.empty(state.shape[0]) for _ in range(3))
+    for i, run in enumerate(runs):
+        if run[1] != hy.taylor_outcome.time_limit:
+            raise RuntimeError(f"heyoka stopped early: {run[1]}")
+        cb = run[0].nt_events[0].callback
+        c1 = run[0].state[3]
+        lo[i], hi[i], bb[i] = min(cb.lo, c1), max(cb.hi, c1), run[0].state[9]
+    return np.arccos(np.clip(lo, -1, 1)), np.arccos(np.clip(hi, -1, 1)), bb
