@@ -16,10 +16,15 @@ Integration. Each trajectory takes N equal steps of the 8th-order Dormand–Prin
 radians at the largest rate its energy allows (ωx is conserved for an axisymmetric body; the
 transverse rate can grow by the aerodynamic and gravity-gradient potential wells, 4|a| + 4n²(1 + |δ|)
 in ω², and with δ ≠ 0 energy can move between the axes). So a trajectory's numbers do not depend on
-the other trajectories in its batch, on the block size or on the device count. Between steps the
-extremes of cos α = e_Vx are found on the quintic Hermite interpolant of (cos α, its first and second
-time derivatives) at both step ends: the derivatives come from the vector field and one JVP of it,
-with an interpolation error of order (step)⁶ of the swing.
+the other trajectories in its batch, on the block size or on the device count (bit for bit in
+batches of two or more; a batch of one compiles to scalar code whose stage sums may round
+differently in the last bit). Between steps the extremes of cos α = e_Vx are found on the septic
+Hermite interpolant of (cos α, its first three time derivatives) at both step ends: the derivatives
+come from the vector field and two nested JVPs of it, with an interpolation error of order step⁸.
+
+Chaos: near the separatrix (tumblers at large σ) the full model is chaotic over a 10-orbit horizon,
+and α_max of such a trajectory changes by up to ~3e-3 rad with rounding alone; its distribution over
+the draws is what is meaningful there, not the single trajectory.
 
 Frames and ψ0 are the sampler's (`sampling`): rates relative to the orbital frame by default.
 """
@@ -73,7 +78,7 @@ class FullModel(eqx.Module):
         gravity_gradient: the gravity-gradient torque (needs ``orbit_rotation``).
         asymmetry: δ = (Jy − Jz)/(Jy + Jz) of the transverse inertias (|δ| < 1; the satellite's
             Jn is their mean).
-        step: radians turned per integration step at the bounding rate (accuracy ~ step⁶).
+        step: radians turned per integration step at the bounding rate (accuracy ~ step⁸).
     """
 
     orbits: float = eqx.field(static=True, default=10.0, converter=float)
@@ -115,7 +120,7 @@ class FullModel(eqx.Module):
             "asymmetry": self.asymmetry,
             "step_rad": self.step,
             "aerodynamic_moment": "m0 sin α (roll-averaged)",
-            "integrator": "Dopri8, fixed step per trajectory, quintic Hermite extremes",
+            "integrator": "Dopri8, fixed step per trajectory, septic Hermite extremes",
         }
 
 
