@@ -134,7 +134,7 @@ def test_sharded_over_four_host_devices_equals_unsharded(tmp_path):
     np.testing.assert_allclose(outputs[1], outputs[4], rtol=1e-13, atol=0)
 
 
-def test_cli_separation_writes_outputs_refuses_overwrite_and_rejects_typos(tmp_path):
+def test_cli_separation_writes_outputs_refuses_overwrite_and_rejects_typos(tmp_path, capsys):
     cfg = tmp_path / "study.toml"
     cfg.write_text("[study]\nn = 800\nseed = 3\n[sampler]\nsigma_deg_s = 0.1\n")
     out = tmp_path / "sep"
@@ -144,15 +144,16 @@ def test_cli_separation_writes_outputs_refuses_overwrite_and_rejects_typos(tmp_p
     assert (out / "alpha_max.png").stat().st_size > 0 and (out / "beta_bar.png").stat().st_size > 0
     with np.load(out / "samples.npz") as data:
         first = data["beta_bar"].copy()
-    with pytest.raises(SystemExit, match="--force"):
-        cli.main(["separation", "--config", str(cfg), "--out", str(out)])
+    capsys.readouterr()
+    assert cli.main(["separation", "--config", str(cfg), "--out", str(out)]) == cli.EXIT_USER_ERROR
+    assert "--force" in capsys.readouterr().err
     assert cli.main(["separation", "--config", str(cfg), "--out", str(out), "--force"]) == 0
     with np.load(out / "samples.npz") as data:
         np.testing.assert_array_equal(data["beta_bar"], first)  # same seed ⇒ identical numbers
     bad = tmp_path / "bad.toml"
     bad.write_text("[study]\nsamples = 10\n")
-    with pytest.raises(ValueError, match="unknown keys"):
-        cli.main(["separation", "--config", str(bad), "--out", str(tmp_path / "x")])
+    assert cli.main(["separation", "--config", str(bad), "--out", str(tmp_path / "x")]) == cli.EXIT_USER_ERROR
+    assert "unknown keys" in capsys.readouterr().err
 
 
 def test_averaged_descent_matches_direct_integration_of_eqs_1_and_2():
