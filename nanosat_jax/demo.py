@@ -15,6 +15,7 @@ them. Units: SI and radians in the samples, degrees in the summary where named `
 from __future__ import annotations
 
 import time
+import warnings
 
 import equinox as eqx
 import jax
@@ -65,8 +66,6 @@ def run(
 
     # 1. Separation by the closed form (it warns where |a|/n² is small: the cross-check shows why).
     t = time.perf_counter()
-    import warnings
-
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")  # reported in the summary and printed by the CLI
         sep = monte_carlo.separation_study(satellite, sampler, key, n, H, atmosphere, progress=progress)

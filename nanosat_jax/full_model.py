@@ -353,8 +353,8 @@ def separation_outputs(
     _checks.require_x64("full_model.separation_outputs")
     _checks.check_float64("full_model.separation_outputs: inputs", (satellite, states))
     traj, rb, y0 = run(satellite, states, H, atmosphere, beta_fn, model)
-    osc = handover(rb, traj.final)
     alpha, alpha_dot, omega_perp, R = osculating_state(rb, traj.final)
+    osc = Oscillation.from_initial_state(alpha, alpha_dot, omega_perp, R, rb.a)  # `handover`, state kept
     C0, C1 = jacobi_integral(rb, y0), jacobi_integral(rb, traj.final)
     scale = jnp.abs(rb.a) + jnp.sum(rb.inertia * y0[0] ** 2, -1)
     return {

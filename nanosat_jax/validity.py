@@ -29,6 +29,7 @@ from typing import Callable
 import jax
 import jax.numpy as jnp
 import numpy as np
+from tqdm.auto import tqdm
 
 from . import full_model, provenance
 from .atmosphere import USSA76
@@ -144,8 +145,6 @@ def validity_map(
     full = jax.jit(lambda sat, st, H, atm: full_model.separation_outputs(sat, st, H, atm, None, model))
     points = [(H, s) for H in heights for s in sigmas_deg_s]
     table = []
-    from tqdm.auto import tqdm
-
     for H, sigma in tqdm(points, desc="validity map", unit="point", disable=not progress):
         states = monte_carlo.sample_block(sampler(float(np.deg2rad(sigma))), key, 0, n)
         H_arr = jnp.asarray(H, jnp.float64)
