@@ -14,6 +14,9 @@
 
 Every input is checked before anything is computed; a user error prints one line ``error: ...``
 and exits with status 2 (``--debug`` shows the traceback). ``--quiet`` hides the progress bars.
+Compiled code is kept in the persistent compilation cache (`nanosat_jax._cache`: the folder
+``$NANOSAT_JAX_CACHE``, default ``~/.cache/nanosat_jax/xla``), so a second run skips most of the
+compilation; ``--no-cache`` (or ``NANOSAT_JAX_CACHE=""``) turns it off.
 """
 
 import argparse
@@ -311,6 +314,8 @@ def main(argv=None) -> int:
     common.add_argument("--quiet", action="store_true", help="no progress bars")
     common.add_argument("--debug", action="store_true", help="show the traceback of an error")
     common.add_argument("--allow-huge", action="store_true", help="allow more samples than the default bound (1e8)")
+    common.add_argument("--no-cache", action="store_true",
+                        help="do not use the persistent compilation cache ($NANOSAT_JAX_CACHE, default ~/.cache/nanosat_jax/xla)")
     parser = argparse.ArgumentParser(prog="nanosat-jax", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     sub = parser.add_subparsers(dest="command", required=True)
     p = sub.add_parser("demo", parents=[common], help="the mission of the SamSat-QB50-like preset end to end (about a minute)")
@@ -349,6 +354,9 @@ def main(argv=None) -> int:
     p.set_defaults(func=validity_command)
     args = parser.parse_args(argv)
     try:
+        from ._cache import use_compilation_cache
+
+        use_compilation_cache(not args.no_cache)
         return args.func(args)
     except KeyboardInterrupt:
         if args.debug:

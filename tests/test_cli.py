@@ -3,10 +3,15 @@ resumed runs. Tiny n; the compiled block functions are shared by all tests of th
 
 import errno
 import json
+import os
+import subprocess
+import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
 
+import nanosat_jax
 from nanosat_jax import _io, cli
 
 SMALL = "[study]\nn = 200\n"
@@ -171,3 +176,20 @@ def test_descent_and_figures_commands(tmp_path):
     with np.load(out / "samples.npz") as data:
         assert data["beta_bar_sigma_0.1"].shape == (40, 3)
         assert json.loads(str(data["units"]))["beta_bar_sigma_0.2"] == "m^2/kg"
+
+
+def _separation_process(tmp_path, cache: Path, *flags):
+    """``nanosat-jax separation`` in a fresh process (the cache is opened once per process)."""
+    root = str(Path(nanosat_jax.__file__).resolve().parents[1])
+    env = {**os.environ, "NANOSAT_JAX_CACHE": str(cache), "PYTHONPATH": os.pathsep.join([root, os.environ.get("PYTHONPATH", "")])}
+    argv = ["separation", "--config", _config(tmp_path, SMALL), "--out", str(tmp_path / f"{cache.name}_out"), "--quiet", *flags]
+    done = subprocess.run([sys.executable, "-m", "nanosat_jax.cli", *argv], env=env, capture_output=True, text=True, timeout=900)
+    assert done.returncode == 0, done.stderr
+
+
+def test_compilation_cache_is_written_by_default_and_not_with_no_cache(tmp_path):
+    on, off = tmp_path / "cache_on", tmp_path / "cache_off"
+    _separation_process(tmp_path, on)
+    assert on.is_dir() and any(p.name.endswith("-cache") for p in on.iterdir())
+    _separation_process(tmp_path, off, "--no-cache")
+    assert not off.exists() or not any(off.iterdir())
