@@ -545,3 +545,265 @@ def summarize(geometry: Geometry, degree: int = 6, flow: FlowModel = FlowModel()
         x_cp=x_cp,
         margin=(geometry.cm[0] - x_cp) / geometry.ref_length,
     )
+
+
+# --- The moment as a smooth field of the flow direction -------------------------------------
+
+
+def _sphere_basis(x, y, z, degree: int):
+    """Polynomials of degree ≤ ``degree`` on the unit sphere, evaluated at e = (x, y, z).
+
+    With e = (cos α, −sin α sin φ, sin α cos φ): T_k(cos α) sinᵐα cos mφ and T_k(cos α) sinᵐα
+    sin mφ for k + m ≤ degree (T_k Chebyshev), (degree + 1)² functions, stacked on a new first
+    axis. sinᵐα e^{imφ} = (z − i y)ᵐ is a polynomial in e, so every function is smooth on the
+    whole sphere, the poles α = 0, π included; together they span the spherical harmonics of
+    degree ≤ ``degree``. Cos terms first (m = 0, …, degree; k = 0, …, degree − m), then sin.
+    """
+    cheb, c, s = _factors(x, y, z, degree)
+    m_cos, k_cos, m_sin, k_sin = _basis_index(degree)
+    return jnp.concatenate([c[m_cos] * cheb[k_cos], s[m_sin] * cheb[k_sin]])
+
+
+def _factors(x, y, z, degree: int):
+    """T_k(x) (k ≤ degree) and sinᵐα cos mφ, sinᵐα sin mφ (m ≤ degree), each stacked on axis 0."""
+    cheb = [jnp.ones_like(x), x]
+    for _ in range(degree - 1):
+        cheb.append(2.0 * x * cheb[-1] - cheb[-2])
+    c, s = [jnp.ones_like(x)], [jnp.zeros_like(x)]
+    for _ in range(degree):
+        c, s = c + [c[-1] * z + s[-1] * y], s + [s[-1] * z - c[-1] * y]
+    return jnp.stack(cheb[: degree + 1]), jnp.stack(c), jnp.stack(s)
+
+
+def _basis_index(degree: int):
+    """(m, k) of the cos and the sin terms of `_sphere_basis`, in its order."""
+    pairs = [(m, k) for m in range(degree + 1) for k in range(degree + 1 - m)]
+    m_cos, k_cos = np.array(pairs).T
+    sin = [(m, k) for m, k in pairs if m]
+    m_sin, k_sin = np.array(sin).T if sin else (np.zeros(0, int), np.zeros(0, int))
+    return m_cos, k_cos, m_sin, k_sin
+
+
+def _basis_size(degree: int) -> int:
+    return (degree + 1) ** 2
+
+
+def _triangle(coeffs: Float[Array, "... k"], degree: int) -> tuple[Float[Array, "... m k"], Float[Array, "... m k"]]:
+    """Coefficients in `_sphere_basis` order as (cos, sin) tables [m, k] (zero where k + m > degree)."""
+    n = degree + 1
+    index = np.zeros((2, n, n), dtype=int)
+    used = np.zeros((2, n, n), dtype=bool)
+    i = 0
+    for part, first in ((0, 0), (1, 1)):
+        for m in range(first, n):
+            index[part, m, : n - m] = np.arange(i, i + n - m)
+            used[part, m, : n - m] = True
+            i += n - m
+    tables = jnp.where(used, coeffs[..., index], 0.0)
+    return tables[..., 0, :, :], tables[..., 1, :, :]
+
+
+def _evaluate(tables, degree: int, x, y, z):
+    """Σ_{m,k} (C[..., m, k] cos-term + S[..., m, k] sin-term) at e = (x, y, z): the fast form
+    of `_sphere_basis` contracted with coefficients (a few dozen array ops for any degree)."""
+    cos_t, sin_t = tables
+    cheb, c, s = _factors(x, y, z, degree)
+    return jnp.einsum("...mk,m,k->...", cos_t, c, cheb) + jnp.einsum("...mk,m,k->...", sin_t, s, cheb)
+
+
+def sphere_nodes(degree: int, oversampling: int = 2) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Fit nodes on the sphere of flow directions: Gauss–Legendre in cos α × uniform φ.
+
+    ``oversampling`` × (degree + 1) points in cos α and twice as many in φ (offset by half a
+    spacing from φ = 0, so that no node lies on a mirror plane of a four-fold body). Returns
+    (α, φ, w): angles in rad and quadrature weights summing to 1.
+    """
+    n_alpha, n_phi = oversampling * (degree + 1), 2 * oversampling * (degree + 1)
+    x, wx = np.polynomial.legendre.leggauss(n_alpha)
+    phi = 2 * np.pi * (np.arange(n_phi) + 0.5) / n_phi
+    alpha = np.arccos(x)
+    A, P = np.meshgrid(alpha, phi, indexing="ij")
+    W = np.broadcast_to((wx / 2)[:, None] / n_phi, A.shape)
+    return A.ravel(), P.ravel(), W.ravel()
+
+
+class MomentField(eqx.Module):
+    """A smooth fit of the aerodynamic moment coefficient vector c_M(e_V) (body axes, relative
+    to q S l) as a function of the flow direction e_V in body axes (`fit_moment_field`).
+
+    The fit is the Helmholtz–Hodge decomposition of the moment on the sphere of directions,
+
+        c_M(e) = e × ∇U(e) − ∇_s Ψ(e) + μ(e) e,
+
+    with U, Ψ, μ polynomials of degree ≤ ``degree`` on the sphere (spherical harmonics): the
+    potential U, whose torque does work −dU along any motion (``a U`` enters the Jacobi
+    integral of `rigid_body`); the swirl Ψ, a torque that does net work around closed paths of
+    the flow direction (no potential); μ, the moment about the flow direction. The axisymmetric
+    m0 sin α model is U = m0 e_x, Ψ = μ = 0. Every component of c_M is then a polynomial of
+    degree ≤ degree + 1 on the sphere, smooth at α = 0 and π and in φ.
+
+    Attributes:
+        moment: (cos, sin) coefficient tables, shape (3, degree + 2, degree + 2) each, of the
+            three components of c_M (dimensionless).
+        potential: (cos, sin) tables, (degree + 1, degree + 1) each, of U (dimensionless).
+        ref_area, ref_length: S (m²) and l (m) that c_M refers to.
+        fit_error: max of |c_M fit − c_M data| (vector norm) over the fit nodes and as many
+            `check_directions` between them (the fit is worst between the nodes, at kinks).
+        fit_rms: root mean square of that error over the sphere (quadrature on the nodes).
+        potential_rms, swirl_rms, axial_rms: root mean square over the sphere of the three
+            parts e × ∇U, −∇_sΨ and μ e of the fit.
+        degree: static degree of U, Ψ and μ.
+    """
+
+    moment: tuple[Float[Array, "3 m k"], Float[Array, "3 m k"]]
+    potential: tuple[Float[Array, "m k"], Float[Array, "m k"]]
+    ref_area: Float[Array, ""] = eqx.field(converter=jnp.asarray)
+    ref_length: Float[Array, ""] = eqx.field(converter=jnp.asarray)
+    fit_error: Float[Array, ""] = eqx.field(converter=jnp.asarray)
+    fit_rms: Float[Array, ""] = eqx.field(converter=jnp.asarray)
+    potential_rms: Float[Array, ""] = eqx.field(converter=jnp.asarray)
+    swirl_rms: Float[Array, ""] = eqx.field(converter=jnp.asarray)
+    axial_rms: Float[Array, ""] = eqx.field(converter=jnp.asarray)
+    degree: int = eqx.field(static=True)
+
+    def components(self, x, y, z):
+        """c_M = (c_Mx, c_My, c_Mz) at the flow direction e_V = (x, y, z) (unit; any equal shapes)."""
+        x, y, z = jnp.broadcast_arrays(*(jnp.asarray(v, jnp.float64) for v in (x, y, z)))
+        shape = x.shape
+        one = lambda x, y, z: _evaluate(self.moment, self.degree + 1, x, y, z)  # noqa: E731
+        out = jax.vmap(one)(x.ravel(), y.ravel(), z.ravel()) if shape else one(x, y, z)
+        return tuple(out[..., j].reshape(shape) for j in range(3))
+
+    def __call__(self, e_V: Float[ArrayLike, "... 3"]) -> Float[Array, "... 3"]:
+        """c_M(e_V), shape (..., 3)."""
+        e_V = jnp.asarray(e_V, jnp.float64)
+        return jnp.stack(self.components(e_V[..., 0], e_V[..., 1], e_V[..., 2]), -1)
+
+    def potential_at(self, e_V: Float[ArrayLike, "... 3"]) -> Float[Array, "..."]:
+        """The potential U(e_V) of the conservative part (dimensionless; defined up to a constant,
+        fixed by U having zero mean over the sphere)."""
+        e_V = jnp.asarray(e_V, jnp.float64)
+        x, y, z = e_V[..., 0], e_V[..., 1], e_V[..., 2]
+        one = lambda x, y, z: _evaluate(self.potential, self.degree, x, y, z)  # noqa: E731
+        return jax.vmap(one)(x.ravel(), y.ravel(), z.ravel()).reshape(x.shape) if x.shape else one(x, y, z)
+
+    @property
+    def conservative(self) -> Array:
+        """Fraction of the fitted moment (root mean square over the sphere) that derives from the
+        potential: potential_rms / √(potential_rms² + swirl_rms² + axial_rms²)."""
+        total = jnp.sqrt(self.potential_rms**2 + self.swirl_rms**2 + self.axial_rms**2)
+        return self.potential_rms / jnp.where(total > 0, total, 1.0)
+
+    def describe(self) -> dict:
+        """JSON-serialisable record of the fit (degree, reference values, errors, parts)."""
+        fields = ("ref_area", "ref_length", "fit_error", "fit_rms", "potential_rms", "swirl_rms", "axial_rms")
+        return {"degree": self.degree, **{f: float(getattr(self, f)) for f in fields}}
+
+
+def _hodge_columns(alpha, phi, degree: int):
+    """Columns [e × ∇b | −∇_s b | b e] of the basis b of `_sphere_basis` at the nodes: (n, 3, 3K − 2).
+
+    The constant b has no gradient and is left out of the first two families."""
+    e = flow_direction(alpha, phi)
+    values = jax.vmap(lambda v: _sphere_basis(v[0], v[1], v[2], degree))(e)  # (n, K)
+    grads = jax.vmap(jax.jacfwd(lambda v: _sphere_basis(v[0], v[1], v[2], degree)))(e)  # (n, K, 3)
+    grads = grads[:, 1:]
+    tangential = grads - jnp.sum(grads * e[:, None, :], -1, keepdims=True) * e[:, None, :]
+    rotated = jnp.cross(jnp.broadcast_to(e[:, None, :], tangential.shape), tangential)
+    radial = values[:, :, None] * e[:, None, :]
+    columns = jnp.concatenate([rotated, -tangential, radial], axis=1)  # (n, 3K − 2, 3)
+    return e, values, jnp.swapaxes(columns, 1, 2)
+
+
+def _weighted_lstsq(A, b, w):
+    """Least squares of A c ≈ b with row weights w (QR, differentiable)."""
+    sw = jnp.sqrt(w)
+    q, r = jnp.linalg.qr(A * sw[:, None])
+    return jax.scipy.linalg.solve_triangular(r, q.T @ (b * sw))
+
+
+def fit_moment_field(
+    moment_fn, degree: int = 12, ref_area=1.0, ref_length=1.0, oversampling: int = 2
+) -> MomentField:
+    """Fit a `MomentField` of ``degree`` to ``moment_fn(α, φ)`` → c_M, shape (n, 3).
+
+    ``moment_fn`` takes 1-D arrays of α and φ (rad) at `sphere_nodes`. The fit is the
+    least-squares projection (the sphere's quadrature weights) onto the Hodge families of
+    `MomentField`, so it is continuous wherever the data are not (hard shadow edges) and its
+    error there is the price: look at ``fit_error`` and ``fit_rms``. Differentiable in
+    whatever ``moment_fn`` closes over.
+    """
+    if isinstance(degree, bool) or not isinstance(degree, int) or not 1 <= degree <= 40:
+        raise ValueError(f"fit_moment_field: degree must be an integer in [1, 40], got {degree!r}")
+    if isinstance(oversampling, bool) or not isinstance(oversampling, int) or not 1 <= oversampling <= 8:
+        raise ValueError(f"fit_moment_field: oversampling must be an integer in [1, 8], got {oversampling!r}")
+    alpha, phi, _ = sphere_nodes(degree, oversampling)
+    check_alpha, check_phi = check_directions(len(alpha))
+    both = moment_fn(jnp.asarray(np.concatenate([alpha, check_alpha])), jnp.asarray(np.concatenate([phi, check_phi])))
+    both = jnp.asarray(both, jnp.float64)
+    ref = (jnp.asarray(ref_area, jnp.float64), jnp.asarray(ref_length, jnp.float64))
+    return _fit(both[: len(alpha)], both[len(alpha) :], *ref, degree, oversampling)
+
+
+def check_directions(n: int) -> tuple[np.ndarray, np.ndarray]:
+    """``n`` directions (α, φ) in rad, a Fibonacci lattice on the sphere (none on a fit node, a
+    pole or a mirror plane of a four-fold body): where `fit_moment_field` measures its error."""
+    i = np.arange(n) + 0.5
+    return np.arccos(1.0 - 2.0 * i / n), np.mod(np.pi * (1.0 + np.sqrt(5.0)) * i, 2.0 * np.pi)
+
+
+@eqx.filter_jit
+def _fit(data, check, ref_area, ref_length, degree: int, oversampling: int) -> MomentField:
+    alpha, phi, w = sphere_nodes(degree, oversampling)
+    e, values, columns = _hodge_columns(alpha, phi, degree)
+    n, K = len(alpha), _basis_size(degree)
+    rows_w = jnp.repeat(jnp.asarray(w), 3)
+    coeffs = _weighted_lstsq(columns.reshape(3 * n, -1), data.reshape(-1), rows_w)
+    parts = [columns[:, :, : K - 1] @ coeffs[: K - 1], columns[:, :, K - 1 : 2 * K - 2] @ coeffs[K - 1 : 2 * K - 2],
+             columns[:, :, 2 * K - 2 :] @ coeffs[2 * K - 2 :]]  # fmt: skip
+    fitted = parts[0] + parts[1] + parts[2]
+    error = jnp.linalg.norm(fitted - data, axis=-1)
+    rms = lambda v: jnp.sqrt(jnp.sum(w * jnp.sum(v**2, -1)))  # noqa: E731
+    # Each component of the fit is a polynomial of degree ≤ degree + 1 on the sphere: its
+    # coefficients in that basis follow exactly from the values at the nodes.
+    wide = jax.vmap(lambda v: _sphere_basis(v[0], v[1], v[2], degree + 1))(e)
+    components = jnp.stack([_weighted_lstsq(wide, fitted[:, j], jnp.asarray(w)) for j in range(3)])
+    u = jnp.concatenate([jnp.zeros(1), coeffs[: K - 1]])
+    u = u.at[0].add(-jnp.sum(w * (values @ u)))
+    tables = _triangle(components, degree + 1)
+    e_check = flow_direction(*check_directions(len(alpha)))
+    at_check = jax.vmap(lambda v: _evaluate(tables, degree + 1, *v))(e_check)
+    error = jnp.concatenate([error, jnp.linalg.norm(at_check - check, axis=-1)])
+    return MomentField(
+        moment=tables,
+        potential=_triangle(u, degree),
+        ref_area=ref_area,
+        ref_length=ref_length,
+        fit_error=jnp.max(error),
+        fit_rms=rms(fitted - data),
+        potential_rms=rms(parts[0]),
+        swirl_rms=rms(parts[1]),
+        axial_rms=rms(parts[2]),
+        degree=degree,
+    )
+
+
+def panel_moment_field(
+    geometry: Geometry, flow: FlowModel = FlowModel(), degree: int = 12, oversampling: int = 2
+) -> MomentField:
+    """The `MomentField` of a panel geometry: `fit_moment_field` of `coefficients`' moment.
+
+    The full moment vector of the panel model, all three components, with every φ-dependence
+    of a body that is not axisymmetric (canted or twisted feathers, a 6U's rectangular section,
+    a CAD mesh). Cost: `sphere_nodes` directions (2(degree + 1) × 4(degree + 1)) of the panel
+    model.
+    """
+    fn = lambda a, f: coefficients(geometry, a, f, flow).moment  # noqa: E731
+    return fit_moment_field(fn, degree, geometry.ref_area, geometry.ref_length, oversampling)
+
+
+def axisymmetric_moment_field(m0, ref_area=1.0, ref_length=1.0, degree: int = 1) -> MomentField:
+    """The `MomentField` of m(α) = m0 sin α relative to q S l (S = ``ref_area`` m², l =
+    ``ref_length`` m): c_M = m0 (e_V × e_x), U = m0 e_x, exact to rounding at any degree."""
+    fn = lambda a, f: m0 * jnp.cross(flow_direction(a, f), jnp.array([1.0, 0.0, 0.0]))  # noqa: E731
+    return fit_moment_field(fn, degree, ref_area, ref_length)

@@ -41,10 +41,10 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, ArrayLike, Float
 
-from . import _checks
+from . import _checks, aero
 from .averaging import Oscillation
 from .orbit import orbital_rate
-from .rigid_body import RigidBodyModel, jacobi_integral, osculating_state
+from .rigid_body import RigidBodyModel, jacobi_integral, moment_scale_of, osculating_state
 
 __all__ = [
     "FullModel",
@@ -79,6 +79,14 @@ class FullModel(eqx.Module):
         asymmetry: δ = (Jy − Jz)/(Jy + Jz) of the transverse inertias (|δ| < 1; the satellite's
             Jn is their mean).
         step: radians turned per integration step at the bounding rate (accuracy ~ step⁸).
+        aerodynamics: the aerodynamic moment: "axisymmetric" — the satellite's m0 sin α (the
+            article's roll-averaged moment); "panels" — the full body-axes moment c_M(e_V) of a
+            panel geometry, ``moment`` (all three components and their φ-dependence: the roll
+            moment of twisted feathers, the φ-dependent pitch and yaw of a body that is not
+            axisymmetric). Build it with `with_panels`. The satellite's m0, S and l still
+            define a (`rigid_body.moment_scale_of`), and so the hand-over to the closed form.
+        moment: the `aero.MomentField` of "panels" (None for "axisymmetric"); a pytree of
+            arrays, the only field that is not static.
     """
 
     orbits: float = eqx.field(static=True, default=10.0, converter=float)
@@ -86,6 +94,8 @@ class FullModel(eqx.Module):
     gravity_gradient: bool = eqx.field(static=True, default=True)
     asymmetry: float = eqx.field(static=True, default=0.0, converter=float)
     step: float = eqx.field(static=True, default=DEFAULT_STEP, converter=float)
+    aerodynamics: str = eqx.field(static=True, default="axisymmetric")
+    moment: aero.MomentField | None = None
 
     def __check_init__(self):
         if not (math.isfinite(self.orbits) and 0 < self.orbits <= 1000):
@@ -96,11 +106,28 @@ class FullModel(eqx.Module):
             raise ValueError(f"FullModel.asymmetry must lie in (−1, 1), got {self.asymmetry}")
         if not (math.isfinite(self.step) and 0 < self.step <= 0.5):
             raise ValueError(f"FullModel.step must lie in (0, 0.5] rad, got {self.step}")
+        _checks.check_choice("FullModel.aerodynamics", self.aerodynamics, ("axisymmetric", "panels"))
+        if (self.aerodynamics == "panels") != (self.moment is not None):
+            raise ValueError(
+                f"FullModel.moment must be an aero.MomentField exactly when aerodynamics='panels', got "
+                f"aerodynamics={self.aerodynamics!r} and moment={type(self.moment).__name__}"
+            )
+        if self.moment is not None and not isinstance(self.moment, aero.MomentField):
+            raise ValueError(f"FullModel.moment must be an aero.MomentField, got {type(self.moment).__name__}")
 
     @classmethod
     def article(cls, orbits: float = 10.0, **kwargs) -> "FullModel":
         """The article's model integrated directly: no flow rotation, no gravity gradient."""
         return cls(orbits=orbits, orbit_rotation=False, gravity_gradient=False, **kwargs)
+
+    @classmethod
+    def with_panels(cls, geometry, flow=None, degree: int = 12, **kwargs) -> "FullModel":
+        """The full model with the panel moment of ``geometry`` (`aero.panel_moment_field` of
+        ``degree``, ``flow`` an `aero.FlowModel`, default inelastic with shadowing); the other
+        options as the constructor's. Pair it with the satellite of the same geometry
+        (`Satellite.from_geometry`)."""
+        flow = aero.FlowModel() if flow is None else flow
+        return cls(aerodynamics="panels", moment=aero.panel_moment_field(geometry, flow, degree), **kwargs)
 
     def rigid_body(self, satellite, H, atmosphere) -> RigidBodyModel:
         """The `RigidBodyModel` of ``satellite`` at altitude H (m) with these options."""
@@ -110,16 +137,26 @@ class FullModel(eqx.Module):
             orbital_rate=orbital_rate(H) if self.orbit_rotation else 0.0,
             gravity_gradient=self.gravity_gradient,
             asymmetry=self.asymmetry,
+            moment=self.moment,
+            moment_scale=1.0 if self.moment is None else moment_scale_of(self.moment, satellite),
         )
 
     def describe(self) -> dict:
+        # The axisymmetric record is unchanged, so earlier results keep their fingerprint.
+        if self.moment is None:
+            moment = {"aerodynamic_moment": "m0 sin α (roll-averaged)"}
+        else:
+            moment = {
+                "aerodynamic_moment": "panels: c_M(e_V) of the panel model, Hodge fit on the sphere",
+                "moment_fit": self.moment.describe(),
+            }
         return {
             "orbits": self.orbits,
             "orbit_rotation": self.orbit_rotation,
             "gravity_gradient": self.gravity_gradient,
             "asymmetry": self.asymmetry,
             "step_rad": self.step,
-            "aerodynamic_moment": "m0 sin α (roll-averaged)",
+            **moment,
             "integrator": "Dopri8, fixed step per trajectory, septic Hermite extremes",
         }
 

@@ -9,11 +9,17 @@ equations divided by the mean transverse inertia Jn, with J = diag(Jx, Jy, Jz)/J
     J ω̇ = (J ω) × ω − a (e_x × e_V) + 3 n² e_R × (J e_R)
 
 The aerodynamic term is the restoring moment m0 q S l sin α (a = m0 q S l / Jn < 0), which turns
-e_x towards e_V; the last term is the gravity-gradient torque. With n = 0, δ = 0 and no gravity
+e_x towards e_V; the last term is the gravity-gradient torque. With a moment model (``moment``, an
+`aero.MomentField` fitted to the panel model) the aerodynamic term is instead the full body-axes
+moment q S_g l_g c_M(e_V) / Jn = a k c_M(e_V), k = S_g l_g / (m0 S l) (``moment_scale``), with
+every component and every φ-dependence of a body that is not axisymmetric. With n = 0, δ = 0 and no gravity
 gradient this is exactly the model behind eq. (1): R = ι ωx, G = (J ω)·e_V and
 E = (ωy² + ωz² + R²)/2 + a e_Vx are conserved. With the orbit the torques are fixed in the
 uniformly rotating orbital frame, so the Jacobi integral C = ½ ω·Jω − n e_N·Jω + U(e_V, e_R) is
-conserved instead (`jacobi_integral`). Nothing here divides by sin α.
+conserved instead (`jacobi_integral`), as long as every torque derives from a potential: the
+m0 sin α moment and gravity gradient do; of a panel moment only the part e_V × ∇U does. Its
+swirl part (the roll moment of twisted feathers, the φ-dependent pitch of a box) does net work
+around closed paths of e_V, and C changes by that work. Nothing here divides by sin α.
 
 Frames of the separation rates: a deployer riding the orbit imparts rates relative to the orbital
 frame, ω_rel; the absolute rate is ω = ω_rel + n e_N (`absolute_rates`).
@@ -23,6 +29,7 @@ import equinox as eqx
 import jax.numpy as jnp
 from jaxtyping import Array, ArrayLike, Float
 
+from .aero import MomentField
 from .orbit import orbital_rate
 
 __all__ = [
@@ -32,6 +39,7 @@ __all__ = [
     "initial_state",
     "invariants",
     "jacobi_integral",
+    "moment_scale_of",
     "osculating_state",
     "relative_rates",
 ]
@@ -49,6 +57,14 @@ class RigidBodyModel(eqx.Module):
         gravity_gradient: include the gravity-gradient torque (needs orbital_rate).
         asymmetry: δ = (Jy − Jz)/(Jy + Jz), so Jy = Jn (1 + δ), Jz = Jn (1 − δ); 0 for the
             article's axisymmetric body.
+        moment: None for the axisymmetric moment m0 sin α, i.e. the torque −a (e_x × e_V) per Jn;
+            or an `aero.MomentField` c_M(e_V) (relative to q S_g l_g of its geometry): the
+            torque per Jn is then a · moment_scale · c_M(e_V). Only its potential part keeps the
+            Jacobi integral conserved (`jacobi_integral`).
+        moment_scale: k = S_g l_g / (m0 S l), dimensionless, with m0, S, l those that define
+            ``a``; 1/m0 when the field and a come from the same geometry. So a k = q S_g l_g / Jn
+            and ``a`` alone carries the dynamic pressure (a per-sample density rescales both
+            moment models alike).
     """
 
     a: Float[ArrayLike, ""]
@@ -56,16 +72,23 @@ class RigidBodyModel(eqx.Module):
     orbital_rate: Float[ArrayLike, ""] = 0.0
     gravity_gradient: bool = eqx.field(static=True, default=False)
     asymmetry: Float[ArrayLike, ""] = 0.0
+    moment: MomentField | None = None
+    moment_scale: Float[ArrayLike, ""] = 1.0
 
     @classmethod
-    def from_satellite(cls, satellite, H, atmosphere, orbit: bool = False, asymmetry=0.0) -> "RigidBodyModel":
-        """The model of ``satellite`` at altitude H (m); ``orbit=True`` adds n(H) and gravity gradient."""
+    def from_satellite(
+        cls, satellite, H, atmosphere, orbit: bool = False, asymmetry=0.0, moment: MomentField | None = None
+    ) -> "RigidBodyModel":
+        """The model of ``satellite`` at altitude H (m); ``orbit=True`` adds n(H) and gravity gradient;
+        ``moment``: a panel `aero.MomentField` instead of m0 sin α (`moment_scale_of`)."""
         return cls(
             a=satellite.restoring_coefficient(H, atmosphere),
             inertia_ratio=satellite.Jx / satellite.Jn,
             orbital_rate=orbital_rate(H) if orbit else 0.0,
             gravity_gradient=orbit,
             asymmetry=asymmetry,
+            moment=moment,
+            moment_scale=1.0 if moment is None else moment_scale_of(moment, satellite),
         )
 
     @property
@@ -85,10 +108,17 @@ class RigidBodyModel(eqx.Module):
         rx, ry, rz = e_R
         Jx, Jy, Jz = self.inertia
         a, n = self.a, self.orbital_rate
-        # (J ω) × ω and the aerodynamic torque −a (e_x × e_V) = (0, a e_Vz, −a e_Vy).
-        tx = (Jy - Jz) * wy * wz
-        ty = (Jz - Jx) * wz * wx + a * vz
-        tz = (Jx - Jy) * wx * wy - a * vy
+        if self.moment is None:
+            # (J ω) × ω and the aerodynamic torque −a (e_x × e_V) = (0, a e_Vz, −a e_Vy).
+            tx = (Jy - Jz) * wy * wz
+            ty = (Jz - Jx) * wz * wx + a * vz
+            tz = (Jx - Jy) * wx * wy - a * vy
+        else:
+            k = a * self.moment_scale
+            mx, my, mz = self.moment.components(vx, vy, vz)
+            tx = (Jy - Jz) * wy * wz + k * mx
+            ty = (Jz - Jx) * wz * wx + k * my
+            tz = (Jx - Jy) * wx * wy + k * mz
         if self.gravity_gradient:
             g = 3.0 * n**2
             tx = tx + g * (Jz - Jy) * ry * rz
@@ -168,16 +198,30 @@ def osculating_state(model: RigidBodyModel, y) -> tuple[Array, Array, Array, Arr
     return alpha, alpha_dot, omega_perp, model.inertia_ratio * w[..., 0]
 
 
-def jacobi_integral(model: RigidBodyModel, y) -> Array:
-    """C = ½ ω·Jω − n e_N·Jω + a e_Vx + (3/2) n² e_R·J e_R, s⁻² (per Jn; conserved by the model).
+def moment_scale_of(moment: MomentField, satellite) -> Array:
+    """k = S_g l_g / (m0 S l): the `RigidBodyModel.moment_scale` of a field on ``satellite``."""
+    return moment.ref_area * moment.ref_length / (satellite.m0 * satellite.S * satellite.l)
 
-    The torques derive from the potential U = a e_Vx (+ (3/2) n² e_R·J e_R with gravity gradient),
-    fixed in the orbital frame that turns uniformly at n: the energy in that frame is conserved.
+
+def jacobi_integral(model: RigidBodyModel, y) -> Array:
+    """C = ½ ω·Jω − n e_N·Jω + a U(e_V) + (3/2) n² e_R·J e_R, s⁻² (per Jn).
+
+    U = e_Vx for the m0 sin α moment, U = k U_fit(e_V) for a panel `aero.MomentField` (its
+    potential, k = ``moment_scale``). The torques a (e_V × ∇U) and gravity gradient derive from
+    this potential, fixed in the orbital frame that turns uniformly at n, so C is conserved by
+    the m0 sin α model (with or without orbit). With a panel moment it is conserved only when
+    the field has no swirl or axial part (``swirl_rms`` = ``axial_rms`` = 0); otherwise
+    dC/dt = a k (c_M − e_V × ∇U_fit)·(ω − n e_N), the power of the non-conservative part, and
+    C drifts by its work (the roll moment of twisted feathers spins the body up without bound).
     """
     omega, e_V, e_R = y
     J = model.inertia
     e_N = jnp.cross(e_R, e_V)
-    C = 0.5 * jnp.sum(J * omega**2, -1) - model.orbital_rate * jnp.sum(e_N * J * omega, -1) + model.a * e_V[..., 0]
+    if model.moment is None:
+        potential = model.a * e_V[..., 0]
+    else:
+        potential = model.a * model.moment_scale * model.moment.potential_at(e_V)
+    C = 0.5 * jnp.sum(J * omega**2, -1) - model.orbital_rate * jnp.sum(e_N * J * omega, -1) + potential
     if model.gravity_gradient:
         C = C + 1.5 * model.orbital_rate**2 * jnp.sum(J * e_R**2, -1)
     return C
