@@ -45,7 +45,13 @@ nav:
       - validity: api/validity.md
       - integrate: api/integrate.md
       - elliptic: api/elliptic.md
-      - averaging: api/averaging.md
+      - closed_form: api/closed_form.md
+      - closed_form.roots: api/closed_form.roots.md
+      - closed_form.moments: api/closed_form.moments.md
+      - closed_form.action: api/closed_form.action.md
+      - closed_form.oscillation: api/closed_form.oscillation.md
+      - closed_form.functions: api/closed_form.functions.md
+      - closed_form.batch: api/closed_form.batch.md
       - descent: api/descent.md
       - sampling: api/sampling.md
       - monte_carlo: api/monte_carlo.md
@@ -54,6 +60,7 @@ nav:
       - figures: api/figures.md
       - probability: api/probability.md
       - design: api/design.md
+      - optimise: api/optimise.md
       - demo: api/demo.md
       - config: api/config.md
       - cli: api/cli.md

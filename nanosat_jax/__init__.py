@@ -3,8 +3,8 @@
 Importing the package enables float64 in JAX (``jax_enable_x64``): the physics needs it.
 The data path runs geometry (`geometry`) → aerodynamics (`aero`) → `Satellite` → environment
 (`atmosphere`, `orbit`) → equations of motion (`motion`, `rigid_body`) → direct integration
-(`integrate`) or closed-form averaging (`elliptic`, `averaging`, `descent`) → Monte Carlo (`sampling`,
-`monte_carlo`, `statistics`) → design (`probability`, `design`).
+(`integrate`) or the closed form (`elliptic`, `closed_form`, `descent`) and the full model (`full_model`) → Monte Carlo (`sampling`,
+`monte_carlo`, `statistics`) → design (`probability`, `design`, `optimise`).
 """
 
 import jax
@@ -14,7 +14,7 @@ jax.config.update("jax_enable_x64", True)
 from . import (  # noqa: E402
     aero,
     atmosphere,
-    averaging,
+    closed_form,
     constants,
     descent,
     design,
@@ -23,6 +23,7 @@ from . import (  # noqa: E402
     integrate,
     monte_carlo,
     motion,
+    optimise,
     orbit,
     presets,
     probability,
@@ -31,8 +32,8 @@ from . import (  # noqa: E402
     statistics,
 )
 from .atmosphere import NRLMSIS, USSA76  # noqa: E402
-from .averaging import Oscillation  # noqa: E402
-from .design import Bounds, CubeSatDesign, Requirement, confirm, optimise, optimise_multistart, sensitivities  # noqa: E402
+from .closed_form import Oscillation  # noqa: E402
+from .design import Bounds, CubeSatDesign, Requirement, confirm  # noqa: E402
 from .integrate import (  # noqa: E402
     SaveExtremes,
     SaveFinal,
@@ -44,6 +45,7 @@ from .integrate import (  # noqa: E402
 )
 from .monte_carlo import descent_study, separation_study  # noqa: E402
 from .motion import energy, motion_constants  # noqa: E402
+from .optimise import OptimisationResult, optimise_multistart, sensitivities  # noqa: E402
 from .probability import RateNoise  # noqa: E402
 from .rigid_body import RigidBodyModel  # noqa: E402
 from .sampling import NormalRates, RayleighRates, SeparationSampler, UniformRates  # noqa: E402

@@ -1,8 +1,9 @@
 """Gradient-based design of an aerodynamically stabilized CubeSat.
 
 A requirement "α_max ≤ α* at H* with probability ≥ p* for these separation rates" is met at least
-cost (drag, stabilizer mass or restoring-torque margin) by an augmented-Lagrangian optimisation
-with optax L-BFGS inner solves, on the differentiable estimators of `nanosat_jax.probability`.
+cost (drag, stabilizer mass or restoring-torque margin) by the augmented-Lagrangian optimiser of
+`nanosat_jax.optimise` (optax L-BFGS inner solves), on the differentiable estimators of
+`nanosat_jax.probability`; this module holds the design objects, the quantities and `confirm`.
 
 **Parametrization.** `CubeSatDesign` holds the design variables as pytree leaves — centre-of-mass
 position (static stability margin), deployable extension, stabilizer feather length and cant,
@@ -27,28 +28,48 @@ descent path its default reverse mode compiles ~2.5× more slowly than ``mode="f
 σ(z) (σ the logistic function; lo = hi fixes a variable). Inequality constraints g_i(x) ≤ 0 enter
 the Powell–Hestenes–Rockafellar augmented Lagrangian; the probability constraint is written
 g = ln L* − ln L(P), L(P) = ln(1/(1 − P)), which is linear in ln|a| in the planar Rayleigh limit.
+
+**Under the full model.** `full_model_probability` is P(α_max ≤ α*) with the flow turning with
+the orbit and the gravity gradient (`full_model`), by multi-fidelity: the closed form on N draws
+plus the full model's smoothed correction on n ≪ N of them (`multifidelity.smoothed_probability`,
+logistic kernel of bandwidth 1° by default). It is forward-differentiable only: optimise it with
+``optimise.optimise(..., grad_mode="forward")`` and re-check the optimum with
+``confirm(..., model=FullModel(...))``.
 """
 
 from __future__ import annotations
 
 import dataclasses
-from typing import Callable, Sequence
 
 import equinox as eqx
 import jax
-import jax.flatten_util
 import jax.numpy as jnp
 import numpy as np
-import optax
-from jaxtyping import Array, Float, PRNGKeyArray
+from jaxtyping import Array, ArrayLike, Float, PRNGKeyArray
 
-from . import _checks, aero, geometry, probability
-from .averaging import Oscillation
-from .elliptic import elliprd, elliprf
+from . import _checks, aero, descent, geometry, multifidelity, probability
+from .closed_form import Oscillation
+from .full_model import FullModel
 from .orbit import circular_velocity, dynamic_pressure, gravity
 from .probability import RateNoise
 from .sampling import NormalRates, RayleighRates, SeparationSampler
 from .satellite import Satellite
+
+__all__ = [
+    "CM_TOLERANCE",
+    "VARIABLES",
+    "Bounds",
+    "CubeSatDesign",
+    "Requirement",
+    "confirm",
+    "expected_beta",
+    "full_model_probability",
+    "planar_lifetime",
+    "planar_sigma",
+    "probability_constraint",
+    "probability_of",
+    "restoring_magnitude",
+]
 
 CM_TOLERANCE = {1: 0.02, 2: 0.045, 3: 0.07, 6: 0.045}
 """Allowed axial distance (m) of the centre of mass from the stowed box's geometric centre
@@ -207,7 +228,7 @@ def probability_of(design: CubeSatDesign, req: Requirement, draws: RateNoise | N
         alpha_star = req.alpha_star
         if req.H_star is not None:
             a_star = sat.restoring_coefficient(req.H_star, req.atmosphere)
-            alpha_star = _planar_adiabatic(jnp.asarray(alpha_star), a_star, a)  # up the descent
+            alpha_star = descent.alpha_max_eq8(alpha_star, a_star, a, variant="exact")  # up the descent
         return probability.planar_probability(alpha_star, a, planar_sigma(rates), req.sampler.alpha0)
     return probability.probability(sat, draws, rates, req.alpha_star, req.H, req.atmosphere, req.H_star,
                                    req.coupling)[0]
@@ -241,36 +262,6 @@ def probability_constraint(p, p_star) -> Float[Array, ""]:
     return L(p_star) - L(p)
 
 
-def _planar_invariant(m):
-    """E(k) − k1²K(k) = m (R_F − R_D/3) at k² = m (the planar action over 4√|a|)."""
-    m1 = 1.0 - m
-    return m * (elliprf(0.0, m1, 1.0) - elliprd(0.0, m1, 1.0) / 3.0)
-
-
-def _planar_adiabatic(alpha_max0, a0, a):
-    """Planar α_max (rad) after a0 → a with √|a| (E − k1²K) conserved (eq. 8 solved exactly).
-
-    Bisection in m = sin²(α_max/2) (robust up to 180°, where the eq. 8 series clips), then one
-    implicit-function step for the gradient. |a| ≥ |a0| on the way down, so the target < 1; up
-    (|a| < |a0|) a target ≥ 1 (no libration) gives α_max → π.
-    """
-    m0 = jnp.minimum(jnp.sin(0.5 * alpha_max0) ** 2, 1.0 - 1e-12)
-    D = _planar_invariant(m0) * jnp.sqrt(a0 / a)
-    D_, shape = jax.lax.stop_gradient(D), jnp.broadcast_shapes(m0.shape, D.shape)
-
-    def body(_, lohi):
-        lo, hi = lohi
-        mid = 0.5 * (lo + hi)
-        below = _planar_invariant(mid) < D_
-        return jnp.where(below, mid, lo), jnp.where(below, hi, mid)
-
-    lo, hi = jax.lax.fori_loop(0, 60, body, (jnp.zeros(shape), jnp.full(shape, 1.0 - 1e-12)))
-    m = jax.lax.stop_gradient(0.5 * (lo + hi))
-    slope = jax.vmap(jax.grad(_planar_invariant))(m.ravel()).reshape(shape)
-    m = m - (_planar_invariant(m) - D) / jax.lax.stop_gradient(slope)
-    return 2.0 * jnp.arcsin(jnp.sqrt(jnp.clip(m, 0.0, 1.0)))
-
-
 def planar_lifetime(sat: Satellite, draws: RateNoise, rates, atmosphere, H0: float, H_end: float, n_heights: int = 24):
     """Mean orbital lifetime from H0 to H_end (m), s, in the planar adiabatic approximation.
 
@@ -283,7 +274,7 @@ def planar_lifetime(sat: Satellite, draws: RateNoise, rates, atmosphere, H0: flo
     heights = jnp.linspace(H0, H_end, n_heights)
     osc0 = probability.oscillations(sat, draws, rates, H0, atmosphere)
     a = sat.restoring_coefficient(heights, atmosphere)[:, None]
-    al = _planar_adiabatic(osc0.alpha_max[None, :], osc0.a[None, :], a)
+    al = descent.alpha_max_eq8(osc0.alpha_max[None, :], osc0.a[None, :], a, variant="exact")
     zero = jnp.zeros_like(al)
     beta = Oscillation.from_alpha_max(al, zero, zero, a).mean_ballistic_coefficient(sat.ballistic_coeffs)
     rate = 2.0 * beta * (dynamic_pressure(heights, atmosphere) * circular_velocity(heights) / gravity(heights))[:, None]
@@ -296,7 +287,7 @@ def planar_lifetime(sat: Satellite, draws: RateNoise, rates, atmosphere, H0: flo
     return jnp.mean(t)
 
 
-# ---------------------------------------------------------------------------- optimiser
+# ---------------------------------------------------------------------------- bounds
 class Bounds(eqx.Module):
     """Lower and upper `CubeSatDesign`s (same configuration); lo = hi fixes a variable."""
 
@@ -319,96 +310,13 @@ class Bounds(eqx.Module):
             z[f] = jnp.where(hi > lo, jnp.log(t) - jnp.log1p(-t), 0.0)
         return z
 
-
-@dataclasses.dataclass
-class OptimisationResult:
-    """Optimum design, objective, constraint values g_i (≤ 0 feasible), multipliers, history."""
-
-    design: CubeSatDesign
-    objective: float
-    constraints: np.ndarray
-    multipliers: np.ndarray
-    history: list[dict]
-
-    @property
-    def feasible(self) -> bool:
-        return bool(np.all(self.constraints <= 1e-6))
+    def free(self) -> tuple[str, ...]:
+        """The variables these bounds leave free (upper > lower), in `VARIABLES` order."""
+        return tuple(f for f in VARIABLES if bool(getattr(self.upper, f) > getattr(self.lower, f)))
 
 
-@eqx.filter_jit
-def _inner_solve(objective, constraints, bounds, inner, z, lam, rho):
-    """Up to ``inner`` optax L-BFGS steps on the PHR augmented Lagrangian (compiled once per problem:
-    the callables are static, the multipliers and the penalty traced)."""
-    solver = optax.lbfgs()
-
-    def fun(z):
-        d = bounds.to_design(z)
-        shifted = jnp.maximum(0.0, constraints(d) + lam / rho)
-        return objective(d) + 0.5 * rho * jnp.sum(shifted**2 - (lam / rho) ** 2)
-
-    vg = optax.value_and_grad_from_state(fun)
-
-    def step(carry):
-        z, state, k, _ = carry
-        value, grad = vg(z, state=state)
-        updates, state = solver.update(grad, state, z, value=value, grad=grad, value_fn=fun)
-        return optax.apply_updates(z, updates), state, k + 1, optax.tree_utils.tree_norm(grad)
-
-    # Stop at ``inner`` steps or once the gradient norm in the logistic coordinates is < 1e-10.
-    cond = lambda c: (c[2] < inner) & (c[3] > 1e-10)  # noqa: E731
-    z, *_ = jax.lax.while_loop(cond, step, (z, solver.init(z), 0, jnp.asarray(jnp.inf)))
-    d = bounds.to_design(z)
-    return z, objective(d), constraints(d)
-
-
-def optimise(
-    objective: Callable[[CubeSatDesign], Array],
-    constraints: Callable[[CubeSatDesign], Array],
-    start: CubeSatDesign,
-    bounds: Bounds,
-    outer: int = 12,
-    inner: int = 20,
-    rho: float = 10.0,
-    rho_growth: float = 3.0,
-    tol: float = 1e-9,
-) -> OptimisationResult:
-    """Minimize ``objective(design)`` subject to ``constraints(design) ≤ 0`` (a vector), within bounds.
-
-    Augmented Lagrangian (PHR) outer loop; each inner problem is solved by ``inner`` optax L-BFGS
-    steps (zoom line search) in the logistic coordinates of `Bounds`. Scale the objective and the
-    constraints to O(1). Stops when the multipliers and the design stop changing (``tol``).
-    """
-    # Strongly typed float64 carries, so the jitted inner solve compiles once.
-    strong = lambda t: jax.tree.map(lambda v: jnp.array(v, dtype=jnp.float64), t)  # noqa: E731
-    z = strong(bounds.to_unbounded(start))
-    lam = jnp.zeros(jax.eval_shape(constraints, start).shape, jnp.float64)
-    history = []
-    for it in range(outer):
-        z_new, f, g = _inner_solve(objective, constraints, bounds, inner, z, lam, jnp.array(rho, dtype=jnp.float64))
-        z_new = strong(z_new)
-        lam_new = strong(jnp.maximum(0.0, lam + rho * g))
-        dz = max(float(jnp.max(jnp.abs(z_new[k] - z[k]))) for k in z)
-        z = z_new
-        history.append({"iteration": it, "objective": float(f), "max_constraint": float(jnp.max(g)), "rho": rho})
-        done = float(jnp.max(jnp.abs(lam_new - lam))) < tol * max(1.0, float(jnp.max(lam_new))) and dz < 1e-6
-        lam = lam_new
-        if done and float(jnp.max(g)) <= 1e-8:
-            break
-        if float(jnp.max(g)) > 1e-8:
-            rho *= rho_growth
-    d = bounds.to_design(z)
-    return OptimisationResult(d, float(f), np.asarray(g), np.asarray(lam), history)
-
-
-def optimise_multistart(objective, constraints, starts: Sequence[CubeSatDesign], bounds: Bounds, **kwargs):
-    """`optimise` from every start; returns (best feasible result, all results)."""
-    results = [optimise(objective, constraints, s, bounds, **kwargs) for s in starts]
-    feasible = [r for r in results if r.feasible] or results
-    return min(feasible, key=lambda r: r.objective), results
-
-
-def confirm(design: CubeSatDesign, req: Requirement, key: PRNGKeyArray, n: int = 100_000, model=None,
-            n_full: int = 1_000) -> dict:
+def confirm(design: CubeSatDesign, req: Requirement, key: PRNGKeyArray, *, n: int = 100_000,
+            model: FullModel | None = None, n_full: int = 1_000) -> dict:
     """Independent check of an optimum on fresh samples: P̂ = P(α_max ≤ α*), its standard error
     ``p_se``, E[β̄] (m²/kg) and ``beta_se``.
 
@@ -420,8 +328,6 @@ def confirm(design: CubeSatDesign, req: Requirement, key: PRNGKeyArray, n: int =
     estimator, exactly unbiased) — with its ``correlation`` and ``variance_reduction`` (for P);
     at the separation altitude only (``req.H_star`` None or H)."""
     if model is not None:
-        from . import multifidelity
-
         if req.H_star is not None and req.H_star != req.H:
             raise ValueError(f"confirm: the full model runs at the separation altitude H = {req.H} m, "
                              f"got a requirement at H_star = {req.H_star} m")
@@ -438,98 +344,47 @@ def confirm(design: CubeSatDesign, req: Requirement, key: PRNGKeyArray, n: int =
     return out
 
 
-# --------------------------------------------------------------------------- sensitivity
-SENSITIVITY_MODES = ("reverse", "forward")
-"""The differentiation modes of `sensitivities`."""
-
-
-def sensitivities(
-    quantities: Callable[[CubeSatDesign, object], dict[str, Array]],
+# ------------------------------------------------------------------- under the full model
+def full_model_probability(
     design: CubeSatDesign,
-    rates,
-    mode: str = "reverse",
-) -> dict[str, dict[str, float]]:
-    """∂q/∂x for every output q of ``quantities(design, rates)`` and every design variable x and
-    rate parameter (plus ``sigma_scale``: a common factor on all rate parameters, at 1).
+    req: Requirement,
+    draws: RateNoise,
+    psi0: Float[ArrayLike, " N"],
+    *,
+    n: int,
+    model: FullModel = FullModel(),
+    bandwidth: float = multifidelity.DEFAULT_BANDWIDTH,
+    rates=None,
+) -> tuple[Float[Array, ""], Float[Array, ""]]:
+    """P(α_max ≤ α*) under the full model, multi-fidelity and differentiable: (P̂_h, its SE).
 
-    Returns {output: {"value": q, variable: ∂q/∂x, …, rate field: ∂q/∂(field), …,
-    "sigma_scale": ∂q/∂s}} in SI units: q in its own unit, ∂q/∂x in q's unit per unit of x (per m
-    for ``cm_x`` and ``feather_length``, per CubeSat unit for ``deployed_units``, per rad for
-    ``feather_cant``, per unit factor for ``jx_scale``, ``jn_scale`` and ``sigma_scale``, per
-    rad/s for the rate σ's). Both modes give the same table (to rounding).
+    The closed form's conditional P (`probability.probability_samples`) on all N ``draws``, plus
+    the full model's correction on the first ``n`` ≪ N of the same draws through a logistic
+    kernel of bandwidth h = ``bandwidth`` (rad; default 1° = 0.01745 rad),
+    `multifidelity.smoothed_probability`:
 
-    ``mode``:
-        ``"reverse"`` (default): one forward pass and one pullback per output (a `lax.map` over
-            the output basis); the cost grows with the number of outputs.
-        ``"forward"``: one Jacobian-vector product (forward pass with tangents) per input, in a
-            `lax.map` over the input basis (the 6 design variables, the rate fields and
-            ``sigma_scale``: ~10 in all); the cost grows with the number of inputs, not outputs.
-    Pick ``"forward"`` when the inputs are few next to the outputs, and for outputs through the
-    descent path (quantities at a lower altitude H*, e.g. ``probability(..., H_star=...)``):
-    through the descent, reverse mode compiles ~2.5× more slowly than forward (e.g. 145 s vs 68 s
-    for one descent probability on 256 draws, 2 CPU cores) and runs about as fast once compiled.
+        P̂_h = mean_N(p_i) + mean_n(σ((α* − α_max,f)/h) − σ((α* − α_max,c)/h)).
+
+    The kernel makes the correction differentiable; it biases P̂_h by (π²h²/6)(f_f′ − f_c′)(α*)
+    (f the two models' α_max densities, 1/rad): ~5·10⁻⁴ (f_f′ − f_c′) at h = 1°, below the
+    sampling error of a few hundred full-model draws. A smaller h lowers that bias and raises
+    the variance of the gradient (∝ 1/(n h)).
+
+    The full model (``model``: flow turning with the orbit, gravity gradient, over its horizon)
+    is forward-differentiable only, so optimise with ``grad_mode="forward"``
+    (`optimise.optimise`), e.g. the constraint ``probability_constraint(full_model_probability(d,
+    req, draws, psi0, n=n)[0], req.p_star)``. The draws must stay fixed over the optimisation
+    (common random numbers): ``draws = probability.RateNoise.draw(req.sampler, key, N)`` and
+    ``psi0 = req.sampler.sample(key, N).psi0`` (the zenith azimuths, rad, of the same draws).
+    At the separation altitude ``req.H`` only (``req.H_star`` None or H); ``rates`` defaults to
+    the requirement's. Cross-check an optimum with ``confirm(design, req, key,
+    model=model)`` on fresh draws.
     """
-    if mode not in SENSITIVITY_MODES:
-        raise ValueError(f"mode must be one of {SENSITIVITY_MODES}, got {mode!r}")
-    jacobian = _value_and_jacobian if mode == "reverse" else _value_and_jacobian_forward
-    values, jac, names = jacobian(quantities, design, rates)
-    index = jax.tree.unflatten(jax.tree.structure(values), range(len(jax.tree.leaves(values))))
-    out = {}
-    for name in names:  # the order of ``quantities``' dict (JAX's pytrees sort the keys)
-        jd, jr, js = jax.tree.map(lambda x: x[index[name]], jac)
-        row = {"value": float(values[name])}
-        row.update({f: float(getattr(jd, f)) for f in VARIABLES})
-        for f in dataclasses.fields(rates):
-            row[f.name] = float(getattr(jr, f.name))
-        row["sigma_scale"] = float(js)
-        out[name] = row
-    return out
-
-
-def _scaled(quantities, names):
-    """``quantities`` as a function of (design, rates, σ scale); records the output names."""
-
-    def with_scale(design, rates, s):
-        out = quantities(design, jax.tree.map(lambda v: v * s, rates))
-        names[:] = list(out)
-        return out
-
-    return with_scale
-
-
-@eqx.filter_jit
-def _value_and_jacobian(quantities, design, rates):
-    """The outputs of ``quantities`` and their gradients w.r.t. (design, rates, σ scale), stacked
-    on a leading output axis: one forward pass and one pullback per output, in a `lax.map` loop,
-    so the backward graph is compiled once (not batched over outputs as `jax.jacrev` would)."""
-
-    names = []
-    values, pullback = jax.vjp(_scaled(quantities, names), design, rates, jnp.asarray(1.0))
-    leaves, treedef = jax.tree.flatten(values)
-    basis = jnp.eye(len(leaves), dtype=jnp.float64)
-    rows = jax.lax.map(lambda e: pullback(jax.tree.unflatten(treedef, list(e))), basis)
-    return values, rows, tuple(names)  # the names: a static output
-
-
-@eqx.filter_jit
-def _value_and_jacobian_forward(quantities, design, rates):
-    """`_value_and_jacobian` in forward mode, same result structure: one `jax.jvp` per input, in
-    a `lax.map` loop over the input basis, so the tangent program is compiled once (not unrolled
-    per input); the values come from the same loop (compiling a separate primal pass, or a
-    `jax.linearize`, doubles the compile time through the descent path). The inputs are the
-    float leaves of (design, rates, σ scale) — the design's leaves are its `VARIABLES`, its
-    configuration being static —, each scalar a basis direction; any other leaf is held fixed."""
-
-    names = []
-    f = _scaled(quantities, names)
-    diff, fixed = eqx.partition((design, rates, jnp.asarray(1.0)), eqx.is_inexact_array)
-    flat, unravel = jax.flatten_util.ravel_pytree(diff)
-
-    def column(e):
-        value, tangent = jax.jvp(lambda x: f(*eqx.combine(unravel(x), fixed)), (flat,), (e,))
-        return value, jnp.stack(jax.tree.leaves(tangent))
-
-    values, cols = jax.lax.map(column, jnp.eye(flat.size, dtype=flat.dtype))  # cols: (input, output)
-    values = jax.tree.map(lambda v: v[0], values)  # the same at every step
-    rows = jax.vmap(unravel)(cols.T)  # per output, a tangent shaped like (design, rates, scale)
-    return values, rows, tuple(names)
+    if req.H_star is not None and req.H_star != req.H:
+        raise ValueError(f"full_model_probability: the full model runs at the separation altitude H = {req.H} m, "
+                         f"got a requirement at H_star = {req.H_star} m")
+    if not isinstance(model, FullModel):
+        raise ValueError(f"model must be a full_model.FullModel, got {type(model).__name__}")
+    rates = req.rates if rates is None else rates
+    return multifidelity.smoothed_probability(design.satellite(), draws, psi0, rates, req.alpha_star, req.H,
+                                              req.atmosphere, n=n, model=model, bandwidth=bandwidth)

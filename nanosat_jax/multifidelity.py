@@ -294,6 +294,7 @@ def smoothed_probability(
     alpha_star,
     H,
     atmosphere,
+    *,
     n: int,
     model: FullModel = FullModel(),
     bandwidth: float = DEFAULT_BANDWIDTH,

@@ -1,5 +1,5 @@
 """Differentiable design: estimators vs plain Monte Carlo, gradients vs finite differences, the
-planar design rule reproduced by the optimiser, an optimum confirmed by independent MC."""
+design parametrization, the planar lifetime (the optimiser itself: tests/test_optimise.py)."""
 
 import equinox as eqx
 import jax
@@ -168,70 +168,6 @@ def test_design_parametrization_is_consistent():
         assert abs(float(getattr(jac, name))) > 0, name
     assert np.all(np.abs(np.asarray(jac.ballistic_coeffs)) > 0)
     assert float(d.cm_offset()) == pytest.approx(0.02 - 0.25 * 0.1135)
-
-
-def test_optimiser_reproduces_planar_design_rule():
-    """|a| = σ² ln(1/(1 − p*)) / (2 sin²(α*/2)) from two starts, with the analytic and the
-    conditional-MC probability both as constraints (one compilation), confirmed by an
-    independent 10⁵-sample plain Monte Carlo."""
-    sigma = 1e-3
-    sampler = SeparationSampler(NormalRates(0.0, sigma, sigma), alpha0=0.0)
-    req = D.Requirement(30 * DEG, 0.9, H, sampler, ATM)
-    draws = P.RateNoise.draw(sampler, jax.random.key(9), 512)
-    box = D.CubeSatDesign(cm_x=0.03, feather_count=0, num=31)  # the box's m0 is exact at any num
-    bounds = D.Bounds(box.replace(cm_x=0.001), box.replace(cm_x=0.07))
-
-    def constraints(d):
-        paths = [D.probability_of(d, req, draws, path) for path in ("planar", "mc")]
-        return jnp.stack([D.probability_constraint(p, req.p_star) for p in paths])
-
-    objective = lambda d: d.cm_x / 0.01  # least static margin that meets the requirement  # noqa: E731
-    a_rule = float(P.planar_required_a(req.alpha_star, req.p_star, sigma))
-    best, runs = D.optimise_multistart(objective, constraints, [box.replace(cm_x=0.01), box.replace(cm_x=0.06)], bounds)
-    for r in runs:
-        assert r.feasible
-        np.testing.assert_allclose(float(D.restoring_magnitude(r.design, req)), a_rule, rtol=1e-6)
-        np.testing.assert_allclose(r.constraints, 0.0, atol=1e-6)
-    mc = D.confirm(best.design, req, jax.random.key(10), n=2 * N)
-    assert abs(mc["p"] - req.p_star) < 2 * mc["p_se"], mc
-
-
-def test_sensitivity_table():
-    """The reverse- and forward-mode tables agree; entries vs central differences and identities."""
-    sampler = SeparationSampler(NormalRates(1e-3, 3e-3, 3e-3))
-    draws = P.RateNoise.draw(sampler, jax.random.key(12), 256)
-    d = D.CubeSatDesign(cm_x=0.03, feather_count=0)
-
-    def quantities(design, rates):
-        sat = design.satellite()
-        return {
-            "P": P.probability(sat, draws, rates, 30 * DEG, H, ATM)[0],
-            "a": sat.restoring_coefficient(H, ATM),
-        }
-
-    table = D.sensitivities(quantities, d, sampler.rates)
-    forward = D.sensitivities(quantities, d, sampler.rates, mode="forward")
-    assert list(forward) == list(table)
-    for name, row in table.items():
-        assert list(forward[name]) == list(row)
-        scale = max(abs(v) for v in row.values())
-        for k, v in row.items():  # exact zeros (the box has no feathers) may round differently
-            assert forward[name][k] == pytest.approx(v, rel=1e-10, abs=1e-13 * scale), (name, k)
-    with pytest.raises(ValueError, match="reverse"):
-        D.sensitivities(quantities, d, sampler.rates, mode="jvp")
-    # Central differences of P (common random numbers) w.r.t. cm_x and the σ scale.
-    p_at = jax.jit(lambda x, s: quantities(d.replace(cm_x=x), jax.tree.map(lambda v: v * s, sampler.rates))["P"])
-    assert table["P"]["cm_x"] == pytest.approx(float(_fd(lambda x: p_at(x, 1.0), 0.03, 1e-6)), rel=1e-5)
-    assert table["P"]["sigma_scale"] == pytest.approx(float(_fd(lambda s: p_at(0.03, s), 1.0, 1e-5)), rel=1e-5)
-    for name, row in table.items():
-        assert set(row) == {"value", *D.VARIABLES, "sigma_x", "sigma_y", "sigma_z", "sigma_scale"}
-        # Euler: d/ds at s = 1 of q(s σ) is Σ σ_i ∂q/∂σ_i.
-        euler = sum(float(getattr(sampler.rates, k)) * row[k] for k in ("sigma_x", "sigma_y", "sigma_z"))
-        assert row["sigma_scale"] == pytest.approx(euler, rel=1e-8, abs=1e-30)
-    assert table["P"]["cm_x"] > 0 and table["P"]["sigma_scale"] < 0 and table["a"]["cm_x"] < 0
-    # The box's m0 = −2Δ/l: a is linear in the centre-of-mass position.
-    assert table["a"]["cm_x"] == pytest.approx(table["a"]["value"] / 0.03, rel=1e-6)
-    assert table["a"]["jn_scale"] == pytest.approx(-table["a"]["value"], rel=1e-9)
 
 
 def test_planar_lifetime():

@@ -256,7 +256,7 @@ def test_smoothed_probability_forward_gradient_against_central_differences():
         x = s * direction
         sat = eqx.tree_at(lambda t: (t.m0, t.Jn), SAT, (SAT.m0 * (1 + x[0]), SAT.Jn * (1 + x[1])))
         r = jax.tree.map(lambda v: v * (1 + x[2]), rates)
-        return mf.smoothed_probability(sat, draws, psi0, r, np.deg2rad(40.0), H, ATM, n, model)[0]
+        return mf.smoothed_probability(sat, draws, psi0, r, np.deg2rad(40.0), H, ATM, n=n, model=model)[0]
 
     value_and_slope = jax.jit(lambda s: jax.jvp(estimate, (s,), (jnp.ones((), jnp.float64),)))
     at = lambda s: value_and_slope(jnp.asarray(s, jnp.float64))  # noqa: E731  (one dtype: one compile)
@@ -277,7 +277,7 @@ def test_smoothed_probability_agrees_with_the_indicator_estimate_on_the_same_dra
     states = SAMPLER.sample(key, N)
     alpha_star = np.deg2rad(40.0)
     value, se = jax.jit(lambda: mf.smoothed_probability(SAT, draws, states.psi0, SAMPLER.rates, alpha_star, H, ATM,
-                                                        n, MODEL))()
+                                                        n=n, model=MODEL))()
     full, _ = mf.evaluate_full(SAT, jax.tree.map(lambda x: x[:n], states), H, ATM, MODEL)
     closed = P.oscillations(SAT, draws, SAMPLER.rates, H, ATM).alpha_max
     ind = mf.probability_estimate(full["alpha_max"], closed, alpha_star)
