@@ -15,10 +15,12 @@ Integration. Each trajectory takes N equal steps of the 8th-order Dormand–Prin
 `Dopri8` tableau), with N chosen per trajectory so that a step turns the body by at most ``step``
 radians at the largest rate its energy allows (ωx is conserved for an axisymmetric body; the
 transverse rate can grow by the aerodynamic and gravity-gradient potential wells, 4|a| + 4n²(1 + |δ|)
-in ω², and with δ ≠ 0 energy can move between the axes). So a trajectory's numbers do not depend on
-the other trajectories in its batch, on the block size or on the device count (bit for bit in
-batches of two or more; a batch of one compiles to scalar code whose stage sums may round
-differently in the last bit). Between steps the extremes of cos α = e_Vx are found on the septic
+in ω², and with δ ≠ 0 energy can move between the axes). `run` sorts a batch by step count and
+integrates it in vectorized blocks of `LANES` trajectories of similar length (a block runs as many
+steps as its longest member), split across the local devices. So a trajectory's numbers do not
+depend on the other trajectories in its batch, their order, the block size or the device count,
+bit for bit (a block has two lanes at least: `integrate` called on one unbatched trajectory
+compiles to scalar code whose stage sums may round differently in the last bit). Between steps the extremes of cos α = e_Vx are found on the septic
 Hermite interpolant of (cos α, its first three time derivatives) at both step ends: the derivatives
 come from the vector field and two nested JVPs of it, with an interpolation error of order step⁸.
 
@@ -42,7 +44,7 @@ import numpy as np
 from jaxtyping import Array, ArrayLike, Float
 
 from . import _checks, aero
-from .averaging import Oscillation
+from .closed_form import Oscillation
 from .orbit import orbital_rate
 from .rigid_body import RigidBodyModel, jacobi_integral, moment_scale_of, osculating_state
 
@@ -201,6 +203,11 @@ def rate_bound(model: RigidBodyModel, y0) -> Array:
     return jnp.sqrt(jnp.where(delta == 0, axisymmetric, general)) + n
 
 
+def _step_count(model: RigidBodyModel, y0, t1, step: float) -> Array:
+    """Steps of one trajectory over [0, t1] (s): ``step`` radians a step at `rate_bound`."""
+    return jnp.clip(jnp.ceil(jnp.asarray(t1, jnp.float64) * rate_bound(model, y0) / step), 1, MAX_STEPS)
+
+
 def _hermite_extremes(ends0, ends1, iters: int = 3):
     """(min, max) over [0, 1] of the septic Hermite interpolant of (p, p', p'', p''') at both ends.
 
@@ -303,7 +310,7 @@ def integrate(
         A `Trajectory`. Not reverse-differentiable (a data-dependent loop); forward mode works.
     """
     t1 = jnp.asarray(t1, dtype=jnp.float64)
-    n_steps = jnp.clip(jnp.ceil(t1 * rate_bound(model, y0) / step), 1, MAX_STEPS)
+    n_steps = _step_count(model, y0, t1, step)
     dt = t1 / n_steps
 
     def field(y):
@@ -349,18 +356,74 @@ def _beta_of_flow(satellite, beta_fn):
     return lambda e_V: beta_fn(jnp.arctan2(jnp.hypot(e_V[1], e_V[2]), e_V[0]))
 
 
-def run(satellite, states, H, atmosphere, beta_fn: Callable | None = None, model: FullModel = FullModel()):
+LANES = 64
+"""Trajectories integrated side by side in one vectorized loop (`run`). A loop runs as many steps
+as its longest member, so `run` fills each loop with trajectories of similar step counts."""
+
+
+def _sorted_blocks(one, n_steps, xs, lanes: int):
+    # On one device: sort by step count, cut into blocks of ``lanes``, one loop each, unsort.
+    n = n_steps.shape[0]
+    lanes = max(2, min(lanes, n))  # one lane compiles to scalar code, which rounds differently
+    blocks = -(-n // lanes)
+    order = jnp.argsort(n_steps, stable=True)
+    take = jnp.concatenate([order, jnp.full(blocks * lanes - n, order[-1])])
+    grouped = jax.tree.map(lambda x: x[take].reshape((blocks, lanes) + x.shape[1:]), xs)
+    out = jax.lax.map(jax.vmap(one), grouped)
+    rank = jnp.zeros(n, order.dtype).at[order].set(jnp.arange(n, dtype=order.dtype))
+    return jax.tree.map(lambda x: x.reshape((blocks * lanes,) + x.shape[2:])[rank], out)
+
+
+def _by_step_count(one, n_steps, xs, lanes: int):
+    """``jax.vmap(one)`` over the leading axis of the pytree ``xs``, in loops of ``lanes``.
+
+    The trajectories are sorted by ``n_steps`` and cut into consecutive blocks, one loop each
+    (`jax.lax.map`), so a block's steps are close to its members'; the outputs are put back in
+    the input order. The last block is filled up with copies of the longest trajectory (no
+    extra steps), and a block has two lanes at least. With several local devices the batch is
+    split across them first (`jax.shard_map`: a sharded loop would otherwise run replicated),
+    each sorting its share. Each trajectory's numbers are its own: a lane never reads another
+    lane, and every block compiles to the same vector code.
+    """
+    devices = jax.local_devices()
+    if len(devices) == 1:
+        return _sorted_blocks(one, n_steps, xs, lanes)
+    n = n_steps.shape[0]
+    pad = (-n) % len(devices)
+    fill = lambda x: jnp.concatenate([x, jnp.repeat(x[-1:], pad, axis=0)])  # noqa: E731
+    mesh = jax.sharding.Mesh(np.array(devices), ("samples",))
+    spec = jax.sharding.PartitionSpec("samples")
+    split = jax.shard_map(lambda k, x: _sorted_blocks(one, k, x, lanes), mesh=mesh, in_specs=spec, out_specs=spec,
+                          check_vma=False)
+    return jax.tree.map(lambda x: x[:n], split(fill(n_steps), jax.tree.map(fill, xs)))
+
+
+def run(
+    satellite,
+    states,
+    H,
+    atmosphere,
+    beta_fn: Callable | None = None,
+    model: FullModel = FullModel(),
+    lanes: int = LANES,
+):
     """Integrate every separation state over the horizon: (`Trajectory` batch, `RigidBodyModel`, y0).
 
-    ``atmosphere`` may give each sample its own density (a(H) of shape (n,)).
+    ``atmosphere`` may give each sample its own density (a(H) of shape (n,)). ``lanes``: the
+    trajectories of similar step counts integrated side by side (`LANES`); it sets the speed,
+    not the numbers.
     """
+    _checks.check_count("run: lanes", lanes, 2)
     rb = model.rigid_body(satellite, H, atmosphere)
     y0 = states.rigid_body_state(rb.orbital_rate)
     t1 = horizon(H, model.orbits)
     beta = _beta_of_flow(satellite, beta_fn)
     a = jnp.broadcast_to(rb.a, states.alpha0.shape)
-    one = lambda y, a: integrate(eqx.tree_at(lambda m: m.a, rb, a), y, t1, beta, model.step)
-    return jax.vmap(one)(y0, a), eqx.tree_at(lambda m: m.a, rb, a), y0
+    t1 = jnp.broadcast_to(t1, states.alpha0.shape)
+    model_of = lambda a: eqx.tree_at(lambda m: m.a, rb, a)  # noqa: E731
+    one = lambda x: integrate(model_of(x[1]), x[0], x[2], beta, model.step)  # noqa: E731
+    n_steps = jax.vmap(lambda y, a, t1: _step_count(model_of(a), y, t1, model.step))(y0, a, t1)
+    return _by_step_count(one, n_steps, (y0, a, t1), lanes), model_of(a), y0
 
 
 def handover(rb: RigidBodyModel, final) -> Oscillation:

@@ -8,6 +8,11 @@
 - frames of the separation rates, ψ0 draws, forward-mode derivatives against central differences.
 """
 
+import os
+import subprocess
+import sys
+import textwrap
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -151,6 +156,60 @@ def test_against_quaternion_formulation():
         np.testing.assert_allclose(np.asarray(traj.final[1]), C.T @ eV_in, atol=1e-8)
         np.testing.assert_allclose(np.asarray(traj.final[2]), C.T @ eR_in, atol=1e-8)
         np.testing.assert_allclose(np.asarray(traj.final[0]), y1[4:], atol=1e-11)
+
+
+_ORDER_MODEL = fm.FullModel(orbits=1.0, step=0.5)
+
+
+@jax.jit(static_argnames="lanes")
+def _run_table(states, lanes):
+    """Every number `run` returns per trajectory, one row each (α extremes, β̄, final state, steps)."""
+    traj = fm.run(SAT, states, 320e3, ATM, None, _ORDER_MODEL, lanes=lanes)[0]
+    cols = [traj.alpha_max, traj.alpha_min, traj.beta_bar, traj.steps]
+    return jnp.concatenate([jnp.stack(cols, axis=1), *traj.final], axis=1)
+
+
+def _take(states, index):
+    return jax.tree.map(lambda x: x[np.asarray(index)], states)
+
+
+def test_trajectory_numbers_do_not_depend_on_batch_order_or_blocks():
+    """`run` sorts by step count and integrates in blocks: a trajectory's numbers are bit for bit
+    the same in any order, any block size, alone or in a batch of two."""
+    st = _states(0.2, 24, key=4)
+    full = np.asarray(_run_table(st, lanes=8))
+    assert np.unique(full[:, 3]).size > 8  # the step counts differ: sorting moves trajectories
+    perm = np.random.default_rng(0).permutation(24)
+    np.testing.assert_array_equal(np.asarray(_run_table(_take(st, perm), lanes=5)), full[perm])
+    np.testing.assert_array_equal(np.asarray(_run_table(_take(st, [17, 5]), lanes=8)), full[[17, 5]])
+    np.testing.assert_array_equal(np.asarray(_run_table(_take(st, [11]), lanes=8)), full[[11]])
+
+
+def test_trajectory_numbers_do_not_depend_on_the_device_count(tmp_path):
+    """On several host devices `run` splits the batch across them (each sorts its share): the same
+    bits as on this process's devices."""
+    count = len(jax.devices()) + 1
+    script = textwrap.dedent(
+        """
+        import sys, jax, numpy as np
+        sys.path.insert(0, sys.argv[2])
+        import test_full_model as t
+        np.save(sys.argv[1], np.asarray(t._run_table(t._states(0.2, 24, key=4), lanes=8)))
+        print(len(jax.devices()))
+        """
+    )
+    env = {**os.environ, "XLA_FLAGS": f"--xla_force_host_platform_device_count={count}"}
+    path = tmp_path / "split.npy"
+    done = subprocess.run([sys.executable, "-c", script, str(path), os.path.dirname(__file__)], env=env,
+                          capture_output=True, text=True, timeout=600)
+    assert done.returncode == 0, done.stderr
+    assert done.stdout.strip().splitlines()[-1] == str(count)
+    np.testing.assert_array_equal(np.load(path), np.asarray(_run_table(_states(0.2, 24, key=4), lanes=8)))
+
+
+def test_run_lanes_is_validated():
+    with pytest.raises(ValueError, match="lanes"):
+        fm.run(SAT, _states(0.1, 4), 320e3, ATM, None, _ORDER_MODEL, lanes=1)
 
 
 def test_jacobi_integral_conserved_with_orbit_effects():
