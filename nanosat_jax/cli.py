@@ -10,7 +10,9 @@
   versions, git commit, models; written last, it marks a complete result) into ``--out``, each
   file atomically. It refuses to overwrite a result, or any file it did not write, without
   ``--force``, and resumes an interrupted run from the block checkpoints in
-  ``--out/checkpoints`` to the identical result.
+  ``--out/checkpoints`` to the identical result. ``separation`` and ``descent`` with
+  ``--no-samples`` keep no per-sample arrays (memory one block whatever the number of samples)
+  and write only ``summary.json``, whose statistics are streamed over the blocks.
 
 Every input is checked before anything is computed; a user error prints one line ``error: ...``
 and exits with status 2 (``--debug`` shows the traceback). ``--quiet`` hides the progress bars.
@@ -109,9 +111,9 @@ def _study_setup(args, tag):
     """Config, models and output folder of one study, all validated before anything is computed."""
     from . import config as cfg
 
-    config = cfg.load(args.config, allow_huge=args.allow_huge)
+    config = cfg.load(args.config, allow_huge=args.allow_huge or getattr(args, "no_samples", False))
     models = _models(config)  # builds (and so validates) satellite, atmosphere, samplers, space weather
-    names = ["summary.json", "samples.npz", *(f"{n}.png" for n in _FIGURES[tag])]
+    names = ["summary.json"] if getattr(args, "no_samples", False) else ["summary.json", "samples.npz", *(f"{n}.png" for n in _FIGURES[tag])]
     out = _output(args, names)
     return config, models, out, out.path / "checkpoints" / tag
 
@@ -213,19 +215,28 @@ def separation(args) -> int:
     res = _run_study(args, lambda: monte_carlo.separation_study(
         sat, cfg.sampler(config), key, study["n"], study["altitude_km"] * 1e3, atm, beta_fn, progress=not args.quiet,
         checkpoint_dir=ckpt, max_samples=None if args.allow_huge else monte_carlo.MAX_SAMPLES,
-        model=_model(args),
+        model=_model(args), keep=() if args.no_samples else None,
     ))  # fmt: skip
     _say_validity(res)
     res.provenance["inputs"]["config"] = config
-    label = f"σ = {config['sampler']['sigma_deg_s']}°/s"
-    figs = {
-        "alpha_max": figures.alpha_max_distribution({label: res.samples["alpha_max"]}),
-        "beta_bar": figures.beta_by_sigma({label: res.samples["beta_bar"]}, study["altitude_km"]),
-    }
-    _write(out, {"summary": res.summary, "provenance": res.provenance, "units": res.units}, res.samples, figs, res.units)
+    if args.no_samples:
+        _write_summary_only(out, res)
+    else:
+        label = f"σ = {config['sampler']['sigma_deg_s']}°/s"
+        figs = {
+            "alpha_max": figures.alpha_max_distribution({label: res.samples["alpha_max"]}),
+            "beta_bar": figures.beta_by_sigma({label: res.samples["beta_bar"]}, study["altitude_km"]),
+        }
+        _write(out, {"summary": res.summary, "provenance": res.provenance, "units": res.units}, res.samples, figs, res.units)
     a = res.summary["alpha_max"]
     print(f"α_max: mean {a['mean']:.1f}°, 90% {a['percentiles']['90']:.1f}°; β̄ mean {res.summary['beta_bar']['mean']:.5f} m²/kg")
     return 0
+
+
+def _write_summary_only(out, res) -> None:
+    """``--no-samples``: the streamed statistics alone (no samples.npz, no figures, which need them)."""
+    out.write_json("summary.json", {"summary": res.summary, "provenance": res.provenance, "units": {}})
+    print(f"wrote {out.path / 'summary.json'} (--no-samples: streamed statistics only)")
 
 
 def _descent(args, config, sat, atm, beta_fn, key, sampler, ckpt):
@@ -236,7 +247,7 @@ def _descent(args, config, sat, atm, beta_fn, key, sampler, ckpt):
         sat, sampler, key, study["n"], study["altitude_km"] * 1e3, d["H_end_km"] * 1e3, d["dH_km"] * 1e3,
         [h * 1e3 for h in d["report_heights_km"]], atm, beta_fn, progress=not args.quiet, checkpoint_dir=ckpt,
         solar_activity=cfg.solar_activity(config), max_samples=None if args.allow_huge else monte_carlo.MAX_SAMPLES,
-        model=_model(args),
+        model=_model(args), keep=() if getattr(args, "no_samples", False) else None,
     ))  # fmt: skip
 
 
@@ -250,13 +261,16 @@ def descent(args) -> int:
     config, (sat, atm, beta_fn, key), out, ckpt = _study_setup(args, "descent")
     res = _descent(args, config, sat, atm, beta_fn, key, cfg.sampler(config), ckpt)
     res.provenance["inputs"]["config"] = config
-    report = [h * 1e3 for h in config["descent"]["report_heights_km"]]
-    label = f"σ = {config['sampler']['sigma_deg_s']}°/s"
-    figs = {
-        "beta_by_height": figures.beta_by_height(res.samples["heights"], res.samples["beta_bar"], report),
-        "lifetime": figures.lifetime({label: res.samples["lifetime"]}, config["descent"]["H_end_km"]),
-    }
-    _write(out, {"summary": res.summary, "provenance": res.provenance, "units": res.units}, res.samples, figs, res.units)
+    if args.no_samples:
+        _write_summary_only(out, res)
+    else:
+        report = [h * 1e3 for h in config["descent"]["report_heights_km"]]
+        label = f"σ = {config['sampler']['sigma_deg_s']}°/s"
+        figs = {
+            "beta_by_height": figures.beta_by_height(res.samples["heights"], res.samples["beta_bar"], report),
+            "lifetime": figures.lifetime({label: res.samples["lifetime"]}, config["descent"]["H_end_km"]),
+        }
+        _write(out, {"summary": res.summary, "provenance": res.provenance, "units": res.units}, res.samples, figs, res.units)
     life = res.summary["lifetime_to_H_end"]
     print(f"lifetime to {config['descent']['H_end_km']:g} km: median {life['percentiles']['50'] / 86400:.1f} days")
     return 0
@@ -343,6 +357,9 @@ def main(argv=None) -> int:
                            help="closed_form: the article's model; full: the rigid body with the flow turning at n(H) "
                                 "and gravity gradient, integrated over --orbits (descent: hands its final state over)")
             p.add_argument("--orbits", type=float, default=10.0, help="full-model horizon in orbital periods")
+            p.add_argument("--no-samples", action="store_true",
+                           help="keep no per-sample arrays: memory one block whatever n (no sample bound), and only "
+                                "summary.json, with streamed statistics, is written")
         p.set_defaults(func=func)
     p = sub.add_parser("validity", parents=[common], help="where the closed form holds: closed form vs full model over (H, σ)")
     p.add_argument("--config", help="TOML file for the satellite and atmosphere; default: embedded defaults")

@@ -178,8 +178,9 @@ def _evaluate(fn, states, args):
 
 
 MAX_SAMPLES = 100_000_000
-"""Default upper bound on the samples of one study (pass ``max_samples`` to go past it): the
-samples are held in memory, ~60 bytes each at separation and ~20 bytes per height in descent."""
+"""Default upper bound on the samples of one study that keeps them (pass ``max_samples`` to go
+past it): kept samples are held in memory, ~60 bytes each at separation and ~20 bytes per height
+in descent. A study with ``keep=()`` holds one block at a time and has no bound."""
 
 
 def _check_key(key) -> None:
@@ -224,8 +225,13 @@ def run_chunks(
     max_samples: int | None = MAX_SAMPLES,
     stamp: dict | None = None,
     discard_checkpoints: bool = False,
+    on_block: Callable[[dict[str, np.ndarray]], dict[str, np.ndarray]] | None = None,
 ) -> dict[str, np.ndarray] | None:
     """Evaluate ``fn(args[0], states, *args[1:])`` block by block over n samples; concatenate.
+
+    ``on_block``: called with each block's outputs (numpy, in block order), it returns the
+    per-sample arrays to hold (default: all outputs), so a caller can stream statistics and keep
+    only what it needs: memory is then one block plus the returned arrays.
 
     With ``checkpoint_dir`` each finished block is saved there (atomically, with a checksum) and
     reused on a rerun, so an interrupted study resumes to the identical result. The folder is
@@ -299,6 +305,7 @@ def run_chunks(
                 if store is not None:
                     store.save(block, size, part)
             if worker is None:
+                part = part if on_block is None else on_block(part)
                 if out is None:
                     need = sum(v[:1].nbytes for v in part.values()) * n
                     mem = _memory_bytes()
@@ -417,10 +424,61 @@ def _validity(satellite, H, atmosphere, full) -> dict:
     return record
 
 
-def _degrees_summary(alpha):
-    s = statistics.summarize(np.rad2deg(alpha))
-    s["unit"] = "deg"
-    return s
+ALPHA_GRID = statistics.HistogramGrid.linear(0.0, 180.0, 0.01, "deg")
+"""Histogram grid of the streamed α_max percentiles: 0.01° bins on [0°, 180°]."""
+
+TIME_GRID = statistics.HistogramGrid.log(1.0, 1e12, 1.0 + 1e-4, "s")
+"""Histogram grid of the streamed times to height: [0, 1 s), then bins of relative width 10⁻⁴ up
+to 10¹² s (3·10⁴ years)."""
+
+BETA_BINS = 20_000
+"""Bins of the streamed β̄ histogram, on the range of β(α) over α ∈ [0, π] (`beta_grid`)."""
+
+
+def beta_grid(satellite, beta_fn=None) -> statistics.HistogramGrid:
+    """Histogram grid of the streamed β̄ percentiles (m²/kg): `BETA_BINS` bins on the range of
+    β(α), α ∈ [0, π] (by 20 001 points, widened by 1 % of the span), which holds every average of
+    β over a motion."""
+    alpha = np.linspace(0.0, np.pi, 20_001)
+    if beta_fn is None:
+        beta = np.polynomial.polynomial.polyval(np.cos(alpha), np.asarray(satellite.ballistic_coeffs))
+    else:
+        beta = np.asarray(jax.jit(jax.vmap(beta_fn))(jnp.asarray(alpha)))
+    lo, hi = float(np.min(beta)), float(np.max(beta))
+    pad = max(0.01 * (hi - lo), 1e-9 * max(abs(lo), abs(hi)), 1e-300)
+    return statistics.HistogramGrid.linear(lo - pad, hi + pad, (hi - lo + 2 * pad) / BETA_BINS, "m^2/kg")
+
+
+def _check_keep(where: str, keep) -> tuple[str, ...] | None:
+    if keep is None:
+        return None
+    if isinstance(keep, str) or not all(isinstance(k, str) for k in keep) or len(set(keep)) != len(tuple(keep)):
+        raise ValueError(f"{where}: keep must be None (all outputs) or a tuple of distinct output names, got {keep!r}")
+    return tuple(keep)
+
+
+class _Keep:
+    """``on_block`` of a study: streams the block into ``stream(part)`` and returns the kept
+    outputs (all for ``keep=None``); an unknown name is refused at the first block."""
+
+    def __init__(self, where, keep, stream):
+        self.where, self.keep, self.stream, self.checked = where, keep, stream, False
+
+    def __call__(self, part):
+        part = self.stream(part)
+        if self.keep is None:
+            return part
+        if not self.checked:
+            unknown = sorted(set(self.keep) - set(part))
+            if unknown:
+                raise ValueError(f"{self.where}: keep names {unknown}, which are not outputs of this study; "
+                                 f"its outputs are {sorted(part)}")
+            self.checked = True
+        return {k: part[k] for k in self.keep}
+
+
+def _with_unit(summary: dict, unit: str) -> dict:
+    return {**summary, "unit": unit}
 
 
 def separation_study(
@@ -438,6 +496,7 @@ def separation_study(
     max_samples: int | None = MAX_SAMPLES,
     model: "str | full_model.FullModel" = "closed_form",
     orbits: float = 10.0,
+    keep: tuple[str, ...] | None = None,
 ) -> StudyResult | None:
     """α_max and β̄ of n random separations at altitude H (m).
 
@@ -452,14 +511,22 @@ def separation_study(
         model: "closed_form" (the article's model, eqs. 4–6), "full" (the rigid body with the flow
             turning at n(H) and gravity gradient, `full_model`, over ``orbits`` orbital periods)
             or a `full_model.FullModel` with its own options.
+        keep: the per-sample outputs to return in ``samples`` (None: all; ``()``: none, and then
+            memory is one block whatever n, and ``max_samples`` does not apply).
 
     Summary: statistics of α_max (deg) and β̄ (m²/kg), P(α_max > limit), the fraction not
     stabilized (α reaches 180°; for the full model, of the osculating oscillation at the end of the
     horizon) and ``validity``: |a|/n² at H, with a warning where the closed form is run below
     `validity.MIN_RATIO`. Under the full model α_max is the maximum over the horizon and β̄ the time
-    average over it.
+    average over it. The statistics are streamed over the blocks (`statistics.StreamingSummary`):
+    moments, min/max and probabilities exact; percentiles exact for kept outputs, otherwise from
+    histograms on `ALPHA_GRID` and `beta_grid` (within half a bin); each summary's ``method`` says
+    which.
     """
     atmosphere = USSA76() if atmosphere is None else atmosphere
+    keep = _check_keep("separation_study", keep)
+    if keep == ():
+        max_samples = None
     n = _check_study_inputs("separation_study", satellite, sampler, key, n, atmosphere, beta_fn, max_samples, {"H": H})
     for x in alpha_limits_deg:
         _checks.check_real("separation_study: alpha_limits_deg", x, 0.0, 180.0, lo_open=True, hi_open=True, unit="deg")
@@ -469,14 +536,28 @@ def separation_study(
     if full is not None:
         args = args + (full,)
     valid = _validity(satellite, H, atmosphere, full)
-    samples = run_chunks(fn, args, sampler, key, n, progress, checkpoint_dir, worker=worker, max_samples=max_samples)
+    alpha = statistics.StreamingSummary(ALPHA_GRID)
+    beta = statistics.StreamingSummary(beta_grid(satellite, beta_fn))
+    limits = np.deg2rad(np.asarray(alpha_limits_deg, dtype=np.float64))
+    counts = {"not_stabilized": 0, "above": np.zeros(limits.size, np.int64)}
+
+    def stream(part):
+        alpha.add(np.rad2deg(part["alpha_max"]))
+        beta.add(part["beta_bar"])
+        counts["not_stabilized"] += int(np.count_nonzero(~part["stabilized"]))
+        counts["above"] += np.count_nonzero(part["alpha_max"][:, None] > limits, axis=0)
+        return part
+
+    samples = run_chunks(fn, args, sampler, key, n, progress, checkpoint_dir, worker=worker, max_samples=max_samples,
+                         on_block=_Keep("separation_study", keep, stream))
     if samples is None:
         return None
+    kept = lambda name: samples.get(name)  # noqa: E731
     summary = {
-        "alpha_max": _degrees_summary(samples["alpha_max"]),
-        "beta_bar": {**statistics.summarize(samples["beta_bar"]), "unit": "m^2/kg"},
-        "fraction_not_stabilized": float(np.mean(~samples["stabilized"])),
-        "probability_alpha_max_above_deg": {str(x): float(np.mean(samples["alpha_max"] > np.deg2rad(x))) for x in alpha_limits_deg},
+        "alpha_max": _with_unit(alpha.summary(exact=None if kept("alpha_max") is None else np.rad2deg(kept("alpha_max"))), "deg"),
+        "beta_bar": _with_unit(beta.summary(exact=kept("beta_bar")), "m^2/kg"),
+        "fraction_not_stabilized": counts["not_stabilized"] / n,
+        "probability_alpha_max_above_deg": {str(x): int(c) / n for x, c in zip(alpha_limits_deg, counts["above"])},
         "validity": valid,
     }
     prov = provenance.record(
@@ -484,6 +565,7 @@ def separation_study(
         satellite=satellite.describe(), sampler=sampler.describe(), atmosphere=atmosphere.describe(),
         beta="exact quadrature of beta_fn" if beta_fn is not None else "eq. (6) on the cos-series",
         block=BLOCK, model="closed_form" if full is None else full.describe(),
+        kept_samples="all" if keep is None else list(keep),
     )
     return StudyResult(samples, summary, prov)
 
@@ -508,6 +590,7 @@ def descent_study(
     solar_activity=None,
     model: "str | full_model.FullModel" = "closed_form",
     orbits: float = 10.0,
+    keep: tuple[str, ...] | None = None,
 ) -> StudyResult | None:
     """α_max(H), β̄(H), time to each height and orbital lifetime down to H_end, for n samples.
 
@@ -524,7 +607,9 @@ def descent_study(
 
     Altitudes in m on the grid H0, H0 − dH, …, H_end (H_end must lie on it, as must every
     report height). Samples: ``alpha_max``, ``beta_bar``, ``time`` of shape (n, len(grid)) and
-    the grid ``heights``; ``lifetime`` = time to H_end, s.
+    the grid ``heights``; ``lifetime`` = time to H_end, s. ``keep``: the per-sample outputs to
+    return (None: all, with ``lifetime``; ``()``: none, memory one block whatever n). The summary
+    is streamed as in `separation_study` (times on `TIME_GRID`).
 
     ``solar_activity``: a `space_weather.SolarActivity` law; each sample then draws its own
     (F10.7, F10.7a, Ap) (samples ``f107``, ``f107a``, ``ap``) and descends through its own NRLMSIS
@@ -533,6 +618,9 @@ def descent_study(
     key stream apart from the separation states', which stay those of the study without it.
     """
     atmosphere = USSA76() if atmosphere is None else atmosphere
+    keep = _check_keep("descent_study", keep)
+    if keep == ():
+        max_samples = None
     n = _check_study_inputs("descent_study", satellite, sampler, key, n, atmosphere, beta_fn, max_samples,
                             {"H0": H0, "H_end": H_end, **{f"report height {h!r}": h for h in report_heights}})
     _checks.check_real("descent_study: dH", dH, 0.0, lo_open=True, unit="m")
@@ -559,22 +647,43 @@ def descent_study(
     if solar_activity is not None:
         valid["atmosphere"] = "the template atmosphere's own indices (solar activity is drawn per sample)"
     args = (satellite, grid, run_atmosphere, beta_fn, substeps, coupling) + (() if full is None else (full,))
-    samples = run_chunks(fn, args, run_sampler, key, n, progress, checkpoint_dir, worker=worker, max_samples=max_samples)
+    b_grid = beta_grid(satellite, beta_fn)
+    streams = {i: (statistics.StreamingSummary(ALPHA_GRID), statistics.StreamingSummary(b_grid),
+                   statistics.StreamingSummary(TIME_GRID)) for i in set(index.values())}
+    lifetime = statistics.StreamingSummary(TIME_GRID)
+    beta_by_height = statistics.StreamingSummary(shape=heights.shape)
+
+    def stream(part):
+        for i, (a, b, t) in streams.items():
+            a.add(np.rad2deg(part["alpha_max"][:, i]))
+            b.add(part["beta_bar"][:, i])
+            t.add(part["time"][:, i])
+        beta_by_height.add(part["beta_bar"])
+        part["lifetime"] = part["time"][:, -1]
+        lifetime.add(part["lifetime"])
+        return part
+
+    samples = run_chunks(fn, args, run_sampler, key, n, progress, checkpoint_dir, worker=worker, max_samples=max_samples,
+                         on_block=_Keep("descent_study", keep, stream))
     if samples is None:
         return None
     samples["heights"] = heights
-    samples["lifetime"] = samples["time"][:, -1]
+    column = lambda name, i: None if name not in samples else samples[name][:, i]  # noqa: E731
     at = {}
     for h, i in index.items():
+        a, b, t = streams[i]
+        alpha_exact = column("alpha_max", i)
         at[f"{h / 1e3:g}km"] = {
-            "alpha_max": _degrees_summary(samples["alpha_max"][:, i]),
-            "beta_bar": {**statistics.summarize(samples["beta_bar"][:, i]), "unit": "m^2/kg"},
-            "time_to_height": {**statistics.summarize(samples["time"][:, i]), "unit": "s"},
+            "alpha_max": _with_unit(a.summary(exact=None if alpha_exact is None else np.rad2deg(alpha_exact)), "deg"),
+            "beta_bar": _with_unit(b.summary(exact=column("beta_bar", i)), "m^2/kg"),
+            "time_to_height": _with_unit(t.summary(exact=column("time", i)), "s"),
         }
+    life_exact = samples.get("lifetime", column("time", -1))
     summary = {
         "at_height": at,
-        "mean_beta_bar_vs_height": {"heights_m": heights.tolist(), "mean": samples["beta_bar"].mean(axis=0).tolist()},
-        "lifetime_to_H_end": {**statistics.summarize(samples["lifetime"]), "unit": "s", "H_end_m": H_end},
+        "mean_beta_bar_vs_height": {"heights_m": heights.tolist(), "mean": beta_by_height.mean.tolist(),
+                                    "method": "exact: block means merged (Chan et al. 1979)"},
+        "lifetime_to_H_end": {**lifetime.summary(exact=life_exact), "unit": "s", "H_end_m": H_end},
         "validity": valid,
     }
     prov = provenance.record(
@@ -585,5 +694,6 @@ def descent_study(
         model="closed_form" if full is None else {
             **full.describe(), "handover": "osculating R, G, E at the end of the horizon (rates relative to the orbital frame)"},
         **({} if solar_activity is None else {"solar_activity": solar_activity.describe()}),
+        kept_samples="all" if keep is None else list(keep),
     )
     return StudyResult(samples, summary, prov)

@@ -203,15 +203,18 @@ def test_multihost_workers_and_merge_equal_a_single_run(tmp_path):
     """The examples/ script: two worker processes write disjoint blocks; a merge assembles them."""
     from pathlib import Path
 
-    script = Path(__file__).parent.parent / "examples" / "multihost_separation.py"
+    root = Path(__file__).parent.parent
+    script = root / "examples" / "multihost_separation.py"
+    # The checkout's package, whether or not (or wherever) it is installed.
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(root), os.environ.get("PYTHONPATH", "")])}
     n = str(2 * monte_carlo.BLOCK + 10)
     ckpt = str(tmp_path / "ckpt")
     for pid in ("0", "1"):
         run = subprocess.run([sys.executable, str(script), "--num-processes", "2", "--process-id", pid, "--n", n, "--checkpoint", ckpt],
-                             capture_output=True, text=True, timeout=300)
+                             capture_output=True, text=True, timeout=300, env=env)
         assert run.returncode == 0, run.stderr
     assert len(list((tmp_path / "ckpt").glob("block_*.npz"))) == 3
-    run = subprocess.run([sys.executable, str(script), "--merge", "--n", n, "--checkpoint", ckpt], capture_output=True, text=True, timeout=300)
+    run = subprocess.run([sys.executable, str(script), "--merge", "--n", n, "--checkpoint", ckpt], capture_output=True, text=True, timeout=300, env=env)
     assert run.returncode == 0, run.stderr
     merged = np.load(tmp_path / "ckpt" / "beta_bar.npy")
     smp = sampling.SeparationSampler(sampling.NormalRates.article(np.deg2rad(0.2)))
