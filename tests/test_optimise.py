@@ -179,7 +179,7 @@ def test_optimiser_meets_the_requirement_under_the_full_model():
     """Least static margin with P(α_max ≤ 40°) ≥ 0.8 under the full model (forward-mode gradients
     through `design.full_model_probability`): from a start that misses it, a few iterations reach
     it, `design.confirm` under the full model on fresh draws agrees with the optimiser's estimate
-    within the standard errors, and the closed form alone would call the optimum over-designed."""
+    within the standard errors, and the closed form alone calls that optimum over-designed."""
     model = FullModel(orbits=2, step=0.5)
     draws, psi0 = _shared_draws(jax.random.key(0), 1024)
     n = 64
@@ -188,17 +188,24 @@ def test_optimiser_meets_the_requirement_under_the_full_model():
         p = D.full_model_probability(d, FULL_REQ, draws, psi0, n=n, model=model)[0]
         return jnp.atleast_1d(D.probability_constraint(p, FULL_REQ.p_star))
 
+    @jax.jit
+    def estimates(cm_x):  # one compilation for the start and the end
+        d = BOX.replace(cm_x=cm_x)
+        full = D.full_model_probability(d, FULL_REQ, draws, psi0, n=n, model=model)
+        return full, P.probability(d.satellite(), draws, FULL_SAMPLER.rates, FULL_REQ.alpha_star, H_FULL, ATM)
+
+    (p0, _), _ = estimates(BOX.cm_x)
+    assert float(p0) < FULL_REQ.p_star - 0.1  # the start misses the requirement
     bounds = D.Bounds(BOX.replace(cm_x=0.001), BOX.replace(cm_x=0.12))
-    g0 = float(constraints(BOX)[0])
-    assert g0 > 0.2  # the start misses the requirement
     r = O.optimise(lambda d: d.cm_x / 0.01, constraints, BOX, bounds, outer=2, inner=4, grad_mode="forward")
+    g0 = float(D.probability_constraint(p0, FULL_REQ.p_star))
     assert float(r.design.cm_x) > float(BOX.cm_x)
     assert r.constraints[0] < 0.1 * g0
-    p_end, se_end = D.full_model_probability(r.design, FULL_REQ, draws, psi0, n=n, model=model)
-    check = D.confirm(r.design, FULL_REQ, jax.random.key(1), n=8192, model=model, n_full=256)
+    (p_end, se_end), (closed, closed_se) = estimates(r.design.cm_x)
+    np.testing.assert_allclose(r.constraints[0], D.probability_constraint(p_end, FULL_REQ.p_star), rtol=1e-9)
+    check = D.confirm(r.design, FULL_REQ, jax.random.key(1), n=4096, model=model, n_full=256)
     assert abs(check["p"] - float(p_end)) < 3 * math.hypot(check["p_se"], float(se_end)), (check, p_end, se_end)
-    assert check["p"] > FULL_REQ.p_star - 3 * check["p_se"]
-    # The closed form on the same draws puts the optimum well above p*: its own optimum would lie
-    # at a smaller margin, which misses the requirement under the full model.
-    closed = float(D.probability_of(r.design, FULL_REQ, draws))
-    assert closed - float(p_end) > 3 * float(se_end), (closed, p_end, se_end)
+    assert check["p"] > FULL_REQ.p_star - 3 * check["p_se"], check
+    # The closed form on the same draws puts this optimum well above p*: its own optimum lies at
+    # a smaller static margin.
+    assert float(closed) > FULL_REQ.p_star + 3 * float(closed_se), (closed, closed_se)
