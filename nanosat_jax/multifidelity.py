@@ -56,7 +56,9 @@ slopes enters. At the default h = 1° ≈ 0.0175 rad that is ~5·10⁻⁴ · (f_
 densities in 1/rad — ≲ 10⁻³ for the α_max laws here, well below the sampling error of a few
 hundred pairs; a smaller h lowers the bias but raises the variance of the gradient, which
 averages over the ~n h f pairs near α* (∝ 1/(n h)). The full model is differentiable in forward
-mode only (`jax.jvp`; its step loop is a ``while_loop``, which reverse mode cannot traverse).
+mode only (`jax.jvp`; its step loop is a ``while_loop``, which reverse mode cannot traverse). For
+a design, `design.full_model_probability` wraps this estimate, and `optimise.optimise(...,
+grad_mode="forward")` optimises it.
 
 Draws: `separation_estimates` draws the N states with `monte_carlo.sample_block` (blocks of
 `monte_carlo.BLOCK` keyed ``fold_in(key, block)``), so its draws, and its closed-form numbers,
