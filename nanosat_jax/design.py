@@ -20,7 +20,7 @@ down the adiabatic descent from H to H* (`probability.descent_probability_sample
 only lowers α_max, so the separation-altitude reading is the conservative one), at the cost of
 a few path evaluations per estimate. `expected_beta` follows the same H* (each draw carried down
 the descent, `probability.descent_oscillations`), as does `probability.quantile(...,
-H_star=req.H_star)` for the α_max percentiles. `sensitivities` takes any ``quantities``
+H_star=req.H_star)` for the α_max percentiles. `optimise.sensitivities` takes any ``quantities``
 callable, so its outputs are at whatever altitude that callable evaluates them; through the
 descent path its default reverse mode compiles ~2.5× more slowly than ``mode="forward"``.
 
