@@ -107,7 +107,10 @@ def _forward_differentiated(fun: Callable, free: tuple[str, ...]) -> Callable:
             value = fun({**z, **x}, lam, rho)
             return value, value
 
-        grad, value = jax.jacfwd(of_free, has_aux=True)({k: z[k] for k in free})
+        if free:
+            grad, value = jax.jacfwd(of_free, has_aux=True)({k: z[k] for k in free})
+        else:  # every variable fixed: nothing to differentiate
+            grad, value = {}, fun(z, lam, rho)
         zeros = {k: jnp.zeros_like(v) for k, v in z.items() if k not in free}
         return value, (grad, zeros, lam, rho)
 
