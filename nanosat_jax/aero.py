@@ -647,8 +647,9 @@ class MomentField(eqx.Module):
             three components of c_M (dimensionless).
         potential: (cos, sin) tables, (degree + 1, degree + 1) each, of U (dimensionless).
         ref_area, ref_length: S (m²) and l (m) that c_M refers to.
-        fit_error: max of |c_M fit − c_M data| (vector norm) over the fit nodes and as many
-            `check_directions` between them (the fit is worst between the nodes, at kinks).
+        fit_error: max of |c_M fit − c_M data| (vector norm) over the fit nodes and four times
+            as many `check_directions` between them (the fit is worst between the nodes, at
+            the kinks and shadow edges of the data): a sampled maximum.
         fit_rms: root mean square of that error over the sphere (quadrature on the nodes).
         potential_rms, swirl_rms, axial_rms: root mean square over the sphere of the three
             parts e × ∇U, −∇_sΨ and μ e of the fit.
@@ -687,6 +688,17 @@ class MomentField(eqx.Module):
         one = lambda x, y, z: _evaluate(self.potential, self.degree, x, y, z)  # noqa: E731
         return jax.vmap(one)(x.ravel(), y.ravel(), z.ravel()).reshape(x.shape) if x.shape else one(x, y, z)
 
+    def potential_part(self, oversampling: int = 2) -> "MomentField":
+        """The conservative part alone, c_M = e × ∇U (the swirl and axial parts dropped), with
+        which the Jacobi integral of `rigid_body` is conserved. Its ``fit_error`` is that of
+        representing e × ∇U (rounding); what was dropped is this field's ``swirl_rms`` and
+        ``axial_rms``."""
+        potential = self.potential
+        fn = lambda a, f: jax.vmap(lambda e: jnp.cross(e, jax.grad(lambda v: _evaluate(potential, self.degree, *v))(e)))(  # noqa: E731
+            flow_direction(a, f)
+        )
+        return fit_moment_field(fn, self.degree, self.ref_area, self.ref_length, oversampling)
+
     @property
     def conservative(self) -> Array:
         """Fraction of the fitted moment (root mean square over the sphere) that derives from the
@@ -723,26 +735,31 @@ def _weighted_lstsq(A, b, w):
 
 
 def fit_moment_field(
-    moment_fn, degree: int = 12, ref_area=1.0, ref_length=1.0, oversampling: int = 2
+    moment_fn, degree: int = 12, ref_area=1.0, ref_length=1.0, oversampling: int = 2, checks=None
 ) -> MomentField:
     """Fit a `MomentField` of ``degree`` to ``moment_fn(α, φ)`` → c_M, shape (n, 3).
 
     ``moment_fn`` takes 1-D arrays of α and φ (rad) at `sphere_nodes`. The fit is the
     least-squares projection (the sphere's quadrature weights) onto the Hodge families of
     `MomentField`, so it is continuous wherever the data are not (hard shadow edges) and its
-    error there is the price: look at ``fit_error`` and ``fit_rms``. Differentiable in
-    whatever ``moment_fn`` closes over.
+    error there is the price: look at ``fit_error`` and ``fit_rms``. ``checks``: optional
+    (α, φ) arrays of more directions where the error is measured (where the data kink).
+    Differentiable in whatever ``moment_fn`` closes over.
     """
     if isinstance(degree, bool) or not isinstance(degree, int) or not 1 <= degree <= 40:
         raise ValueError(f"fit_moment_field: degree must be an integer in [1, 40], got {degree!r}")
     if isinstance(oversampling, bool) or not isinstance(oversampling, int) or not 1 <= oversampling <= 8:
         raise ValueError(f"fit_moment_field: oversampling must be an integer in [1, 8], got {oversampling!r}")
     alpha, phi, _ = sphere_nodes(degree, oversampling)
-    check_alpha, check_phi = check_directions(len(alpha))
+    check_alpha, check_phi = check_directions(4 * len(alpha))
+    if checks is not None:
+        check_alpha = np.concatenate([check_alpha, np.asarray(checks[0], float).ravel()])
+        check_phi = np.concatenate([check_phi, np.asarray(checks[1], float).ravel()])
     both = moment_fn(jnp.asarray(np.concatenate([alpha, check_alpha])), jnp.asarray(np.concatenate([phi, check_phi])))
     both = jnp.asarray(both, jnp.float64)
     ref = (jnp.asarray(ref_area, jnp.float64), jnp.asarray(ref_length, jnp.float64))
-    return _fit(both[: len(alpha)], both[len(alpha) :], *ref, degree, oversampling)
+    e_check = flow_direction(check_alpha, check_phi)
+    return _fit(both[: len(alpha)], both[len(alpha) :], e_check, *ref, degree, oversampling)
 
 
 def check_directions(n: int) -> tuple[np.ndarray, np.ndarray]:
@@ -753,7 +770,7 @@ def check_directions(n: int) -> tuple[np.ndarray, np.ndarray]:
 
 
 @eqx.filter_jit
-def _fit(data, check, ref_area, ref_length, degree: int, oversampling: int) -> MomentField:
+def _fit(data, check, e_check, ref_area, ref_length, degree: int, oversampling: int) -> MomentField:
     alpha, phi, w = sphere_nodes(degree, oversampling)
     e, values, columns = _hodge_columns(alpha, phi, degree)
     n, K = len(alpha), _basis_size(degree)
@@ -771,7 +788,6 @@ def _fit(data, check, ref_area, ref_length, degree: int, oversampling: int) -> M
     u = jnp.concatenate([jnp.zeros(1), coeffs[: K - 1]])
     u = u.at[0].add(-jnp.sum(w * (values @ u)))
     tables = _triangle(components, degree + 1)
-    e_check = flow_direction(*check_directions(len(alpha)))
     at_check = jax.vmap(lambda v: _evaluate(tables, degree + 1, *v))(e_check)
     error = jnp.concatenate([error, jnp.linalg.norm(at_check - check, axis=-1)])
     return MomentField(
@@ -798,8 +814,53 @@ def panel_moment_field(
     a CAD mesh). Cost: `sphere_nodes` directions (2(degree + 1) × 4(degree + 1)) of the panel
     model.
     """
-    fn = lambda a, f: coefficients(geometry, a, f, flow).moment  # noqa: E731
-    return fit_moment_field(fn, degree, geometry.ref_area, geometry.ref_length, oversampling)
+    def fn(alpha, phi):
+        # In blocks of a fixed size (one compilation): the shadow test holds panels² × samples
+        # per direction.
+        n = alpha.shape[0]
+        pad = -n % _DIRECTION_BLOCK
+        alpha, phi = (jnp.concatenate([x, jnp.zeros(pad)]) for x in (alpha, phi))
+        blocks = [coefficients(geometry, alpha[i : i + _DIRECTION_BLOCK], phi[i : i + _DIRECTION_BLOCK], flow).moment
+                  for i in range(0, n + pad, _DIRECTION_BLOCK)]  # fmt: skip
+        return jnp.concatenate(blocks)[:n]
+
+    normals = geometry.panels.normals
+    checks = None if isinstance(normals, jax.core.Tracer) else edge_on_directions(np.asarray(normals))
+    return fit_moment_field(fn, degree, geometry.ref_area, geometry.ref_length, oversampling, checks)
+
+
+_DIRECTION_BLOCK = 512
+"""Flow directions per call of `coefficients` in `panel_moment_field`."""
+
+_MAX_EDGE_ON_NORMALS = 32
+"""Above this many distinct panel normals (a fine mesh: many small kinks) `edge_on_directions`
+adds no directions."""
+
+
+def edge_on_directions(normals: np.ndarray, per_circle: int = 90) -> tuple[np.ndarray, np.ndarray]:
+    """(α, φ), rad, on the great circles n·e_V = 0 of the distinct panel normals ``normals``
+    (n, 3), and where two of them cross: where faces turn edge-on to the flow their loads kink,
+    and a smooth fit has its largest errors (`panel_moment_field` measures ``fit_error`` there
+    too); empty for more than `_MAX_EDGE_ON_NORMALS` distinct normals."""
+    unique = []
+    for n in np.asarray(normals, float):
+        n = n / np.linalg.norm(n)
+        if all(abs(abs(n @ m) - 1) > 1e-9 for m in unique):
+            unique.append(n)
+        if len(unique) > _MAX_EDGE_ON_NORMALS:
+            return np.zeros(0), np.zeros(0)
+    t = 2 * np.pi * (np.arange(per_circle) + 0.5) / per_circle
+    points = []
+    for n in unique:
+        u = np.cross(n, [1.0, 0.0, 0.0] if abs(n[0]) < 0.9 else [0.0, 0.0, 1.0])
+        u /= np.linalg.norm(u)
+        v = np.cross(n, u)
+        points.append(np.cos(t)[:, None] * u + np.sin(t)[:, None] * v)
+    # Where two circles cross, two faces are edge-on at once.
+    crossings = [np.cross(n, m) for i, n in enumerate(unique) for m in unique[:i]]
+    crossings = [c / np.linalg.norm(c) for c in crossings if np.linalg.norm(c) > 1e-9]
+    e = np.concatenate(points + [np.array(crossings).reshape(-1, 3), -np.array(crossings).reshape(-1, 3)])
+    return np.arctan2(np.hypot(e[:, 1], e[:, 2]), e[:, 0]), np.arctan2(-e[:, 1], e[:, 2])
 
 
 def axisymmetric_moment_field(m0, ref_area=1.0, ref_length=1.0, degree: int = 1) -> MomentField:
