@@ -20,9 +20,10 @@ integrates it in vectorized blocks of `LANES` trajectories of similar length (a 
 steps as its longest member), split across the local devices. So a trajectory's numbers do not
 depend on the other trajectories in its batch, their order, the block size or the device count,
 bit for bit (a block has two lanes at least: `integrate` called on one unbatched trajectory
-compiles to scalar code whose stage sums may round differently in the last bit). Between steps the extremes of cos α = e_Vx are found on the septic
-Hermite interpolant of (cos α, its first three time derivatives) at both step ends: the derivatives
-come from the vector field and two nested JVPs of it, with an interpolation error of order step⁸.
+compiles to scalar code whose stage sums may round differently in the last bit). Between steps
+the extremes of cos α = e_Vx are found on the septic Hermite interpolant of (cos α, its first
+three time derivatives) at both step ends: the derivatives come from the vector field and two
+nested JVPs of it, with an interpolation error of order step⁸.
 
 Chaos: near the separatrix (tumblers at large σ) the full model is chaotic over a 10-orbit horizon,
 and α_max of such a trajectory changes by up to ~3e-3 rad with rounding alone; its distribution over
@@ -358,7 +359,9 @@ def _beta_of_flow(satellite, beta_fn):
 
 LANES = 64
 """Trajectories integrated side by side in one vectorized loop (`run`). A loop runs as many steps
-as its longest member, so `run` fills each loop with trajectories of similar step counts."""
+as its longest member, so `run` fills each loop with trajectories of similar step counts. On
+XLA:CPU 64 lanes run faster than 16, 32 or 128 (fewer lanes pay the loop's per-step overhead
+more often, more lanes overflow the cache)."""
 
 
 def _sorted_blocks(one, n_steps, xs, lanes: int):
