@@ -1,12 +1,13 @@
-"""Benchmark of nanosat_jax.averaging: (α_max, β̄) for 10⁶ initial conditions, and descent tracking.
+"""Benchmark of the closed form (nanosat_jax.closed_form, descent.at_altitude): (α_max, β̄) for 10⁶ initial conditions, and descent tracking.
 
 1. Separation: random initial states → ``Oscillation.from_initial_state`` → α_max and β̄ (eq. 6),
    against a scipy per-sample loop (numpy roots, scipy Carlson, Gauss–Legendre) on a subset; and
-   the same outputs by ``averaging.separation_outputs`` (blockwise ``lax.map``).
+   the same outputs by ``closed_form.separation_outputs`` (blockwise ``lax.map``).
 2. Descent: ``at_altitude`` inside a ``lax.scan`` over heights with continuation (as
    ``monte_carlo.descent_outputs`` does), compile time and run time.
 
-``--baseline REV`` also times the ``nanosat_jax/averaging.py`` of git revision REV in the same
+``--baseline REV`` also times the ``nanosat_jax/averaging.py`` (the closed form before it became
+the ``closed_form`` package; revisions up to 8258202) of git revision REV in the same
 process on the same inputs (e.g. ``cecf2ed``, before the performance work). Also times the
 closed form's stages alone (``stage_costs``) and records the load average. Writes
 benchmarks/results/bench_averaging.json (machine and library versions included).
@@ -35,7 +36,11 @@ import jax.numpy as jnp
 import numpy as np
 from scipy.special import elliprd, elliprf
 
-from nanosat_jax import averaging
+from nanosat_jax import closed_form, descent
+
+# The current closed form in the shape of the single module the baseline revisions have.
+CURRENT = types.SimpleNamespace(Oscillation=closed_form.Oscillation, separation_outputs=closed_form.separation_outputs,
+                                SEPARATION_BLOCK=closed_form.SEPARATION_BLOCK, at_altitude=descent.at_altitude)
 
 sys.path.insert(0, str(Path(__file__).parent))
 from _common import write  # noqa: E402
@@ -60,6 +65,7 @@ def load_baseline(rev):
     mod.__package__ = "nanosat_jax"
     sys.modules[name] = mod
     exec(compile(src, f"{rev}:nanosat_jax/averaging.py", "exec"), mod.__dict__)
+    mod.at_altitude = lambda o, *a, **k: o.at_altitude(*a, **k)
     return mod
 
 
@@ -73,7 +79,7 @@ def separation_fn(mod):
 
 
 def separation_blocked_fn(mod):
-    """``averaging.separation_outputs`` (blockwise ``lax.map``); the composition where a revision lacks it."""
+    """``closed_form.separation_outputs`` (blockwise ``lax.map``); the composition where a revision lacks it."""
     if not hasattr(mod, "separation_outputs"):
         return separation_fn(mod)
     return jax.jit(lambda al, ad, wp, R, a: mod.separation_outputs(al, ad, wp, R, a, jnp.asarray(COEFFS)))
@@ -98,7 +104,7 @@ def descent_fn(mod, ratios, n_iter):
         J0 = o0.action()
 
         def step(prev, r):
-            alpha = o0.at_altitude(a0 * r, n_iter=n_iter, alpha_max_guess=prev, action=J0).alpha_max
+            alpha = mod.at_altitude(o0, a0 * r, n_iter=n_iter, alpha_max_guess=prev, action=J0).alpha_max
             return alpha, alpha
 
         return jax.lax.scan(step, o0.alpha_max, ratios)[1]
@@ -130,7 +136,9 @@ def stage_costs(x, block, repeats=5):
 
     nb = x[0].shape[0] // block
     xb = [v[: nb * block].reshape(nb, block) for v in x]
-    O = averaging.Oscillation.from_initial_state
+    from nanosat_jax.closed_form import moments
+
+    O = closed_form.Oscillation.from_initial_state
     o = jax.jit(lambda *v: O(*v))(*xb)
     coeffs = jnp.asarray(COEFFS)
     cases = {
@@ -138,8 +146,8 @@ def stage_costs(x, block, repeats=5):
         "roots": (lambda *v: (lambda o: (o.amp, o.v2, o.w1, o.w0))(O(*v)), xb),
         "alpha_max_from_state": (lambda *v: O(*v).alpha_max, xb),
         "k_e_series": (elliptic._k_e_series, (o.m1,)),
-        "moments_small_m": (lambda m: averaging._moments_small_m(m, len(COEFFS) - 1, True), (o.m,)),
-        "beta_bar_from_fields": (lambda *f: averaging.Oscillation(*f).mean_ballistic_coefficient(coeffs),
+        "moments_small_m": (lambda m: moments._small_m(m, len(COEFFS) - 1, moments.CENTRED), (o.m,)),
+        "beta_bar_from_fields": (lambda *f: closed_form.Oscillation(*f).mean_ballistic_coefficient(coeffs),
                                  tuple(jax.tree.leaves(o))),
     }
     comp = {k: jax.jit(lambda *a, f=f: jax.lax.map(lambda t: f(*t), a)).lower(*a).compile() for k, (f, a) in cases.items()}
@@ -201,15 +209,15 @@ def main():
     p.add_argument("--n-descent", type=int, default=2000)
     p.add_argument("--heights", type=int, default=76)
     p.add_argument("--n-iter", type=int, default=2)
-    p.add_argument("--baseline", default=None, help="git revision of averaging.py to time as 'before'")
+    p.add_argument("--baseline", default=None, help="git revision (≤ 8258202) whose averaging.py to time as 'before'")
     args = p.parse_args()
     x = [jnp.asarray(v) for v in draw(args.n)]
     xd = [v[: args.n_descent] for v in x]
     ratios = jnp.asarray(np.geomspace(1.0, 27.0, args.heights))
-    result, out, alpha = run(averaging, x, xd, ratios, args.n_iter)
+    result, out, alpha = run(CURRENT, x, xd, ratios, args.n_iter)
     # converged reference of the descent (40 Newton steps from the eq. 8 guess at every height)
-    o0 = averaging.Oscillation.from_initial_state(*xd)
-    conv = jax.jit(jax.vmap(lambda r: o0.at_altitude(xd[4] * r, n_iter=40).alpha_max))(ratios)
+    o0 = closed_form.Oscillation.from_initial_state(*xd)
+    conv = jax.jit(jax.vmap(lambda r: descent.at_altitude(o0, xd[4] * r, n_iter=40).alpha_max))(ratios)
     result["descent"]["max_abs_dev_from_converged_rad"] = float(np.max(np.abs(alpha - np.asarray(conv))))
     if args.baseline:
         before, out_b, alpha_b = run(load_baseline(args.baseline), x, xd, ratios, args.n_iter)
@@ -222,8 +230,8 @@ def main():
             descent_run=before["descent"]["run_s"] / result["descent"]["run_s"],
             descent_compile=before["descent"]["compile_s"] / result["descent"]["compile_s"],
         )
-    result["stages_ns_per_sample"] = dict(block=averaging.SEPARATION_BLOCK,
-                                          **stage_costs(x, averaging.SEPARATION_BLOCK))
+    result["stages_ns_per_sample"] = dict(block=closed_form.SEPARATION_BLOCK,
+                                          **stage_costs(x, closed_form.SEPARATION_BLOCK))
     result["load_average_1min"] = os.getloadavg()[0]
     sub = [np.asarray(v[: args.n_ref]) for v in x]
     t = time.perf_counter()

@@ -23,7 +23,7 @@ right side needs only the oscillation built from α_max (`Oscillation.from_alpha
 search, no action integral, no R_J). It is integrated by classical RK4 in L.
 
 Samples that are not librating at the start (α reaches 180°: planar rotation over the top) have
-no α_max to follow; they are handed to the constant-J solve `Oscillation.at_altitude`, which
+no α_max to follow; they are handed to the constant-J solve `at_altitude`, which
 captures them into libration once the separatrix action exceeds theirs.
 """
 
@@ -38,7 +38,26 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, ArrayLike, Float
 
-from .averaging import Oscillation, _safe_div, _safe_sqrt
+from ._numerics import bracketed_root, nan_if_any, safe_div, safe_sqrt
+from ._xla_cpu import sincos
+from .closed_form import Oscillation
+from .elliptic import _k_e_series
+
+__all__ = [
+    "ALPHA_MAX_CEILING",
+    "Coupling",
+    "alpha_max_at_altitude",
+    "alpha_max_eq8",
+    "alpha_max_path",
+    "at_altitude",
+    "drift_rate",
+    "mean_swing",
+    "planar_invariant",
+    "track",
+]
+
+ALPHA_MAX_CEILING = np.pi * (1.0 - 1e-9)
+"""Largest α_max (rad) of a libration the descent solves return: the action's slope vanishes at π."""
 
 _M_NEAR = 0.5
 """Newton-correct an interval's α_max on J when some sample ends with m above this."""
@@ -90,8 +109,8 @@ def mean_swing(
 
 def drift_rate(osc: Oscillation, mu: Float[ArrayLike, "..."]) -> Float[Array, "..."]:
     """dα_max/d ln|a| = −sin α_max · μ / (x1 − x0) (dimensionless; module docstring)."""
-    sin_al = _safe_sqrt((osc.amp + osc.v2) * osc.w1)  # √((1 − x1)(1 + x1)), from root differences
-    return -_safe_div(sin_al * mu, osc.d10)
+    sin_al = safe_sqrt((osc.amp + osc.v2) * osc.w1)  # √((1 − x1)(1 + x1)), from root differences
+    return -safe_div(sin_al * mu, osc.d10)
 
 
 def _rates(al, L, R, G, coupling, coeffs, beta_fn):
@@ -100,15 +119,16 @@ def _rates(al, L, R, G, coupling, coeffs, beta_fn):
     osc = Oscillation.from_alpha_max(al, R, G, a)
     mu, mu1 = _swing_means(osc, coupling, coeffs, beta_fn)
     # dJ = (T/2)(dE − ⟨cos α⟩ da) with dE = (⟨w cos α⟩/⟨w⟩) da, da/dL = a, T/2 = K/γ.
-    dJ = jnp.zeros_like(al) if coupling == "article" else _safe_div(osc.rf, osc.gamma) * a * osc.amp * (mu - mu1)
+    dJ = jnp.zeros_like(al) if coupling == "article" else safe_div(osc.rf, osc.gamma) * a * osc.amp * (mu - mu1)
     return drift_rate(osc, mu), dJ
 
 
 def _action_residual(al, R, G, a1, J1):
     """J(α_max = al; R, G, a1) − J1 (rad/s) and its slope dJ/dα_max at fixed (R, G, a1)."""
+    # ∂J/∂E = T/2 at fixed (R, G, a), and f(x1; E) = 0 gives dE/dx1 = −f′(x1)/(2 sin²α_max)
+    # with f′(x1) = 2|a| A (x1 − x0); so dJ/dα_max = K |a| A (x1 − x0)/(γ sin α_max) ≥ 0.
     osc = Oscillation.from_alpha_max(al, R, G, a1)
-    # dJ/dα_max = K |a| A (x1 − x0)/(γ sin α_max) (Oscillation.at_altitude).
-    slope = _safe_div(-osc.rf * a1 * osc.amp * osc.d10, osc.gamma * jnp.sin(al))
+    slope = safe_div(-osc.rf * a1 * osc.amp * osc.d10, osc.gamma * sincos(al)[0])
     return osc.action() - J1, slope
 
 
@@ -135,7 +155,7 @@ def _on_action_jvp(primals, tangents):
         # The residual's tangent at fixed α_max: (∂J/∂θ) dθ − dJ1.
         (_, slope), (dr, _) = jax.jvp(lambda R, G, a1, J1: _action_residual(fixed, R, G, a1, J1),
                                       (R, G, a1, J1), (dR, dG, da1, dJ1))
-        return jnp.where(moved, -_safe_div(dr, slope), dal)
+        return jnp.where(moved, -safe_div(dr, slope), dal)
 
     d = jax.lax.cond(jnp.any(moved), implicit, lambda dal, *_: dal, dal, dR, dG, da1, dJ1)
     return _on_action(al, fixed, R, G, a1, J1), d
@@ -166,7 +186,7 @@ def alpha_max_path(
     where it lowers the residual: the jump is solved rather than integrated. Samples it leaves
     unsettled (|J residual| > 1e-10 J), or whose RK4 stages hit the bounds 0 or π (a start within
     ~1e-3 rad of a separatrix; J is then held over that interval), get the bracketed
-    constant-action solve `Oscillation.at_altitude` on a gathered subset of 16 + n/64 samples
+    constant-action solve `at_altitude` on a gathered subset of 16 + n/64 samples
     (more of them in one interval: more trips of it). Without ``action0`` the
     path is the plain RK4 solution (errors near a separatrix crossing up to ~0.05 rad on a 2 km
     grid). Differentiable: through the fixed RK4 steps, and where a correction moved α_max, by the
@@ -182,7 +202,7 @@ def alpha_max_path(
     correct = action0 is not None and newton > 0
     J0 = jnp.broadcast_to(jnp.asarray(action0 if correct else 0.0, jnp.float64), al0.shape)
     rates = lambda al, Lk: _rates(al, Lk, R, G, coupling, coeffs, beta_fn)
-    hi_al = jnp.pi * (1.0 - 1e-9)
+    hi_al = ALPHA_MAX_CEILING
 
     Rs, Gs = jax.lax.stop_gradient((R, G))
 
@@ -192,7 +212,7 @@ def alpha_max_path(
     def newton_steps(al, a1, J1):
         r, slope = residual(al, a1, J1)
         for _ in range(newton):
-            trial = jnp.clip(al - _safe_div(r, slope), 0.0, hi_al)
+            trial = jnp.clip(al - safe_div(r, slope), 0.0, hi_al)
             r_trial, s_trial = residual(trial, a1, J1)
             better = jnp.abs(r_trial) < jnp.abs(r)
             al = jnp.where(better, trial, al)
@@ -214,7 +234,7 @@ def alpha_max_path(
             at = jnp.where(jnp.arange(k) < jnp.sum(todo), idx, al.size)  # out of range: dropped
             sub = lambda x: flat(x)[idx]  # noqa: E731
             osc = Oscillation.from_alpha_max(sub(start), sub(Rs), sub(Gs), sub(a0))
-            solved = jnp.clip(osc.at_altitude(sub(a1), n_iter=40, action=sub(J1)).alpha_max, 0.0, hi_al)
+            solved = jnp.clip(at_altitude(osc, sub(a1), n_iter=40, action=sub(J1)).alpha_max, 0.0, hi_al)
             return out.at[at].set(solved, mode="drop"), todo.at[at].set(False, mode="drop")
 
         bad = flat(bad)
@@ -279,7 +299,7 @@ def track(
     """The oscillations at each a[k] (leading axis) descending from ``osc0`` at a[0].
 
     Librating samples follow `alpha_max_path`; samples that reach 180° at the start (planar
-    rotation over the top) follow the constant-J solve `Oscillation.at_altitude` (evaluated only
+    rotation over the top) follow the constant-J solve `at_altitude` (evaluated only
     when some are present). Unstable satellites (a ≥ 0) stay unstabilized.
     """
     a = jnp.asarray(a, jnp.float64)
@@ -291,10 +311,111 @@ def track(
     alpha = alpha_max_path(al0, osc0.R, osc0.G, a, coupling, coeffs, beta_fn, substeps, J0)
 
     def rotating(alpha):
-        captured = jax.vmap(lambda ak: osc0.at_altitude(ak, n_iter=40, action=J0).alpha_max)(a)
+        captured = jax.vmap(lambda ak: at_altitude(osc0, ak, n_iter=40, action=J0).alpha_max)(a)
         return jnp.where(librating, alpha, captured)
 
     alpha = jax.lax.cond(jnp.any(osc0.restoring & ~librating), rotating, lambda x: x, alpha)
     osc = Oscillation.from_alpha_max(alpha, osc0.R, osc0.G, a)
     # at_altitude reports a still-rotating sample as α_max = π exactly.
     return eqx.tree_at(lambda o: o.stabilized, osc, osc.stabilized & (alpha < jnp.pi))
+
+
+# ------------------------------------------------------------------ the constant-action solve
+def at_altitude(
+    osc: Oscillation,
+    a_new: Float[ArrayLike, "..."],
+    *,
+    n_iter: int = 16,
+    alpha_max_guess: Float[ArrayLike, "..."] | None = None,
+    action: Float[ArrayLike, "..."] | None = None,
+) -> Oscillation:
+    """The oscillation after a changes slowly to ``a_new`` (s⁻²) with R, G and J fixed (adiabatic).
+
+    Solves J(α_max; a_new, R, G) = J0 by bracketed Newton in α_max ∈ [0, π) with ``n_iter``
+    trips, started from ``alpha_max_guess`` (rad; e.g. the previous altitude's solution when
+    tracking a descent, which needs only a few trips) or else the planar eq. (8) series;
+    ``action`` may pass J0 = osc.action() (s⁻¹) when it is already known. The gradient is
+    implicit (last Newton step with stopped derivative). If J0 exceeds the action of every
+    libration at a_new (tumbling over 180°), α_max = π and ``stabilized`` is False.
+    """
+    J0 = osc.action() if action is None else jnp.asarray(action, jnp.float64)
+    a_new = jnp.asarray(a_new, jnp.float64)
+    R, G, J0, a_new, al0, a0 = jnp.broadcast_arrays(osc.R, osc.G, J0, a_new, osc.alpha_max, osc.a)
+    a_new = nan_if_any(a_new, J0)
+    ok = ~(a_new >= 0)  # NaN propagates (see the Oscillation constructors)
+    a_s = jnp.where(ok, a_new, -1.0)
+    hi_al = ALPHA_MAX_CEILING
+    Rs, Gs, a_ss, J0s = jax.lax.stop_gradient((R, G, a_s, J0))
+
+    def resid_and_slope(al):
+        return _action_residual(al, Rs, Gs, a_ss, J0s)
+
+    if alpha_max_guess is None:
+        guess = alpha_max_eq8(jnp.minimum(al0, hi_al), a0, a_s, variant="series")
+    else:
+        guess = jnp.broadcast_to(jnp.asarray(alpha_max_guess, jnp.float64), a_s.shape)
+    # p ≤ 0 moves lo: below the steady-coning angle J is flat at 0, so J0 = 0 converges to that
+    # angle (the zero-amplitude libration) rather than to α_max = 0.
+    x0 = jnp.clip(jax.lax.stop_gradient(guess), 1e-300, hi_al)
+    root = bracketed_root(resid_and_slope, x0, jnp.zeros_like(x0), jnp.full_like(x0, hi_al), n_iter=n_iter,
+                          rising_lo=lambda p: p <= 0)
+    x = root.value
+    _, dp = resid_and_slope(x)
+    p = Oscillation.from_alpha_max(x, R, G, a_s).action() - J0  # with gradients w.r.t. R, G, a_new, J0
+    x = jnp.clip(x - safe_div(p, dp), 0.0, hi_al)
+    tumbling = Oscillation.from_alpha_max(jnp.full_like(x, hi_al), Rs, Gs, a_ss).action() < J0s
+    new = Oscillation.from_alpha_max(x, R, G, a_s)
+    stab = new.stabilized & ok & ~tumbling & osc.restoring
+    return eqx.tree_at(lambda o: (o.restoring, o.stabilized), new, (ok & osc.restoring, stab))
+
+
+def alpha_max_at_altitude(
+    R: Float[ArrayLike, "..."], G: Float[ArrayLike, "..."], a: Float[ArrayLike, "..."],
+    E: Float[ArrayLike, "..."], a_new: Float[ArrayLike, "..."],
+) -> Float[Array, "..."]:
+    """α_max (rad) after a (s⁻²) changes slowly to a_new with R, G (s⁻¹) and J fixed; π if it tumbles."""
+    return at_altitude(Oscillation.from_constants(R, G, a, E), a_new).alpha_max
+
+
+# ------------------------------------------------------------------------------- eq. (8)
+def planar_invariant(m: Float[ArrayLike, "..."], m1: Float[ArrayLike, "..."] | None = None) -> Float[Array, "..."]:
+    """E(k) − k1² K(k) = m (R_F − R_D/3) at k² = m (args (0, m1, 1), m1 = 1 − m): the planar
+    action over 4√|a|, without cancellation at small m. Pass m1 where it is known exactly."""
+    m = jnp.asarray(m, jnp.float64)
+    rf, rd = _k_e_series(1.0 - m if m1 is None else m1)
+    return m * (rf - rd / 3.0)
+
+
+def alpha_max_eq8(
+    alpha_max0: Float[ArrayLike, "..."],
+    a0: Float[ArrayLike, "..."],
+    a_new: Float[ArrayLike, "..."],
+    variant: Literal["article", "series", "exact"] = "article",
+) -> Float[Array, "..."]:
+    """Planar adiabatic α_max (rad) after a changes from a0 to a_new (s⁻², eq. 8).
+
+    D = (E(k0) − k1₀² K(k0)) √(a0/a_new), k0 = sin(α_max0/2) (the corrected I0 of docs/physics.md).
+    ``"article"``: α = 2 arcsin √(4D/π − 2D²/π² − D³/π³ − 2.5 D⁴/π⁴) as printed; ``"series"``: the
+    exact series reversion (fourth coefficient 1.25); ``"exact"``: solves E(k) − k1²K(k) = D for
+    k² (bracketed Newton, implicit gradient). The arcsin argument is clipped to [0, 1]; D ≥ 1
+    (over the top) gives π.
+    """
+    al0, a0, a_new = jnp.broadcast_arrays(*(jnp.asarray(v, jnp.float64) for v in (alpha_max0, a0, a_new)))
+    sh, ch = sincos(0.5 * al0)
+    D = planar_invariant(sh * sh, ch * ch) * safe_sqrt(safe_div(a0, a_new))
+    x = D / jnp.pi
+    c4 = 2.5 if variant == "article" else 1.25
+    y = jnp.clip(4.0 * x - 2.0 * x**2 - x**3 - c4 * x**4, 0.0, 1.0)
+    if variant == "exact":
+        Ds = jax.lax.stop_gradient(D)
+
+        def resid(mm):
+            p, dp = jax.jvp(planar_invariant, (mm,), (jnp.ones_like(mm),))
+            return p - Ds, dp
+
+        root = bracketed_root(resid, y, jnp.zeros_like(y), jnp.ones_like(y), n_iter=30)
+        mm = root.value
+        _, dp = resid(mm)
+        y = jnp.clip(mm - safe_div(planar_invariant(mm) - D, jax.lax.stop_gradient(dp)), 0.0, 1.0)
+        y = jnp.where(D >= 1.0, 1.0, y)
+    return 2.0 * jnp.arcsin(jnp.sqrt(y))

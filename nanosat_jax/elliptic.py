@@ -30,6 +30,8 @@ import jax
 import jax.numpy as jnp
 from jaxtyping import Array, ArrayLike, Float
 
+from ._numerics import horner_desc
+
 __all__ = [
     "elliprf",
     "elliprd",
@@ -239,14 +241,6 @@ _KE_PE = (
 )
 
 
-def _horner_desc(c, t):
-    """c[0] t^(n−1) + … + c[n−1]."""
-    p = jnp.full_like(t, c[0])
-    for ck in c[1:]:
-        p = p * t + ck
-    return p
-
-
 def _k_e_series(m1):
     """R_F(0, m1, 1) and R_D(0, m1, 1) (K and 3(K − E)/m, DLMF 19.25.1) by polynomials, 0 ≤ m1 ≤ 1.
 
@@ -262,8 +256,8 @@ def _k_e_series(m1):
     large = m1 < 0.5  # m > ½
     y = jnp.where(large, m1, 1.0 - m1)
     t = 4.0 * y - 1.0
-    kc, dc = _horner_desc(_KE_K, t), _horner_desc(_KE_RD, t)
-    pk, pe = _horner_desc(_KE_PK, t), _horner_desc(_KE_PE, t)
+    kc, dc = horner_desc(_KE_K, t), horner_desc(_KE_RD, t)
+    pk, pe = horner_desc(_KE_PK, t), horner_desc(_KE_PE, t)
     ok = m1 > 0
     lg = jnp.log(jnp.where(large & ok, y, 1.0))
     k_l = pk - lg * kc / jnp.pi

@@ -216,11 +216,11 @@ def simulate_separation(
 ):
     """Integrate eq. (1) from separation states: rates ω (rad/s, (..., 3)), α0, φ0 (rad) at H (m).
 
-    The batch entry point: computes (R, G, E, a) by `motion_constants` and calls
+    The batch entry point: computes (R, G, a, E) by `motion_constants` and calls
     `simulate_angle_of_attack` (``solver_options`` go there). Returns what ``save`` keeps.
     """
     _guard("simulate_separation", (omega, alpha0, phi0, satellite))
-    R, G, _, a = motion_constants(omega, alpha0, phi0, satellite, H, atmosphere)
+    R, G, a, _ = motion_constants(omega, alpha0, phi0, satellite, H, atmosphere)
     alpha_dot0, _ = initial_rates(omega, phi0)
     return simulate_angle_of_attack(R, G, a, alpha0, alpha_dot0, t1, save, **solver_options)
 

@@ -99,7 +99,9 @@ def motion_constants(
     H: Float[ArrayLike, "..."],
     atmosphere=None,
 ) -> tuple[Float[Array, "..."], Float[Array, "..."], Float[Array, "..."], Float[Array, "..."]]:
-    """Constants (R, G, E, a) of the reduced motion from the state at separation.
+    """Constants (R, G, a, E) of the reduced motion from the state at separation.
+
+    The order every closed-form function takes them in (`closed_form.alpha_max(R, G, a, E)`).
 
     Args:
         omega: body angular velocity (ωx, ωy, ωz), rad/s, shape (..., 3).
@@ -111,8 +113,8 @@ def motion_constants(
 
     Returns:
         R = Jx ωx / Jn (rad/s), G = R cos α0 + ω⊥0 sin α0 (rad/s; docs/physics.md's corrected form of
-        the article's misprint), E of eq. (4) (s⁻²), computed without dividing by sin α0 as
-        E = (α̇0² + ω⊥0² + R²)/2 + a cos α0, and a = m0 q(H) S l / Jn (s⁻²).
+        the article's misprint), a = m0 q(H) S l / Jn (s⁻²), and E of eq. (4) (s⁻²), computed
+        without dividing by sin α0 as E = (α̇0² + ω⊥0² + R²)/2 + a cos α0.
     """
     atmosphere = USSA76() if atmosphere is None else atmosphere
     omega = _rates(omega)
@@ -122,4 +124,4 @@ def motion_constants(
     R = satellite.Jx * omega[..., 0] / satellite.Jn
     G = R * jnp.cos(alpha0) + omega_perp0 * jnp.sin(alpha0)
     E = 0.5 * (alpha_dot0**2 + omega_perp0**2 + R**2) + a * jnp.cos(alpha0)
-    return R, G, E, a
+    return R, G, a, E

@@ -57,7 +57,7 @@ H_star=H*)``) use the draws themselves carried down to H* (`descent_oscillations
 per draw as `descent.track` at its last height (the drift path of `descent.alpha_max_path` on
 ``n_heights`` heights, corrected on the action J near separatrix crossings, with the implicit
 derivative of that correction), then β̄(H*) of eq. (6) at that amplitude. Draws over the top at
-H take the constant-J capture (`Oscillation.at_altitude`); still over the top at H* means
+H take the constant-J capture (`descent.at_altitude`); still over the top at H* means
 α_max = π, ``stabilized`` False, and an unstable design (a ≥ 0) gives π and the
 isotropic-tumbling β̄: no NaN. (The plain RK4 path, used here before the correction had a
 derivative, was off by up to 0.07 rad for single draws crossing a separatrix, and by −1.2e-6
@@ -93,7 +93,8 @@ import numpy as np
 from jaxtyping import Array, ArrayLike, Float, PRNGKeyArray
 
 from . import _checks, descent
-from .averaging import Oscillation, _safe_div, _safe_sqrt
+from ._numerics import safe_div as _safe_div, safe_sqrt as _safe_sqrt
+from .closed_form import Oscillation
 from .motion import initial_rates
 from .sampling import NormalRates, RayleighRates, SeparationSampler, SeparationStates, UniformRates
 
@@ -340,7 +341,7 @@ def _descend(osc0: Oscillation, a_path, coupling, coeffs):
     """α_max (rad) at a_path[-1] (s⁻²) after the descent from ``osc0`` at a_path[0], per draw, as
     `descent.track` at its last height: librating draws on `descent.alpha_max_path`, corrected on
     J near separatrix crossings (implicit derivative); draws over the top at separation by the
-    constant-J capture `Oscillation.at_altitude` (implicit derivative; evaluated only when some
+    constant-J capture `descent.at_altitude` (implicit derivative; evaluated only when some
     are present; π where still over the top)."""
     R, G = osc0.R, osc0.G
     lib = osc0.stabilized
@@ -349,7 +350,7 @@ def _descend(osc0: Oscillation, a_path, coupling, coeffs):
     end = descent.alpha_max_path(al0, R, G, a_path, coupling, coeffs, action0=J0)[-1]
 
     def capture(end):
-        captured = osc0.at_altitude(a_path[-1], n_iter=40, action=J0).alpha_max
+        captured = descent.at_altitude(osc0, a_path[-1], n_iter=40, action=J0).alpha_max
         return jnp.where(lib, end, captured)
 
     return jax.lax.cond(jnp.any(osc0.restoring & ~lib), capture, lambda x: x, end)

@@ -1,4 +1,4 @@
-"""Tests of nanosat_jax.averaging against docs/physics.md values, quadrature and a rigid-body reference."""
+"""Tests of nanosat_jax.closed_form against docs/physics.md values, quadrature and a rigid-body reference."""
 
 import subprocess
 import sys
@@ -14,8 +14,8 @@ from hypothesis import example, given, settings, strategies as st
 from scipy.integrate import quad, solve_ivp
 from scipy.optimize import brentq
 
-from nanosat_jax import averaging as av
-from nanosat_jax.averaging import Oscillation
+from nanosat_jax import closed_form as av, descent
+from nanosat_jax.closed_form import Oscillation
 
 
 # ----------------------------------------------------------------------------- reference
@@ -234,7 +234,7 @@ def _fd_outputs(v):
     return jnp.stack([
         av.alpha_max(R, G, a, E), av.action_integral(R, G, a, E),
         av.mean_ballistic_coefficient(R, G, a, E, _COEFFS4), av.period(R, G, a, E),
-        av.alpha_max_at_altitude(R, G, a, E, -5.0),
+        descent.alpha_max_at_altitude(R, G, a, E, -5.0),
     ])
 
 
@@ -293,7 +293,7 @@ def test_adiabatic_invariance():
     assert n_periods >= 300
     tt = np.linspace(tau, t_end, 20000)
     amax_int = np.max(alpha_of(sol.sol(tt)))
-    o1 = o0.at_altitude(a0 * ratio)
+    o1 = descent.at_altitude(o0, a0 * ratio)
     assert abs(np.rad2deg(float(o1.alpha_max) - amax_int)) < 0.05
     # invariant really conserved: action of the final state equals the initial one
     assert abs(float(o1.action()) / float(o0.action()) - 1) < 1e-10
@@ -302,8 +302,8 @@ def test_adiabatic_invariance():
 # ----------------------------------------------------------------------------- eq. 8
 @jax.jit
 def _eq8_variants(al):
-    exact = Oscillation.from_alpha_max(al, 0.0, 0.0, -1.0).at_altitude(-27.0).alpha_max
-    return exact, *(av.alpha_max_eq8(al, -1.0, -27.0, v) for v in ("exact", "article", "series"))
+    exact = descent.at_altitude(Oscillation.from_alpha_max(al, 0.0, 0.0, -1.0), -27.0).alpha_max
+    return exact, *(descent.alpha_max_eq8(al, -1.0, -27.0, v) for v in ("exact", "article", "series"))
 
 
 def test_eq8_table():
@@ -382,7 +382,7 @@ def test_special_points():
     assert not bool(o.stabilized) and float(o.period) == np.inf
     assert np.allclose(o.mean_cos_powers(2), [1, 0, 1 / 3])
     # tumbling after the descent: a → a/27 from near the separatrix
-    o = Oscillation.from_alpha_max(3.0, 0.0, 0.0, -1.0).at_altitude(-1.0 / 27)
+    o = descent.at_altitude(Oscillation.from_alpha_max(3.0, 0.0, 0.0, -1.0), -1.0 / 27)
     assert not bool(o.stabilized) and float(o.alpha_max) == pytest.approx(np.pi)
 
 
@@ -458,7 +458,7 @@ def test_separation_outputs_on_a_mesh_of_two_cpu_devices():
         import sys, jax
         jax.config.update("jax_num_cpu_devices", 2)
         import nanosat_jax, jax.numpy as jnp, numpy as np
-        from nanosat_jax import averaging as av
+        from nanosat_jax import closed_form as av
         rng = np.random.default_rng(3)
         n, s = 2 * 40 + 1, np.deg2rad(0.2)
         x = (rng.uniform(0.0, 3.0, n), rng.normal(0, s, n), rng.normal(0, s, n), rng.normal(0, s, n),

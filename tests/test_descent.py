@@ -11,7 +11,8 @@ import pytest
 
 from nanosat_jax import descent, monte_carlo, sampling
 from nanosat_jax.atmosphere import USSA76
-from nanosat_jax.averaging import Oscillation, alpha_max_eq8
+from nanosat_jax.closed_form import Oscillation
+from nanosat_jax.descent import alpha_max_eq8, at_altitude
 from nanosat_jax.presets import samsat_qb50_like
 
 SAT, ATM = samsat_qb50_like(), USSA76()
@@ -23,7 +24,7 @@ def _article_paths(al0, R, G):
     osc0 = Oscillation.from_alpha_max(al0, R, G, A_PATH[0])
     ode = descent.track(osc0, A_PATH, "article").alpha_max
     J0 = osc0.action()
-    solve = jax.vmap(lambda ak: osc0.at_altitude(ak, n_iter=40, action=J0).alpha_max)(A_PATH)
+    solve = jax.vmap(lambda ak: at_altitude(osc0, ak, n_iter=40, action=J0).alpha_max)(A_PATH)
     return ode, solve
 
 
@@ -118,7 +119,7 @@ def test_rotation_over_the_top_is_captured_as_the_action_says():
     assert not bool(states.stabilized[0]) and bool(states.stabilized[1])
     path = jax.jit(lambda o: descent.track(o, A_PATH, "article"))(states)
     J0 = states.action()
-    solve = jax.vmap(lambda ak: states.at_altitude(ak, n_iter=40, action=J0).alpha_max)(A_PATH)
+    solve = jax.vmap(lambda ak: at_altitude(states, ak, n_iter=40, action=J0).alpha_max)(A_PATH)
     np.testing.assert_allclose(path.alpha_max, solve, rtol=1e-8)
     assert not bool(path.stabilized[0, 0]) and bool(path.stabilized[-1, 0])
 

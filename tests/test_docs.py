@@ -24,13 +24,19 @@ def nav_paths(prefix: str, suffix: str) -> list[str]:
 
 
 def public_modules() -> list[str]:
-    return sorted(p.stem for p in PACKAGE.glob("*.py") if not p.name.startswith("_"))
+    """Public modules and subpackages, dotted below the package (``closed_form.roots``)."""
+    names = [p.stem for p in PACKAGE.glob("*.py") if not p.name.startswith("_")]
+    for pkg in PACKAGE.iterdir():
+        if (pkg / "__init__.py").is_file() and not pkg.name.startswith("_"):
+            names.append(pkg.name)
+            names += [f"{pkg.name}.{p.stem}" for p in pkg.glob("*.py") if not p.name.startswith("_")]
+    return sorted(names)
 
 
 def test_nav_parser_reads_the_entries():
     # The parser must see the known pages, or the coverage tests below would pass vacuously.
     assert "index" in nav_paths("api", ".md")
-    assert {"constants", "motion", "averaging", "descent"} <= set(nav_paths("api", ".md"))
+    assert {"constants", "motion", "closed_form", "descent"} <= set(nav_paths("api", ".md"))
 
 
 @pytest.mark.parametrize("module", public_modules())

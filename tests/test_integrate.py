@@ -169,7 +169,7 @@ def test_separation_entry_point_with_satellite():
     assert out.alpha_max.shape == (8,)
     assert np.all(np.isfinite(out.alpha_max)) and np.all(out.alpha_max > alpha0 - 1e-12)
     # Independent check: α_max is the turning point E = V_eff(α) of the printed eq. (4) beyond α0.
-    R, G, E, a = (np.asarray(x) for x in motion.motion_constants(omega, alpha0, phi0, sat, 380e3))
+    R, G, a, E = (np.asarray(x) for x in motion.motion_constants(omega, alpha0, phi0, sat, 380e3))
     checked = 0
     for i in range(8):
         V = lambda x: (R[i] ** 2 + G[i] ** 2 - 2 * R[i] * G[i] * np.cos(x)) / (2 * np.sin(x) ** 2) + a * np.cos(x) - E[i]

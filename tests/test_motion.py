@@ -61,7 +61,7 @@ def test_motion_constants_match_definitions():
     omega = jnp.array([[0.01, 0.002, -0.003], [0.0, 0.004, 0.001]])
     alpha0 = jnp.array([0.3, 2.9])
     phi0 = jnp.array([0.4, -1.2])
-    R, G, E, a = motion.motion_constants(omega, alpha0, phi0, sat, 380e3)
+    R, G, a, E = motion.motion_constants(omega, alpha0, phi0, sat, 380e3)
     assert R.shape == G.shape == E.shape == (2,)
     # G is the angular momentum projected on e_V, over Jn.
     e_V = np.stack([np.cos(alpha0), -np.sin(alpha0) * np.sin(phi0), np.sin(alpha0) * np.cos(phi0)], -1)

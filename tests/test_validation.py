@@ -13,9 +13,9 @@ import numpy as np
 import pytest
 from hypothesis import HealthCheck, given, settings, strategies as st
 
-from nanosat_jax import _checks, averaging, config, geometry, monte_carlo, sampling
+from nanosat_jax import _checks, closed_form, config, descent, geometry, monte_carlo, sampling
 from nanosat_jax.atmosphere import NRLMSIS, USSA76
-from nanosat_jax.averaging import Oscillation
+from nanosat_jax.closed_form import Oscillation
 from nanosat_jax.design import Requirement
 from nanosat_jax.presets import samsat_qb50_like
 from nanosat_jax.satellite import Satellite
@@ -217,14 +217,14 @@ def test_counts_refuse_bool_and_float(value):
 # --------------------------------------------------------------------------- NaN physics
 def test_nan_in_gives_nan_out_never_tumbling():
     # alpha_max(R, G, a, NaN) was π ("tumbling"); it must be NaN, like every other output.
-    assert np.isnan(averaging.alpha_max(0.01, 0.01, -1e-4, np.nan))
+    assert np.isnan(closed_form.alpha_max(0.01, 0.01, -1e-4, np.nan))
     for args in [(0.1, 0.0, 0.0, 0.0, np.nan), (np.nan, 0.0, 0.0, 0.0, -1e-4), (0.1, np.nan, 0.0, 0.0, -1e-4)]:
         o = Oscillation.from_initial_state(*args)
         assert np.isnan(o.alpha_max) and np.isnan(o.alpha_min) and np.isnan(o.period)
         assert np.isnan(o.mean_ballistic_coefficient(jnp.array([0.01, 0.02]))) and np.isnan(o.action())
         assert bool(o.stabilized)  # NaN is not counted as "not stabilized"
     o = Oscillation.from_initial_state(0.1, 0.0, 0.0, 0.0, -1e-4)
-    assert np.isnan(o.at_altitude(np.nan).alpha_max)
+    assert np.isnan(descent.at_altitude(o, np.nan).alpha_max)
 
 
 def test_real_tumbling_still_reads_as_not_stabilized():

@@ -1,0 +1,160 @@
+"""Numerics helpers shared by the physics modules: safe arithmetic and one bracketed root search.
+
+Safe arithmetic: `jnp.where` evaluates both branches and differentiates both, so a division by
+zero or a square root of a negative number on the branch not taken still puts NaN into the
+gradient. These helpers feed the untaken branch a harmless operand (the pattern of optax's
+`numerics.py`).
+
+Roots: `bracketed_root` is the one scalar root search of the package (vectorized elementwise): a
+safeguarded Newton (or Halley) iteration with bisection fallback inside a bracket, a fixed trip
+count (so that it vectorizes and runs under `vmap`, `jit` and forward-mode autodiff alike), a
+converged flag, and the implicit-function derivative instead of differentiation through the
+iterations (`implicit_step`).
+"""
+
+from __future__ import annotations
+
+from typing import Callable, NamedTuple
+
+import jax
+import jax.numpy as jnp
+from jaxtyping import Array, ArrayLike, Bool, Float
+
+__all__ = [
+    "NONE",
+    "Root",
+    "bracketed_root",
+    "horner_desc",
+    "implicit_step",
+    "nan_if_any",
+    "safe_div",
+    "safe_sqrt",
+]
+
+NONE = 1e300
+"""Marks a missing root or candidate (finite: inf arithmetic would give NaN in unused branches)."""
+
+_SG = jax.lax.stop_gradient
+_ULPS = 8 * float(jnp.finfo(jnp.float64).eps)  # the slack of the bracket test, relative
+
+
+def safe_div(num, den):
+    """num/den where den ≠ 0, else 0 — with finite gradients on the untaken branch."""
+    ok = den != 0
+    return jnp.where(ok, num / jnp.where(ok, den, 1.0), 0.0)
+
+
+def safe_sqrt(x):
+    """√max(x, 0) with a zero (not infinite) gradient at 0."""
+    ok = x > 0
+    return jnp.where(ok, jnp.sqrt(jnp.where(ok, x, 1.0)), 0.0)
+
+
+def nan_if_any(a, *xs):
+    """``a``, or NaN where any of ``xs`` is NaN (or where their sum is, as for inf − inf)."""
+    return jnp.where(jnp.isnan(sum(xs)), jnp.nan, a)
+
+
+def horner_desc(c, t):
+    """c[0] t^(n−1) + … + c[n−1] (coefficients highest power first)."""
+    p = jnp.full_like(t, c[0])
+    for ck in c[1:]:
+        p = p * t + ck
+    return p
+
+
+class Root(NamedTuple):
+    """Result of `bracketed_root`: the root and whether the search converged.
+
+    Attributes:
+        value: the root (the last iterate), same shape as the bracket.
+        converged: True where the last step moved the iterate by at most ``xtol`` (a Newton or
+            Halley step, not a bisection) or the bracket shrank to ``xtol``.
+    """
+
+    value: Float[Array, "..."]
+    converged: Bool[Array, "..."]
+
+
+def bracketed_root(
+    residual: Callable[[Array], tuple],
+    x0: Float[ArrayLike, "..."],
+    lo: Float[ArrayLike, "..."],
+    hi: Float[ArrayLike, "..."],
+    *,
+    n_iter: int,
+    xtol: float = 0.0,
+    rising_lo: Callable[[Array], Array] | None = None,
+    unroll: bool = False,
+) -> Root:
+    """A root of an increasing residual in [lo, hi] by safeguarded Newton/Halley and bisection.
+
+    ``residual(x)`` returns ``(p, dp)`` (Newton) or ``(p, dp, d2p)`` (Halley's step, cubic
+    convergence for one division). Each trip moves ``lo`` to x where ``rising_lo(p)`` (default
+    ``p < 0``) and ``hi`` to x elsewhere, then takes the Newton/Halley step if it lands inside
+    the bracket and ``dp > 0``, else bisects. Once a step is zero (or within ``xtol``) the
+    iterate stays.
+
+    Rounding: the bracket is widened by a few ulps of x for the test and the step clipped into
+    it. At a converged root p is rounding noise, and XLA may compute the sign test and the step
+    from separately fused copies of p that round differently: a strict test then rejects the
+    step and bisects away from the root, by up to half the bracket (1e-8 to 1e-3 in α_max were
+    seen). With the slack a result depends on the compilation only at the ulp level.
+
+    Args:
+        residual: elementwise p(x) and its derivatives; it must not need gradients (the search
+            runs on whatever it closes over as is; wrap its inputs in stop_gradient, and take
+            the derivative with `implicit_step`).
+        x0, lo, hi: start and bracket, broadcast together.
+        n_iter: fixed number of trips (static).
+        xtol: convergence tolerance on the last step (absolute, units of x).
+        rising_lo: which sign of p moves ``lo`` (e.g. ``lambda p: p <= 0`` where p is flat at 0
+            below the root and the smallest root is wanted).
+        unroll: trips as straight-line code (XLA:CPU then keeps the state of the whole search in
+            registers inside one fused kernel) instead of a `fori_loop`.
+
+    Returns:
+        `Root` (value, converged): the value carries no gradient.
+    """
+    below_fn = (lambda p: p < 0) if rising_lo is None else rising_lo
+    x, lo, hi = (_SG(jnp.asarray(v, jnp.float64)) for v in jnp.broadcast_arrays(x0, lo, hi))
+
+    def body(_, state):
+        x, lo, hi, done = state
+        out = residual(x)
+        p, dp = out[0], out[1]
+        below = below_fn(p)
+        lo = jnp.where(below, x, lo)
+        hi = jnp.where(below, hi, x)
+        if len(out) == 3:
+            den = 2.0 * dp * dp - p * out[2]
+            xn = x - safe_div(2.0 * p * dp, den)
+            ok = den != 0
+        else:
+            xn = x - safe_div(p, dp)
+            ok = dp > 0
+        slack = _ULPS * jnp.maximum(jnp.abs(lo), jnp.abs(hi))
+        inside = (xn >= lo - slack) & (xn <= hi + slack) & ok
+        step = jnp.abs(xn - x)
+        x_new = jnp.where(inside, jnp.clip(xn, lo, hi), 0.5 * (lo + hi))
+        x_new = jnp.where(done, x, x_new)
+        done = done | (inside & (step <= xtol)) | (hi - lo <= xtol)
+        return x_new, lo, hi, done
+
+    state = (x, lo, hi, jnp.zeros(x.shape, bool))
+    if unroll:
+        for i in range(n_iter):
+            state = body(i, state)
+    else:
+        state = jax.lax.fori_loop(0, n_iter, body, state)
+    return Root(state[0], state[3])
+
+
+def implicit_step(p: Float[Array, "..."], dp: Float[Array, "..."], x: Float[Array, "..."]) -> Float[Array, "..."]:
+    """x − p/dp with x and dp held constant: the implicit-function derivative of a converged root.
+
+    ``p`` is the residual at the stopped root ``x``, computed *with* gradients with respect to
+    the parameters θ; ``dp`` its derivative in x. The value polishes the root by one Newton step;
+    the derivative is −(∂p/∂θ)/(∂p/∂x), autodiff never going through the iterations.
+    """
+    return _SG(x) - safe_div(p, _SG(dp))

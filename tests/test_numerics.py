@@ -1,0 +1,85 @@
+"""The shared numerics: the bracketed root search (value, converged flag, implicit derivative)
+against scipy's brentq and finite differences, and the frozen moment tables against mpmath."""
+
+import nanosat_jax  # noqa: F401  (float64)
+
+import jax
+import jax.numpy as jnp
+import mpmath as mp
+import numpy as np
+from scipy.optimize import brentq
+
+from nanosat_jax._numerics import bracketed_root, implicit_step
+from nanosat_jax.closed_form import _moment_tables, moments
+
+
+def _kepler(M, e):
+    """E − e sin E − M (Kepler's equation: increasing in E for e < 1) and its derivatives."""
+    return lambda E: (E - e * jnp.sin(E) - M, 1.0 - e * jnp.cos(E), e * jnp.sin(E))
+
+
+def _solve(M, e, n_iter, halley):
+    Ms, es = jax.lax.stop_gradient((M, e))
+
+    def resid(E):
+        p, dp, d2p = _kepler(Ms, es)(E)
+        return (p, dp, d2p) if halley else (p, dp)
+
+    root = bracketed_root(resid, M, jnp.zeros_like(M), jnp.full_like(M, 2 * np.pi), n_iter=n_iter, xtol=1e-14)
+    p, dp, _ = _kepler(M, e)(root.value)  # with gradients in (M, e)
+    return implicit_step(p, dp, root.value), root.converged
+
+
+def test_bracketed_root_against_brentq_both_steps():
+    M = jnp.linspace(0.01, 2 * np.pi - 0.01, 41)
+    for e in (0.1, 0.7, 0.99):
+        ref = np.array([brentq(lambda E: E - e * np.sin(E) - m, 0.0, 2 * np.pi, xtol=1e-15) for m in np.asarray(M)])
+        for halley in (False, True):
+            x, ok = jax.jit(lambda M: _solve(M, e, 40, halley))(M)
+            assert np.all(np.asarray(ok))
+            # rounding of p (a few ulps of 2π) over the slope 1 − e cos E
+            bound = 8 * np.finfo(float).eps * 2 * np.pi / (1 - e * np.cos(ref))
+            assert np.all(np.abs(np.asarray(x) - ref) <= bound)
+
+
+def test_bracketed_root_flags_a_search_cut_short():
+    M = jnp.linspace(0.5, 5.5, 11)
+    _, ok = _solve(M, 0.99, 2, halley=False)  # two Newton trips from E = M cannot converge at e = 0.99
+    assert not np.any(np.asarray(ok))
+    _, ok = _solve(M, 0.99, 60, halley=False)
+    assert np.all(np.asarray(ok))
+
+
+def test_bracketed_root_unrolled_equals_loop():
+    M = jnp.linspace(0.1, 6.0, 17)
+    resid = lambda E: _kepler(M, 0.5)(E)[:2]  # noqa: E731
+    a = bracketed_root(resid, M, jnp.zeros_like(M), jnp.full_like(M, 2 * np.pi), n_iter=8)
+    b = bracketed_root(resid, M, jnp.zeros_like(M), jnp.full_like(M, 2 * np.pi), n_iter=8, unroll=True)
+    np.testing.assert_allclose(np.asarray(a.value), np.asarray(b.value), rtol=0, atol=1e-15)
+
+
+def test_implicit_derivative_against_finite_differences():
+    M, e, h = 1.3, 0.6, 1e-6
+    f = lambda M, e: _solve(jnp.asarray(M), jnp.asarray(e), 40, True)[0]  # noqa: E731
+    gM, ge = jax.grad(f, argnums=(0, 1))(M, e)
+    np.testing.assert_allclose(float(gM), (f(M + h, e) - f(M - h, e)) / (2 * h), rtol=1e-8)
+    np.testing.assert_allclose(float(ge), (f(M, e + h) - f(M, e - h)) / (2 * h), rtol=1e-8)
+    # forward mode gives the same
+    np.testing.assert_allclose(float(jax.jacfwd(f)(M, e)), float(gM), rtol=1e-12)
+
+
+def test_frozen_moment_tables_regenerate():
+    # The regeneration (mpmath) on a few rows, and the frozen polynomials against direct mpmath
+    # quadrature of the period average, off the interpolation points.
+    for centred, table in ((True, _moment_tables.CENTRED), (False, _moment_tables.SWING)):
+        regen = moments.generate_tables(4, centred, dps=30)
+        for row, frozen in zip(regen, table):
+            assert len(row) == len(frozen)
+            np.testing.assert_allclose(row, frozen, rtol=1e-13, atol=1e-18)
+    for j in (1, 7, 16):
+        for m in (0.0, 0.137, 0.31, 0.5):
+            for centred, table in ((True, _moment_tables.CENTRED), (False, _moment_tables.SWING)):
+                g = (lambda th: mp.cos(2 * th) ** j) if centred else (lambda th: mp.cos(th) ** (2 * j))
+                ref = mp.quad(lambda th: g(th) / mp.sqrt(1 - m * mp.sin(th) ** 2), [0, mp.pi / 2]) / mp.ellipk(m)
+                got = np.polyval(np.array(table[j - 1]), 4 * m - 1)
+                assert abs(got - float(ref)) < 3e-16, (j, m, centred)

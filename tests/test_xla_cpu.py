@@ -1,0 +1,58 @@
+"""The closed form gives the same numbers with and without the XLA:CPU workarounds (`_xla_cpu`).
+
+Each setting runs in its own process (the switch is read at import): the vectorizable sine,
+cosine and arctangent, and the fusion barrier, against plain jnp and no barrier. The states
+include the hard corners: tiny amplitudes, planar G = R, α near 180°, near-separatrix swings.
+"""
+
+import os
+import subprocess
+import sys
+import textwrap
+
+import numpy as np
+
+SCRIPT = textwrap.dedent(
+    """
+    import sys, numpy as np, jax, jax.numpy as jnp
+    import nanosat_jax as nj
+    from nanosat_jax import _xla_cpu, descent
+    assert _xla_cpu.ENABLED == (sys.argv[2] == "1")
+    rng = np.random.default_rng(7)
+    n = 4000
+    al = rng.uniform(0, np.pi, n); ad = rng.normal(0, 0.01, n); wp = rng.normal(0, 0.01, n)
+    R = rng.normal(0, 0.01, n) * (rng.uniform(size=n) < 0.7); a = -10 ** rng.uniform(-6, -3, n)
+    k = n // 8  # corners: tiny amplitude, planar (ω⊥ = ωx = 0), near 180°, near the separatrix
+    ad[:k] *= 1e-6; wp[:k] *= 1e-6
+    R[k:2 * k] = 0.0; wp[k:2 * k] = 0.0
+    al[2 * k:3 * k] = np.pi - 10 ** rng.uniform(-8, -2, k)
+    ad[3 * k:4 * k] = np.sqrt(-2 * a[3 * k:4 * k] * (1 + np.cos(al[3 * k:4 * k]))) * (1 - 10 ** rng.uniform(-9, -3, k))
+    wp[3 * k:4 * k] = 0.0; R[3 * k:4 * k] = 0.0
+    coeffs = jnp.asarray([1.0, 0.3, -0.2, 0.1, 0.05, -0.02, 0.01])
+
+    def outputs():
+        o = nj.Oscillation.from_initial_state(al, ad, wp, R, a)
+        return dict(alpha_max=o.alpha_max, alpha_min=o.alpha_min, beta=o.mean_ballistic_coefficient(coeffs),
+                    action=o.action(), period=o.period, mean_cos=o.mean_value(jnp.cos),
+                    cos_t=o.cos_alpha(37.0), adiabatic=descent.at_altitude(o, 3.0 * a, n_iter=40).alpha_max,
+                    eq8=descent.alpha_max_eq8(o.alpha_max, a, 3.0 * a, variant="exact"))
+
+    np.savez(sys.argv[1], **{k: np.asarray(v) for k, v in jax.jit(outputs)().items()})
+    """
+)
+
+
+def _run(path, enabled):
+    env = dict(os.environ, NANOSAT_JAX_XLA_CPU=enabled)
+    subprocess.run([sys.executable, "-c", SCRIPT, str(path), enabled], check=True, env=env, timeout=900)
+    return np.load(path)
+
+
+def test_closed_form_independent_of_the_xla_cpu_workarounds(tmp_path):
+    on, off = _run(tmp_path / "on.npz", "1"), _run(tmp_path / "off.npz", "0")
+    for name in on.files:
+        x, y = on[name], off[name]
+        assert np.array_equal(np.isfinite(x), np.isfinite(y)), name
+        fin = np.isfinite(x)
+        err = np.abs(x[fin] - y[fin]) / np.maximum(1.0, np.abs(y[fin]))
+        assert err.max() <= 1e-12, (name, float(err.max()))
