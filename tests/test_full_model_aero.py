@@ -9,8 +9,10 @@
 - twisted feathers: ωx grows at the rate Euler's equation gives from the roll moment, and the
   state follows scipy's DOP853 on a separately written vector field (attitude matrix in inertial
   axes, `aero.coefficients` called directly at every evaluation);
-- the Jacobi integral: conserved by the potential part; with the box's swirl it changes by the
-  work of the non-conservative torque, integrated alongside by scipy.
+- the Jacobi integral: with the box's swirl it changes by the work of the non-conservative
+  torque, integrated alongside by scipy; plates centred on their normals through the centre of
+  mass have a moment with a closed-form potential, and the Jacobi integral keeps to the fit's
+  residual swirl (exactly so with the fit's potential part).
 """
 
 import jax
@@ -275,6 +277,63 @@ def test_jacobi_integral_of_a_box_with_its_panel_moment():
     conservative = rigid_body.RigidBodyModel.from_satellite(sat, H, ATM, orbit=True, moment=field.potential_part())
     y1 = final(conservative)
     assert abs(float(rigid_body.jacobi_integral(conservative, y1) - rigid_body.jacobi_integral(conservative, y0))) < 1e-11 * scale
+
+
+def _keel_plates():
+    """Three thin plates, each centred on its own normal through the centre of mass (a rear disc
+    behind it, a keel above, a fin beside: not axisymmetric, no twist). With inelastic impact
+    a plate's load −2 q A |n·e| e acts at d n, so c_M = (2 A d / (S l)) |n·e| (e × n) =
+    e × ∇U with U = Σ (A d / (S l)) (n·e)|n·e|: a moment with a potential."""
+    ex, ey, ez = np.eye(3)
+    plates = [(ex, ey, -0.2, 0.04), (ez, ex, 0.05, 0.02), (ey, ez, -0.03, 0.01)]  # normal, edge, d (m), A (m²)
+    panels = None
+    for n, u, d, area in plates:
+        v = np.cross(n, u)
+        side = np.sqrt(area)
+        plate = geometry.Panels(np.stack([d * n, d * n]), np.stack([n, -n]), np.stack([u, v]), np.stack([v, u]),
+                                np.full(2, side), np.full(2, side), (0, 0))  # fmt: skip
+        panels = plate if panels is None else panels + plate
+    g = geometry.Geometry(panels, 2.0, np.zeros(3), np.diag([4e-3, 2e-2, 2e-2]), 0.01, 0.34)
+
+    def potential(e):
+        return sum(area * d * (e @ n) * jnp.abs(e @ n) for n, _, d, area in plates) / (0.01 * 0.34)
+
+    return g, potential
+
+
+def test_keel_plates_moment_has_a_potential_and_keeps_the_jacobi_integral():
+    """The panel moment of `_keel_plates` is e × ∇U of its closed-form U (from `aero.coefficients`,
+    to rounding). The fit finds it: U within the fit error, swirl < 1e-3 of the potential part,
+    what remains being the projection's error on the kinks |n·e| = 0. On the orbit with gravity
+    gradient the Jacobi integral then changes by exactly the work of that residual swirl
+    (scipy, alongside; measured 1.7e-4 of the energy scale over half an orbit at degree 10,
+    8e-5 at 14), and not at all (1e-11) with the fit's potential part alone."""
+    g, potential = _keel_plates()
+    alpha, phi = _random_directions(50, 11)
+    e = np.asarray(aero.flow_direction(alpha, phi))
+    grad = jax.vmap(jax.grad(potential))(jnp.asarray(e))
+    panel = np.asarray(aero.coefficients(g, alpha, phi, NO_SHADOW).moment)
+    np.testing.assert_allclose(panel, np.cross(e, np.asarray(grad)), rtol=0, atol=1e-13)
+    field = aero.panel_moment_field(g, NO_SHADOW, degree=10)
+    assert float(field.swirl_rms) < 1e-3 * float(field.potential_rms)
+    U = np.asarray(field.potential_at(e))
+    exact = np.asarray(potential(jnp.asarray(e)))
+    np.testing.assert_allclose(U - U.mean(), exact - exact.mean(), rtol=0, atol=float(field.fit_error))
+    sat = nj.Satellite.from_geometry(g, flow=NO_SHADOW)
+    n = float(orbital_rate(H))
+    y0 = rigid_body.initial_state(jnp.array([0.004, 0.003, -0.002]), 0.9, 0.6, 0.4)
+    y0 = (rigid_body.absolute_rates(y0[0], y0[1], y0[2], n), y0[1], y0[2])
+    t1 = float(fm.horizon(H, 0.5))
+    final = jax.jit(lambda m: fm.integrate(m, y0, t1, lambda e_V: jnp.zeros(()), 0.1).final)
+    for moment in (field, field.potential_part()):
+        rb = rigid_body.RigidBodyModel.from_satellite(sat, H, ATM, orbit=True, moment=moment)
+        scale = abs(float(rb.a)) + float(jnp.sum(rb.inertia * y0[0] ** 2))
+        drift = float(rigid_body.jacobi_integral(rb, final(rb)) - rigid_body.jacobi_integral(rb, y0))
+        if moment is field:
+            assert 1e-6 * scale < abs(drift) < 3e-4 * scale
+            np.testing.assert_allclose(drift, _jacobi_reference(sat, field, n, y0, t1)[9], rtol=1e-6)
+        else:
+            assert abs(drift) < 1e-11 * scale
 
 
 def test_full_model_options_and_record():
