@@ -1,5 +1,7 @@
-"""Rigid-body reference: the orbital-frame kinematics and gravity-gradient torque it can add."""
+"""Rigid-body reference: the orbital-frame kinematics, the gravity-gradient torque it can add and the
+Jacobi integral with a moment model (conserved only by a moment with a potential)."""
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 
@@ -54,3 +56,36 @@ def test_orbit_effects_vanish_in_the_article_limit():
     # that to 1e-9). Here: the aerodynamic frequency of the preset is within a factor ~3 of n,
     # so the orbital terms matter (docs/physics.md "Model validity").
     assert 0.3 < np.sqrt(-float(orbit.a)) / float(orbit.orbital_rate) < 3.0
+
+
+def _random_state(rng, n):
+    e_V = rng.normal(size=3)
+    e_V /= np.linalg.norm(e_V)
+    e_R = np.cross(e_V, rng.normal(size=3))
+    e_R /= np.linalg.norm(e_R)
+    return jnp.asarray(rng.normal(scale=3 * n, size=3)), jnp.asarray(e_V), jnp.asarray(e_R)
+
+
+def test_jacobi_integral_rate_with_a_moment_model():
+    """dC/dt along the vector field (forward-mode derivative of `jacobi_integral`) against the
+    power balance written out: 0 for a moment with a potential, a k (c_M − e_V × ∇U)·(ω − n e_N)
+    otherwise. Fields of closed form: U = e·D e (a φ-dependent pitch and yaw with a potential),
+    and that plus the swirl −∇_s(e_y e_z) of no potential (fitted exactly at degree 2)."""
+    from nanosat_jax import aero
+
+    D = np.diag([0.3, -0.5, 0.2])
+    conservative = lambda e: jnp.cross(e, 2 * jnp.asarray(D) @ e)  # noqa: E731
+    swirl = lambda e: -(jnp.stack([0 * e[0], e[2], e[1]]) - 2 * e[1] * e[2] * e)  # noqa: E731
+    rng = np.random.default_rng(5)
+    n = 1.15e-3
+    for fn, has_potential in ((conservative, True), (lambda e: conservative(e) + swirl(e), False)):
+        field = aero.fit_moment_field(lambda a, p: jax.vmap(fn)(aero.flow_direction(a, p)), degree=2)
+        assert float(field.fit_error) < 1e-13
+        model = rigid_body.RigidBodyModel(-2e-5, 0.3, n, True, 0.2, moment=field, moment_scale=-1.7)
+        for _ in range(3):
+            y = _random_state(rng, n)
+            rate = jax.jvp(lambda y: rigid_body.jacobi_integral(model, y), (y,), (model.vector_field(0.0, y),))[1]
+            omega, e_V, e_R = y
+            power = model.a * model.moment_scale * jnp.dot(fn(e_V) - conservative(e_V), omega - n * jnp.cross(e_R, e_V))
+            assert abs(float(power)) > 1e-12 or has_potential
+            np.testing.assert_allclose(float(rate), 0.0 if has_potential else float(power), rtol=1e-9, atol=1e-20)
