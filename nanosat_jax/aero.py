@@ -52,6 +52,19 @@ m0 sin α by `fit_sin`, both with their max errors; the small-α slope `restorin
 small-α centre of pressure and static margin. `ballistic_coefficient(geometry, α)` is the exact
 φ-averaged β(α) at any α, for the averaging core's quadrature. Everything is pure JAX: `jax.grad`
 reaches the builder parameters of `geometry` (panel sizes, cant, centre-of-mass position).
+
+**The moment as a field** (`MomentField`, `panel_moment_field`): the full body-axes moment
+coefficient c_M(e_V), all three components, as a smooth function of the flow direction for the
+full model's integrator. It is fitted by least squares on Gauss–Legendre × uniform-φ nodes in
+the Helmholtz–Hodge form c_M = e × ∇U − ∇_sΨ + μ e with U, Ψ, μ polynomials on the sphere
+(spherical harmonics of degree ≤ ``degree``), so it is smooth at α = 0, π and periodic in φ, and
+it says how much of the moment has a potential U (what the Jacobi integral of the full model
+needs) and how much does not: the swirl Ψ (the roll moment of twisted feathers; the
+φ-dependent pitch of a box, whose magnitude S_p(α, φ) sin α varies with φ while it stays in
+the pitch plane) and, for diffuse re-emission, the moment μ about the flow. Inelastic loads
+act along e_V, so μ = 0 there. The panel data kink where faces turn edge-on (and jump at hard
+shadow edges): the fit's error is measured on the nodes, 4× as many lattice directions between
+them and along those edge-on circles, and reported (``fit_error``, ``fit_rms``).
 """
 
 import equinox as eqx
@@ -636,8 +649,8 @@ class MomentField(eqx.Module):
         c_M(e) = e × ∇U(e) − ∇_s Ψ(e) + μ(e) e,
 
     with U, Ψ, μ polynomials of degree ≤ ``degree`` on the sphere (spherical harmonics): the
-    potential U, whose torque does work −dU along any motion (``a U`` enters the Jacobi
-    integral of `rigid_body`); the swirl Ψ, a torque that does net work around closed paths of
+    potential U, whose torque does work −dU along any motion (a k U is the potential in the
+    Jacobi integral of `rigid_body`); the swirl Ψ, a torque that does net work around closed paths of
     the flow direction (no potential); μ, the moment about the flow direction. The axisymmetric
     m0 sin α model is U = m0 e_x, Ψ = μ = 0. Every component of c_M is then a polynomial of
     degree ≤ degree + 1 on the sphere, smooth at α = 0 and π and in φ.
@@ -691,20 +704,13 @@ class MomentField(eqx.Module):
     def potential_part(self, oversampling: int = 2) -> "MomentField":
         """The conservative part alone, c_M = e × ∇U (the swirl and axial parts dropped), with
         which the Jacobi integral of `rigid_body` is conserved. Its ``fit_error`` is that of
-        representing e × ∇U (rounding); what was dropped is this field's ``swirl_rms`` and
-        ``axial_rms``."""
+        representing e × ∇U (rounding); what was dropped is ``swirl_rms`` and ``axial_rms`` of
+        ``self``."""
         potential = self.potential
         fn = lambda a, f: jax.vmap(lambda e: jnp.cross(e, jax.grad(lambda v: _evaluate(potential, self.degree, *v))(e)))(  # noqa: E731
             flow_direction(a, f)
         )
         return fit_moment_field(fn, self.degree, self.ref_area, self.ref_length, oversampling)
-
-    @property
-    def conservative(self) -> Array:
-        """Fraction of the fitted moment (root mean square over the sphere) that derives from the
-        potential: potential_rms / √(potential_rms² + swirl_rms² + axial_rms²)."""
-        total = jnp.sqrt(self.potential_rms**2 + self.swirl_rms**2 + self.axial_rms**2)
-        return self.potential_rms / jnp.where(total > 0, total, 1.0)
 
     def describe(self) -> dict:
         """JSON-serialisable record of the fit (degree, reference values, errors, parts)."""
