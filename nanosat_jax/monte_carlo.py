@@ -171,10 +171,12 @@ def _progress(total: int, enabled: bool, desc: str):
 
 
 @eqx.filter_jit
-def _evaluate(fn, states, args):
+def _evaluate(fn, states, args, outputs=None):
     # ``fn`` is a module-level function (static, hashed by identity) and ``args`` a pytree, so
     # studies that differ only in array values (σ, satellite, altitude grid) share one compilation.
-    return fn(args[0], states, *args[1:])
+    # ``outputs`` (static): the names to return; XLA then drops the work of the others.
+    out = fn(args[0], states, *args[1:])
+    return out if outputs is None else {k: v for k, v in out.items() if k in outputs}
 
 
 MAX_SAMPLES = 100_000_000
@@ -226,12 +228,15 @@ def run_chunks(
     stamp: dict | None = None,
     discard_checkpoints: bool = False,
     on_block: Callable[[dict[str, np.ndarray]], dict[str, np.ndarray]] | None = None,
+    outputs: tuple[str, ...] | None = None,
 ) -> dict[str, np.ndarray] | None:
     """Evaluate ``fn(args[0], states, *args[1:])`` block by block over n samples; concatenate.
 
     ``on_block``: called with each block's outputs (numpy, in block order), it returns the
     per-sample arrays to hold (default: all outputs), so a caller can stream statistics and keep
-    only what it needs: memory is then one block plus the returned arrays.
+    only what it needs: memory is then one block plus the returned arrays. ``outputs``: the names
+    of ``fn``'s outputs to compute (default all; ignored with a ``checkpoint_dir``, whose blocks
+    always hold every output).
 
     With ``checkpoint_dir`` each finished block is saved there (atomically, with a checksum) and
     reused on a rerun, so an interrupted study resumes to the identical result. The folder is
@@ -294,7 +299,8 @@ def run_chunks(
                 if mesh is not None:
                     spec = jax.sharding.NamedSharding(mesh, jax.sharding.PartitionSpec("samples"))
                     states = jax.device_put(states, spec)
-                part = jax.tree.map(lambda x: np.asarray(x)[:size], _evaluate(fn, states, args))
+                wanted = None if outputs is None or store is not None else tuple(sorted(outputs))
+                part = jax.tree.map(lambda x: np.asarray(x)[:size], _evaluate(fn, states, args, wanted))
                 for name, value in part.items():
                     if np.issubdtype(value.dtype, np.floating) and np.isnan(value).any():
                         raise ValueError(
@@ -341,6 +347,11 @@ SAMPLE_UNITS = {
     "lifetime": "s",
 }
 """Units of the sample arrays of the studies (saved as the ``units`` entry of samples.npz)."""
+
+
+OUTPUT_NAMES = ("alpha_max", "alpha_min", "beta_bar", "period", "R", "G", "stabilized", "time", "lifetime")
+"""Per-sample outputs of the closed-form studies (separation: all but time and lifetime; descent:
+alpha_max, beta_bar, time, stabilized, lifetime), for ``keep``."""
 
 
 class _Samples(dict):
@@ -471,8 +482,8 @@ class _Keep:
         if not self.checked:
             unknown = sorted(set(self.keep) - set(part))
             if unknown:
-                raise ValueError(f"{self.where}: keep names {unknown}, which are not outputs of this study; "
-                                 f"its outputs are {sorted(part)}")
+                raise ValueError(f"{self.where}: keep names {unknown}, which are not outputs of this study "
+                                 f"(its outputs: {', '.join(OUTPUT_NAMES)}, and those of the model asked for)")
             self.checked = True
         return {k: part[k] for k in self.keep}
 
@@ -548,8 +559,9 @@ def separation_study(
         counts["above"] += np.count_nonzero(part["alpha_max"][:, None] > limits, axis=0)
         return part
 
+    needed = None if keep is None else ("alpha_max", "beta_bar", "stabilized", *keep)
     samples = run_chunks(fn, args, sampler, key, n, progress, checkpoint_dir, worker=worker, max_samples=max_samples,
-                         on_block=_Keep("separation_study", keep, stream))
+                         on_block=_Keep("separation_study", keep, stream), outputs=needed)
     if samples is None:
         return None
     kept = lambda name: samples.get(name)  # noqa: E731
@@ -663,8 +675,9 @@ def descent_study(
         lifetime.add(part["lifetime"])
         return part
 
+    needed = None if keep is None else ("alpha_max", "beta_bar", "time", *keep)
     samples = run_chunks(fn, args, run_sampler, key, n, progress, checkpoint_dir, worker=worker, max_samples=max_samples,
-                         on_block=_Keep("descent_study", keep, stream))
+                         on_block=_Keep("descent_study", keep, stream), outputs=needed)
     if samples is None:
         return None
     samples["heights"] = heights
