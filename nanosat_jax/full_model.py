@@ -86,8 +86,10 @@ class FullModel(eqx.Module):
             article's roll-averaged moment); "panels" — the full body-axes moment c_M(e_V) of a
             panel geometry, ``moment`` (all three components and their φ-dependence: the roll
             moment of twisted feathers, the φ-dependent pitch and yaw of a body that is not
-            axisymmetric). Build it with `with_panels`. The satellite's m0, S and l still
-            define a (`rigid_body.moment_scale_of`), and so the hand-over to the closed form.
+            axisymmetric). Build it with `with_panels` (its step: 0.1 rad). The satellite's m0,
+            S and l still define a (`rigid_body.moment_scale_of`), and so the hand-over to the
+            closed form. The swirl part of the moment does work, so ``jacobi_drift`` of
+            `separation_outputs` is that work plus the integration error.
         moment: the `aero.MomentField` of "panels" (None for "axisymmetric"); a pytree of
             arrays, the only field that is not static.
     """
@@ -127,9 +129,15 @@ class FullModel(eqx.Module):
     def with_panels(cls, geometry, flow=None, degree: int = 12, **kwargs) -> "FullModel":
         """The full model with the panel moment of ``geometry`` (`aero.panel_moment_field` of
         ``degree``, ``flow`` an `aero.FlowModel`, default inelastic with shadowing); the other
-        options as the constructor's. Pair it with the satellite of the same geometry
-        (`Satellite.from_geometry`)."""
+        options as the constructor's, ``step`` 0.1 rad unless given. Pair it with the satellite
+        of the same geometry (`Satellite.from_geometry`).
+
+        The field varies on the sphere on scales ~1/degree rad, finer than m0 sin α, and
+        `rate_bound` knows only a: for the shuttlecock 3U (degree 12, 320 km, σ = 0.5°/s, two
+        orbits) α_max moved by up to 0.3 rad between step 0.35 and 0.1, and by ≤ 7e-8 rad (90th
+        percentile; 4e-6 at worst) between 0.1 and 0.05."""
         flow = aero.FlowModel() if flow is None else flow
+        kwargs.setdefault("step", 0.1)
         return cls(aerodynamics="panels", moment=aero.panel_moment_field(geometry, flow, degree), **kwargs)
 
     def rigid_body(self, satellite, H, atmosphere) -> RigidBodyModel:
