@@ -1,12 +1,11 @@
 """XLA:CPU workarounds, each with a plain-jnp fallback behind one switch.
 
-Why: XLA:CPU evaluates ``sin``, ``cos`` and ``atan2`` by scalar libm calls (~20–70 ns a sample)
-that do not vectorize, and it fuses a cheap-looking producer into every consumer kernel, so a
+Why: XLA:CPU evaluates ``sin``, ``cos`` and ``atan2`` by scalar libm calls that do not vectorize, and it fuses a cheap-looking producer into every consumer kernel, so a
 shared intermediate is recomputed (with everything it depends on) in each of them. The closed
-form spends most of its time on those two effects. This module holds the replacements:
+form spends much of its time on those two effects (benchmarks/bench_averaging.py measures them). This module holds the replacements:
 
 - `sincos`: (sin x, cos x) by Cody–Waite reduction and Cephes' minimax polynomials (~1 ulp),
-  vectorizable (~3 ns);
+  vectorizable;
 - `half_angle`: 2 arctan2(√om, √op) by Cephes' rational arctangent (~1 ulp), vectorizable;
 - `materialize`: computes arrays once (a fusion barrier XLA:CPU keeps: it drops
   ``lax.optimization_barrier`` there); values and derivatives are the identity's.

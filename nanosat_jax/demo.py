@@ -19,10 +19,9 @@ import warnings
 
 import equinox as eqx
 import jax
-import jax.numpy as jnp
 import numpy as np
 
-from . import full_model, integrate, monte_carlo, presets, probability, provenance, statistics, validity
+from . import full_model, integrate, monte_carlo, presets, probability, provenance, statistics
 from .atmosphere import USSA76
 from .sampling import NormalRates, SeparationSampler
 

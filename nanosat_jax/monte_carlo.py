@@ -1,7 +1,7 @@
 """Monte Carlo studies of α_max and β̄ at separation and during descent — the motion is never integrated.
 
 Each sample's motion constants come from its separation state; the closed-form core
-(`averaging.Oscillation`) gives α_max and β̄ at separation, and the averaged drift equation of
+(`closed_form.Oscillation`) gives α_max and β̄ at separation, and the averaged drift equation of
 `descent` (the adiabatic invariant J in differential form, R and G fixed, a(H) growing) gives them
 at any lower altitude: one scalar equation per sample on the altitude grid. The averaged descent, eq. (2) with β̄(H):
 
@@ -33,9 +33,8 @@ from tqdm.auto import tqdm
 
 from . import _checks, _io, descent, full_model, provenance, statistics, validity
 from .atmosphere import USSA76
-from .averaging import Oscillation
-from .motion import initial_rates
-from .orbit import circular_velocity, dynamic_pressure, gravity, orbital_rate
+from .closed_form import Oscillation
+from .orbit import circular_velocity, dynamic_pressure, gravity
 from .sampling import SeparationStates
 
 BLOCK = 65_536
@@ -56,11 +55,7 @@ def oscillation_at_separation(satellite, states: SeparationStates, H, atmosphere
     The flow direction is fixed in the closed form, so it takes the rates relative to the orbital
     frame (`SeparationStates.relative_rates`).
     """
-    omega = states.relative_rates(orbital_rate(H))
-    alpha_dot0, omega_perp0 = initial_rates(omega, states.phi0)
-    R = satellite.Jx * omega[..., 0] / satellite.Jn
-    a = satellite.restoring_coefficient(H, atmosphere)
-    return Oscillation.from_initial_state(states.alpha0, alpha_dot0, omega_perp0, R, a)
+    return states.oscillation(satellite, H, atmosphere)
 
 
 def mean_beta(osc: Oscillation, satellite, beta_fn: Callable | None):

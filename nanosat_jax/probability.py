@@ -95,7 +95,6 @@ from jaxtyping import Array, ArrayLike, Float, PRNGKeyArray
 from . import _checks, descent
 from ._numerics import safe_div as _safe_div, safe_sqrt as _safe_sqrt
 from .closed_form import Oscillation
-from .motion import initial_rates
 from .sampling import NormalRates, RayleighRates, SeparationSampler, SeparationStates, UniformRates
 
 _SG = jax.lax.stop_gradient
@@ -328,11 +327,11 @@ def _alpha_max_end(wt, cos_psi, sin_psi, alpha0, R, a_path, coupling, coeffs, se
 
     ``separatrix=True``: as `descent.track` at its last height (`_descend`, Newton-corrected on J
     near separatrix crossings, draws over the top captured). ``separatrix=False``: the plain RK4
-    path only (no action integrals; draws over the top start at α_max = π − 1e-9), the cheap form
+    path only (no action integrals; draws over the top start at α_max = `descent.ALPHA_MAX_CEILING`), the cheap form
     used inside the Newton iterations."""
     osc0 = Oscillation.from_initial_state(alpha0, wt * cos_psi, wt * sin_psi, R, a_path[0])
     if not separatrix:
-        return descent.alpha_max_path(jnp.minimum(osc0.alpha_max, jnp.pi * (1 - 1e-9)), R, osc0.G, a_path, coupling,
+        return descent.alpha_max_path(jnp.minimum(osc0.alpha_max, descent.ALPHA_MAX_CEILING), R, osc0.G, a_path, coupling,
                                       coeffs)[-1]
     return _descend(osc0, a_path, coupling, coeffs)
 
@@ -655,20 +654,15 @@ def plain_monte_carlo(satellite, sampler: SeparationSampler, key: PRNGKeyArray, 
 
 @eqx.filter_jit
 def _indicator_block(satellite, states, alpha_star, H, atmosphere):
-    alpha_dot0, omega_perp0 = initial_rates(states.omega, states.phi0)
-    R = satellite.Jx * states.omega[:, 0] / satellite.Jn
-    a = satellite.restoring_coefficient(H, atmosphere)
-    osc = Oscillation.from_initial_state(states.alpha0, alpha_dot0, omega_perp0, R, a)
+    osc = states.oscillation(satellite, H, atmosphere)
     amax = osc.alpha_max
     return (amax <= alpha_star).astype(jnp.float64), osc.mean_ballistic_coefficient(satellite.ballistic_coeffs), amax
 
 
 @eqx.filter_jit
 def _indicator_block_descent(satellite, states, alpha_star, heights, atmosphere, coupling):
-    alpha_dot0, omega_perp0 = initial_rates(states.omega, states.phi0)
-    R = satellite.Jx * states.omega[:, 0] / satellite.Jn
     a = satellite.restoring_coefficient(heights, atmosphere)
-    osc0 = Oscillation.from_initial_state(states.alpha0, alpha_dot0, omega_perp0, R, a[0])
+    osc0 = states.oscillation(satellite, heights[0], atmosphere, a=a[0])
     osc = descent.track(osc0, a, coupling, satellite.ballistic_coeffs)
     end = jax.tree.map(lambda x: x[-1], osc)
     amax = end.alpha_max

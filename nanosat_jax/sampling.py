@@ -18,6 +18,9 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, ArrayLike, Float, PRNGKeyArray
 
+from .closed_form import Oscillation
+from .motion import initial_rates
+from .orbit import orbital_rate
 from .rigid_body import absolute_rates, initial_state, relative_rates
 
 
@@ -143,6 +146,19 @@ class SeparationStates(eqx.Module):
             return self.omega
         omega, e_V, e_R = self.rigid_body_state()
         return relative_rates(omega, e_V, e_R, jnp.broadcast_to(n, self.alpha0.shape))
+
+    def oscillation(self, satellite, H: Float[ArrayLike, ""], atmosphere, *, a: Float[ArrayLike, "..."] | None = None) -> Oscillation:
+        """The closed-form oscillation of every state at altitude H (m), built without forming E.
+
+        The closed form fixes the flow direction, so it takes the rates relative to the orbital
+        frame at n(H) (`relative_rates`); R = Jx ωx/Jn. ``a`` (s⁻²) replaces the satellite's
+        restoring coefficient at H where the caller has it (e.g. the first height of a descent).
+        """
+        omega = self.relative_rates(orbital_rate(H))
+        alpha_dot0, omega_perp0 = initial_rates(omega, self.phi0)
+        R = satellite.Jx * omega[..., 0] / satellite.Jn
+        a = satellite.restoring_coefficient(H, atmosphere) if a is None else a
+        return Oscillation.from_initial_state(self.alpha0, alpha_dot0, omega_perp0, R, a)
 
 
 class SeparationSampler(eqx.Module):

@@ -30,14 +30,25 @@ SCRIPT = textwrap.dedent(
     wp[3 * k:4 * k] = 0.0; R[3 * k:4 * k] = 0.0
     coeffs = jnp.asarray([1.0, 0.3, -0.2, 0.1, 0.05, -0.02, 0.01])
 
-    def outputs():
+    def outputs(al, ad, wp, R, a):
         o = nj.Oscillation.from_initial_state(al, ad, wp, R, a)
         return dict(alpha_max=o.alpha_max, alpha_min=o.alpha_min, beta=o.mean_ballistic_coefficient(coeffs),
                     action=o.action(), period=o.period, mean_cos=o.mean_value(jnp.cos),
                     cos_t=o.cos_alpha(37.0), adiabatic=descent.at_altitude(o, 3.0 * a, n_iter=40).alpha_max,
                     eq8=descent.alpha_max_eq8(o.alpha_max, a, 3.0 * a, variant="exact"))
 
-    np.savez(sys.argv[1], **{k: np.asarray(v) for k, v in jax.jit(outputs)().items()})
+    x = [jnp.asarray(v) for v in (al, ad, wp, R, a)]
+    out = {k: np.asarray(v) for k, v in jax.jit(outputs)(*x).items()}
+    # Condition: the change of each output under a relative perturbation ε of each input,
+    # Σ_i |∂out/∂x_i x_i| (forward mode), so that the comparison allows what rounding of the
+    # inputs alone would move.
+    cond = {k: np.zeros_like(v) for k, v in out.items()}
+    for i in range(5):
+        t = [jnp.where(j == i, v, 0.0) for j, v in enumerate(x)]
+        _, d = jax.jit(lambda *x: jax.jvp(outputs, tuple(x), tuple(t)))(*x)
+        for k in cond:
+            cond[k] += np.abs(np.asarray(d[k]))
+    np.savez(sys.argv[1], **out, **{"cond_" + k: v for k, v in cond.items()})
     """
 )
 
@@ -50,9 +61,13 @@ def _run(path, enabled):
 
 def test_closed_form_independent_of_the_xla_cpu_workarounds(tmp_path):
     on, off = _run(tmp_path / "on.npz", "1"), _run(tmp_path / "off.npz", "0")
-    for name in on.files:
+    for name in (n for n in on.files if not n.startswith("cond_")):
         x, y = on[name], off[name]
         assert np.array_equal(np.isfinite(x), np.isfinite(y)), name
         fin = np.isfinite(x)
-        err = np.abs(x[fin] - y[fin]) / np.maximum(1.0, np.abs(y[fin]))
-        assert err.max() <= 1e-12, (name, float(err.max()))
+        # 1e-12 (relative to max(1, |value|)), or what 64 ulps of rounding in the inputs move
+        # (the near-separatrix swings, where the output is that sensitive to its inputs)
+        cond = np.nan_to_num(on["cond_" + name][fin], posinf=np.inf)
+        allowed = np.maximum(1e-12 * np.maximum(1.0, np.abs(y[fin])), 64 * np.finfo(float).eps * cond)
+        bad = np.abs(x[fin] - y[fin]) > allowed
+        assert not bad.any(), (name, np.flatnonzero(bad)[:5], (x[fin] - y[fin])[bad][:5])
