@@ -60,11 +60,14 @@ __all__ = [
     "separation_outputs",
 ]
 
-DEFAULT_STEP = 0.35
-"""Radians turned per step at the bounding rate: ~18 steps per revolution. At this step α_max of
-a 10-orbit trajectory at 320 km (σ = 0.2°/s) is within ~1e-8 rad (99th percentile; ~1e-7 at
-worst) of a step-0.05 run, on the trajectories whose α_max is determined at all (tumblers near
-the separatrix are chaotic over 10 orbits: rounding alone moves their α_max).
+DEFAULT_STEP = 0.5
+"""Radians turned per step at the bounding rate: ~13 steps per revolution. At this step α_max of a
+10-orbit trajectory at 320 km (σ = 0.2°/s) is within ~1e-9 rad (99th percentile) of a
+tolerance-1e-15 reference (benchmarks/bench_full_model.py), on the trajectories whose α_max is
+determined at all (tumblers near the separatrix are chaotic over 10 orbits: rounding alone moves
+their α_max); tests/test_full_model_accuracy.py holds α_max, α_min to 1e-7 rad and β̄ to 1e-9
+(relative) against an rtol-1e-12 integration over 3000 s. The panel moment needs finer steps
+(`FullModel.with_panels`).
 """
 
 MAX_STEPS = 2**22

@@ -248,11 +248,11 @@ def simulate_rigid_body(
 
 @eqx.filter_jit
 def _rigid_batch(model, omega0, e_V0, e_R0, t1, save, rtol, atol, dt, max_steps):
-    params = (model.a, model.inertia_ratio, model.orbital_rate, model.asymmetry)
+    params = (model.a, model.inertia_ratio, model.orbital_rate, model.asymmetry, model.moment_scale)
     shape = _batch_shape(omega0[..., 0], e_V0[..., 0], e_R0[..., 0], *params)
 
-    def one(omega0, e_V0, e_R0, a, inertia_ratio, orbital_rate, asymmetry):
-        m = RigidBodyModel(a, inertia_ratio, orbital_rate, model.gravity_gradient, asymmetry)
+    def one(omega0, e_V0, e_R0, a, inertia_ratio, orbital_rate, asymmetry, moment_scale):
+        m = RigidBodyModel(a, inertia_ratio, orbital_rate, model.gravity_gradient, asymmetry, model.moment, moment_scale)
         return _solve(m.vector_field, (omega0, e_V0, e_R0), t1, None, lambda y: angle_of_attack(y[1]), save, rtol, atol, dt, max_steps)
 
     return _vmap_flat(one, shape, (omega0, e_V0, e_R0, *params))

@@ -35,7 +35,7 @@ def case():
     n = base.orbital_rate
     model = RigidBodyModel(
         a=jnp.full(4, base.a), inertia_ratio=jnp.full(4, base.inertia_ratio), orbital_rate=jnp.full(4, n),
-        gravity_gradient=True, asymmetry=jnp.asarray(DELTA),
+        gravity_gradient=True, asymmetry=jnp.asarray(DELTA), moment_scale=jnp.ones(4),
     )
     omega, e_V, e_R = jax.vmap(initial_state)(jnp.asarray(OMEGA_REL), ALPHA0, PHI0, PSI0)
     y0 = (absolute_rates(omega, e_V, e_R, jnp.full(4, n)), e_V, e_R)
