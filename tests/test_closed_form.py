@@ -295,8 +295,14 @@ def test_adiabatic_invariance():
     amax_int = np.max(alpha_of(sol.sol(tt)))
     o1 = descent.at_altitude(o0, a0 * ratio)
     assert abs(np.rad2deg(float(o1.alpha_max) - amax_int)) < 0.05
-    # invariant really conserved: action of the final state equals the initial one
-    assert abs(float(o1.action()) / float(o0.action()) - 1) < 1e-10
+    # The invariant, from the integrated motion alone: the action of the oscillation through the
+    # integrator's final state (eq. 7 at a_end) equals the initial action.
+    y = sol.sol(t_end)
+    al1 = alpha_of(y)
+    sphi, cphi = -y[4] / np.sin(al1), y[5] / np.sin(al1)
+    ad1, wp1 = y[1] * cphi + y[2] * sphi, -y[1] * sphi + y[2] * cphi
+    o_end = Oscillation.from_initial_state(al1, ad1, wp1, Jx * y[0], a0 * ratio)
+    assert abs(float(o_end.action()) / float(o0.action()) - 1) < 1e-3
 
 
 # ----------------------------------------------------------------------------- eq. 8

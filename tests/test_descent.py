@@ -57,6 +57,30 @@ def test_spatial_paths_match_the_action_solve_including_separatrix_crossings():
     assert np.percentile(err.max(axis=0), 90) < 1e-8
     assert err.max() < 2e-3
     assert np.max(err[-1]) < 1e-12
+    # Independently of the closed form's action and of its solve: mpmath's quadrature of the
+    # action (eq. 7) at the path's end equals that at its start, for librating samples that cross.
+    crossing = np.flatnonzero(np.any(m_start > 0.99, axis=0) & np.asarray(osc.stabilized))[:4]
+    assert crossing.size >= 2
+    for i in crossing:
+        R, G = float(osc.R[i]), float(osc.G[i])
+        J0 = _mp_action(float(ode[0, i]), R, G, float(A_PATH[0]))
+        J1 = _mp_action(float(ode[-1, i]), R, G, float(A_PATH[-1]))
+        assert abs(J1 / J0 - 1) < 1e-8, (i, J0, J1)
+
+
+def _mp_action(alpha_max, R, G, a):
+    """J = ∫_{x1}^{x2} √f(u)/(1 − u²) du (rad/s) by mpmath: f from eq. (4) with E set by α_max."""
+    import mpmath as mp
+
+    with mp.workdps(30):
+        x1 = mp.cos(mp.mpf(alpha_max))
+        R, G, a = mp.mpf(R), mp.mpf(G), mp.mpf(a)
+        E = a * x1 + (R * R + G * G - 2 * R * G * x1) / (2 * (1 - x1 * x1))
+        f = lambda u: 2 * (E - a * u) * (1 - u * u) - (R * R + G * G - 2 * R * G * u)  # noqa: E731
+        # f(u) = 2a u³ − 2E u² + 2(RG − a) u + 2E − R² − G²; x2 is its next root above x1
+        roots = mp.polyroots([2 * a, -2 * E, 2 * (R * G - a), 2 * E - R * R - G * G], maxsteps=200, extraprec=60)
+        x2 = min((mp.re(r) for r in roots if abs(mp.im(r)) < 1e-20 and mp.re(r) > x1 + mp.mpf(10) ** -25), key=lambda r: r)
+        return float(mp.quad(lambda u: mp.sqrt(max(f(u), 0)) / (1 - u * u), [x1, (x1 + x2) / 2, x2]))
 
 
 def test_swings_starting_at_the_separatrix_follow_the_action():
