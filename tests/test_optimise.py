@@ -179,6 +179,7 @@ def test_full_model_probability_gradient_against_central_differences():
         D.full_model_probability(BOX, FULL_REQ, draws, psi0, n=32, model="full")
 
 
+@pytest.mark.slow
 def test_optimiser_meets_the_requirement_under_the_full_model():
     """Least static margin with P(α_max ≤ 40°) ≥ 0.8 under the full model (forward-mode gradients
     through `design.full_model_probability`): from a start that misses it, a few iterations reach
