@@ -213,11 +213,14 @@ def test_run_lanes_is_validated():
 
 
 def test_jacobi_integral_conserved_with_orbit_effects():
-    """Flow rotation, gravity gradient and Jy ≠ Jz: C is conserved (relative 1e-10 over 10 orbits)."""
-    model = fm.FullModel(orbits=10.0, asymmetry=0.3)
-    out = jax.jit(lambda st: fm.separation_outputs(SAT, st, 380e3, ATM, None, model))(_states(0.2, 16))
-    assert np.max(np.abs(out["jacobi_drift"])) < 1e-10
-    assert np.all(np.isfinite(out["alpha_max"])) and np.all(np.isfinite(out["beta_bar"]))
+    """Flow rotation, gravity gradient and Jy ≠ Jz: C is conserved (relative 1e-10 over 10 orbits
+    at step 0.35 rad), and at the default step its drift stays within the 8th-order scaling of that."""
+    states = _states(0.2, 16)
+    for step, bound in ((0.35, 1e-10), (fm.DEFAULT_STEP, 1e-10 * (fm.DEFAULT_STEP / 0.35) ** 8)):
+        model = fm.FullModel(orbits=10.0, asymmetry=0.3, step=step)
+        out = jax.jit(lambda st: fm.separation_outputs(SAT, st, 380e3, ATM, None, model))(states)
+        assert np.max(np.abs(out["jacobi_drift"])) < bound, step
+        assert np.all(np.isfinite(out["alpha_max"])) and np.all(np.isfinite(out["beta_bar"]))
 
 
 def test_rates_relative_to_the_orbital_frame():

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import functools
+
 import jax
 import jax.numpy as jnp
 from jaxtyping import ArrayLike, Float, Array
@@ -17,6 +19,7 @@ cache-sized blocks avoid streaming every intermediate through memory (benchmarks
 measures the choice)."""
 
 
+@functools.partial(jax.jit, static_argnames=("block", "mesh"))
 def separation_outputs(
     alpha0: Scalar,
     alpha_dot0: Scalar,
@@ -40,6 +43,8 @@ def separation_outputs(
     before the first computation gives one device per core, and a mesh over them keeps every
     core busy: ~1.6× the single-device rate on 2 cores, where XLA's threading inside kernels
     uses the second core only part of the time. The values do not depend on the mesh.
+
+    Compiled on its first call for each shape, block and mesh (no need to wrap it in `jax.jit`).
     """
     if block < 1:
         raise ValueError(f"block must be a positive number of elements, got {block}")
