@@ -17,9 +17,13 @@
    brute-force run as accurate as the averaged one. heyoka's tightest run checks the reference
    itself (two engines, one model). heyoka runs one thread per sample (both cores), diffrax's
    vmapped solve one XLA computation.
-Writes benchmarks/results/bench_monte_carlo.json.
+4. study vs core: `separation_study` (all outputs kept, and ``keep=()``) against
+   ``jax.jit(closed_form.separation_outputs)`` (α_max, β̄, blockwise) on the same draws (the
+   study's own blocks, sampled beforehand: the core's time excludes sampling), in one process,
+   compile excluded; issue #15 asks for ≥ 0.5×. ``--ratio-only`` runs this part alone.
+Writes benchmarks/results/bench_monte_carlo.json (``--ratio-only``: bench_study_vs_core.json).
 
-    python benchmarks/bench_monte_carlo.py [--separation 1000000] [--descent 10000] [--subset 4]
+    python benchmarks/bench_monte_carlo.py [--separation 1000000] [--descent 10000] [--subset 4] [--ratio-only]
 """
 
 import argparse
@@ -87,9 +91,53 @@ def brute_force_heyoka(sat, states, ts, tol, H_low):
     return (*peak(alpha[:, 1:], H[:, 1:]), t)
 
 
+def study_vs_core(sat, smp, key, n, H=380e3):
+    """Samples/s of separation_study (keep all, keep nothing) and of the jitted core on the same draws."""
+    import math
+    import os
+
+    from nanosat_jax import closed_form
+    from nanosat_jax.orbit import orbital_rate
+
+    atm = nj.USSA76()
+    parts = [monte_carlo.sample_block(smp, key, b, min(monte_carlo.BLOCK, n - b * monte_carlo.BLOCK))
+             for b in range(math.ceil(n / monte_carlo.BLOCK))]
+    states = jax.tree.map(lambda *x: jnp.concatenate(x), *parts)
+    omega = states.relative_rates(orbital_rate(H))
+    alpha_dot0, omega_perp0 = motion.initial_rates(omega, states.phi0)
+    R = sat.Jx * omega[:, 0] / sat.Jn
+    a = jnp.broadcast_to(sat.restoring_coefficient(H, atm), R.shape)
+    core = jax.jit(closed_form.separation_outputs)
+    inputs = jax.block_until_ready((states.alpha0, alpha_dot0, omega_perp0, R, a, sat.ballistic_coeffs))
+    runs = {
+        "core": lambda: core(*inputs),
+        "study": lambda: monte_carlo.separation_study(sat, smp, key, n, H, atm, progress=False).summary,
+        "study_keep_none": lambda: monte_carlo.separation_study(sat, smp, key, n, H, atm, progress=False, keep=()).summary,
+    }
+    out = {}
+    for name, run in runs.items():
+        timed(run)  # compile
+    for _ in range(3):  # interleaved repeats, best of three: the machine is shared
+        for name, run in runs.items():
+            _, t = timed(run)
+            out[name] = min(out.get(name, np.inf), t)
+    study = monte_carlo.separation_study(sat, smp, key, n, H, atm, progress=False)
+    core_alpha = np.asarray(core(*inputs)[0])
+    result = {"samples": n, "seconds": out, "samples_per_s": {k: n / t for k, t in out.items()},
+              "ratio_study_to_core": out["core"] / out["study"], "ratio_study_keep_none_to_core": out["core"] / out["study_keep_none"],
+              "max_abs_alpha_max_difference_rad": float(np.max(np.abs(core_alpha - study.samples["alpha_max"]))),
+              "load_average": os.getloadavg()}
+    print(f"study vs core ({n} samples, load {result['load_average'][0]:.1f}): core {n / out['core']:,.0f}/s, study "
+          f"{n / out['study']:,.0f}/s ({result['ratio_study_to_core']:.2f}×), keep=() {n / out['study_keep_none']:,.0f}/s "
+          f"({result['ratio_study_keep_none_to_core']:.2f}×); α_max differs from the core's by ≤ "
+          f"{result['max_abs_alpha_max_difference_rad']:.1e} rad")
+    return result
+
+
 def main():
     p = argparse.ArgumentParser()
     p.add_argument("--separation", type=int, default=1_000_000)
+    p.add_argument("--ratio-only", action="store_true", help="only the study-vs-core throughput (part 4)")
     p.add_argument("--descent", type=int, default=10_000)
     p.add_argument("--subset", type=int, default=4)
     args = p.parse_args()
@@ -97,6 +145,10 @@ def main():
     smp = sampling.SeparationSampler(sampling.NormalRates.article(np.deg2rad(0.2)))
     key = jax.random.PRNGKey(0)
     result = {}
+    if args.ratio_only:
+        print(f"wrote {write('bench_study_vs_core', {'study_vs_core': study_vs_core(sat, smp, key, args.separation)})}")
+        return
+    result["study_vs_core"] = study_vs_core(sat, smp, key, args.separation)
 
     sep = lambda: monte_carlo.separation_study(sat, smp, key, args.separation, progress=False).samples["beta_bar"]  # noqa: E731
     timed(sep)  # compiles every block shape of this n
