@@ -95,7 +95,14 @@ from jaxtyping import Array, ArrayLike, Float, PRNGKeyArray
 from . import _checks, descent
 from ._numerics import safe_div as _safe_div, safe_sqrt as _safe_sqrt
 from .closed_form import Oscillation
+from .atmosphere import Atmosphere
 from .sampling import NormalRates, RayleighRates, SeparationSampler, SeparationStates, UniformRates
+from .satellite import Satellite
+
+Scalar = Float[ArrayLike, ""]
+"""A scalar: an angle (rad), a probability, an altitude (m)."""
+RateLaw = NormalRates | RayleighRates | UniformRates
+"""The rate samplers whose conditional law the estimators integrate out."""
 
 _SG = jax.lax.stop_gradient
 _TINY = 1e-300
@@ -266,7 +273,7 @@ def _conditional_probability(alpha_star, sin_al0, sin_half_al0, sin_psi, R, a, c
     return jnp.where((d > 0) & (a < 0), p, 0.0)
 
 
-def planar_probability(alpha_star, a, sigma, alpha0=0.0) -> Float[Array, "..."]:
+def planar_probability(alpha_star: Scalar, a: Float[ArrayLike, "..."], sigma: Scalar, alpha0: Float[ArrayLike, "..."] = 0.0) -> Float[Array, "..."]:
     """Planar Rayleigh law P(α_max ≤ α*) = 1 − exp(−2|a|(sin²(α*/2) − sin²(α0/2))/σ²) (docs/physics.md).
 
     α*, α0 rad; a s⁻² (< 0); σ rad/s (per transverse component). 0 for a ≥ 0 or α* ≤ α0.
@@ -277,7 +284,7 @@ def planar_probability(alpha_star, a, sigma, alpha0=0.0) -> Float[Array, "..."]:
     return jnp.where(a < 0, p, 0.0)
 
 
-def planar_required_a(alpha_star, p_star, sigma) -> Float[Array, "..."]:
+def planar_required_a(alpha_star: Scalar, p_star: Scalar, sigma: Scalar) -> Float[Array, "..."]:
     """The article family's design rule: |a| ≥ σ² ln(1/(1 − p*)) / (2 sin²(α*/2)), s⁻²."""
     return jnp.asarray(sigma) ** 2 * -jnp.log1p(-jnp.asarray(p_star)) / (2.0 * jnp.sin(0.5 * jnp.asarray(alpha_star)) ** 2)
 
@@ -301,7 +308,7 @@ def _constants(satellite, draws: RateNoise, rates, H, atmosphere):
     return R, sin_psi, a, cdf
 
 
-def probability_samples(satellite, draws: RateNoise, rates, alpha_star, H, atmosphere) -> Float[Array, " n"]:
+def probability_samples(satellite: Satellite, draws: RateNoise, rates: RateLaw, alpha_star: Scalar, H: Scalar, atmosphere: Atmosphere) -> Float[Array, " n"]:
     """Per-draw conditional probabilities P(α_max ≤ α* | θ, ωx, α0, φ0) at altitude H (m)."""
     R, sin_psi, a, cdf = _constants(satellite, draws, rates, H, atmosphere)
     return _conditional_probability(alpha_star, draws.sin_alpha0, draws.sin_half_alpha0, sin_psi, R, a, cdf)
@@ -361,7 +368,7 @@ def _restoring_path(satellite, H, H_star, atmosphere, n_heights):
     return satellite.restoring_coefficient(heights, atmosphere)
 
 
-def descent_threshold(satellite, draws: RateNoise, rates, alpha_star, H, H_star, atmosphere, coupling="drag",
+def descent_threshold(satellite: Satellite, draws: RateNoise, rates: RateLaw, alpha_star: Scalar, H: Scalar, H_star: Scalar, atmosphere: Atmosphere, coupling: str = "drag",
                       n_heights: int = DESCENT_HEIGHTS, n_newton: int = DESCENT_NEWTON):
     """Per draw the threshold ω_t* (rad/s) with α_max(H*; ω_t*) = α*, and the draw's data.
 
@@ -426,8 +433,8 @@ def descent_threshold(satellite, draws: RateNoise, rates, alpha_star, H, H_star,
     return w_star, _SG(hx), regular, p_sep, cdf
 
 
-def descent_probability_samples(satellite, draws: RateNoise, rates, alpha_star, H, H_star, atmosphere,
-                                coupling="drag", n_heights: int = DESCENT_HEIGHTS,
+def descent_probability_samples(satellite: Satellite, draws: RateNoise, rates: RateLaw, alpha_star: Scalar, H: Scalar, H_star: Scalar, atmosphere: Atmosphere,
+                                coupling: str = "drag", n_heights: int = DESCENT_HEIGHTS,
                                 n_newton: int = DESCENT_NEWTON) -> Float[Array, " n"]:
     """Per-draw conditional probabilities P(α_max(H*) ≤ α* | θ, ωx, α0, φ0) after the descent
     from the separation altitude H (m) to H_star (m).
@@ -470,7 +477,7 @@ def _check_entry(where, alpha_star=None, p=None, H=None, H_star=None):
             _checks.check_real(f"{where}: {name}", h, 0.0, lo_open=True, unit="m")
 
 
-def probability(satellite, draws: RateNoise, rates, alpha_star, H, atmosphere, H_star=None, coupling="drag",
+def probability(satellite: Satellite, draws: RateNoise, rates: RateLaw, alpha_star: Scalar, H: Scalar, atmosphere: Atmosphere, H_star: Scalar | None = None, coupling: str = "drag",
                 n_heights: int = DESCENT_HEIGHTS, n_newton: int = DESCENT_NEWTON) -> tuple[Array, Array]:
     """Conditional-MC estimate of P(α_max ≤ α*) and its standard error.
 
@@ -495,12 +502,12 @@ def _initial_oscillations(satellite, draws: RateNoise, rates, a) -> Oscillation:
     return Oscillation.from_initial_state(draws.alpha0, alpha_dot0, omega_perp0, R, a)
 
 
-def oscillations(satellite, draws: RateNoise, rates, H, atmosphere) -> Oscillation:
+def oscillations(satellite: Satellite, draws: RateNoise, rates: RateLaw, H: Scalar, atmosphere: Atmosphere) -> Oscillation:
     """The closed-form oscillation of every draw at altitude H (m) (as `monte_carlo`)."""
     return _initial_oscillations(satellite, draws, rates, satellite.restoring_coefficient(H, atmosphere))
 
 
-def descent_oscillations(satellite, draws: RateNoise, rates, H, H_star, atmosphere, coupling="drag",
+def descent_oscillations(satellite: Satellite, draws: RateNoise, rates: RateLaw, H: Scalar, H_star: Scalar, atmosphere: Atmosphere, coupling: str = "drag",
                          n_heights: int = DESCENT_HEIGHTS) -> Oscillation:
     """The oscillation of every draw at H_star (m) after the adiabatic descent from the separation
     altitude H (m): `descent.track` evaluated at its last height only.
@@ -519,7 +526,7 @@ def descent_oscillations(satellite, draws: RateNoise, rates, H, H_star, atmosphe
     return eqx.tree_at(lambda o: o.stabilized, osc, osc.stabilized & (end < jnp.pi))
 
 
-def expected_beta(satellite, draws: RateNoise, rates, H, atmosphere, H_star=None, coupling="drag",
+def expected_beta(satellite: Satellite, draws: RateNoise, rates: RateLaw, H: Scalar, atmosphere: Atmosphere, H_star: Scalar | None = None, coupling: str = "drag",
                   n_heights: int = DESCENT_HEIGHTS) -> tuple[Array, Array]:
     """Pathwise MC estimate of E[β̄] (eq. 6 on the satellite's series, m²/kg) and its standard error.
 
@@ -535,7 +542,7 @@ def expected_beta(satellite, draws: RateNoise, rates, H, atmosphere, H_star=None
     return _mean_se(osc.mean_ballistic_coefficient(satellite.ballistic_coeffs))
 
 
-def quantile(satellite, draws: RateNoise, rates, p, H, atmosphere, n_iter: int = 60, H_star=None, coupling="drag",
+def quantile(satellite: Satellite, draws: RateNoise, rates: RateLaw, p: Scalar, H: Scalar, atmosphere: Atmosphere, n_iter: int = 60, H_star: Scalar | None = None, coupling: str = "drag",
              n_heights: int = DESCENT_HEIGHTS) -> Float[Array, ""]:
     """p-quantile of α_max (rad).
 
@@ -575,7 +582,7 @@ def quantile(satellite, draws: RateNoise, rates, p, H, atmosphere, n_iter: int =
     return jnp.where(top, jnp.pi, q)
 
 
-def kernel_quantile(alpha_max: Float[ArrayLike, " n"], p, stabilized=None, n_iter: int = 60) -> Float[Array, ""]:
+def kernel_quantile(alpha_max: Float[ArrayLike, " n"], p: Scalar, stabilized: ArrayLike | None = None, n_iter: int = 60) -> Float[Array, ""]:
     """p-quantile (rad) of the kernel-smoothed empirical distribution of per-draw α_max (rad).
 
     F̃(q) = mean_i F_i(q): for a librating draw (``stabilized``, default all) the Gaussian kernel
@@ -617,8 +624,8 @@ def kernel_quantile(alpha_max: Float[ArrayLike, " n"], p, stabilized=None, n_ite
     return jnp.where(top, jnp.pi, q)
 
 
-def plain_monte_carlo(satellite, sampler: SeparationSampler, key: PRNGKeyArray, n: int, alpha_star, H, atmosphere,
-                      block: int = 50_000, H_star=None, coupling="drag", dH: float = 2e3) -> dict:
+def plain_monte_carlo(satellite: Satellite, sampler: SeparationSampler, key: PRNGKeyArray, n: int, alpha_star: Scalar, H: Scalar, atmosphere: Atmosphere,
+                      block: int = 50_000, H_star: Scalar | None = None, coupling: str = "drag", dH: float = 2e3) -> dict:
     """Independent plain Monte Carlo (indicator counts), in blocks: P̂(α_max ≤ α*), its standard
     error, E[β̄] and its standard error, from n fresh samples of ``sampler`` (no conditioning).
 
