@@ -60,6 +60,10 @@ def load_baseline(rev):
     root = Path(__file__).resolve().parents[1]
     src = subprocess.run(["git", "show", f"{rev}:nanosat_jax/averaging.py"], cwd=root, check=True,
                          capture_output=True, text=True).stdout
+    # The helper it imported from elliptic now lives in _numerics.
+    from nanosat_jax import _numerics, elliptic
+
+    elliptic._horner_desc = _numerics.horner_desc
     name = "nanosat_jax._averaging_baseline"
     mod = types.ModuleType(name)
     mod.__package__ = "nanosat_jax"

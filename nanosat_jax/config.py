@@ -257,6 +257,23 @@ def satellite(config: dict):
     return presets.samsat_qb50_like(), lambda alpha: aero.box_ballistic_coefficient(alpha, 0.1, 0.34, 2.0)
 
 
+def geometry(config: dict):
+    """The panel `geometry.Geometry` of the config's satellite (for the full model's panel moment)."""
+    from . import geometry as _geometry
+
+    sat_cfg = config["satellite"]
+    if "mesh" in sat_cfg:
+        from . import mesh
+
+        kwargs = dict(sat_cfg["mesh"])
+        return mesh.from_file(kwargs.pop("file"), **kwargs)
+    if "box" in sat_cfg:
+        b = sat_cfg["box"]
+        return _geometry.box(b["length"], b["width"], b["mass"], b.get("cm_offset", 0.0))
+    # samsat_qb50_like: the box of `presets.samsat_qb50_like`
+    return _geometry.box(0.34, 0.1, 2.0, 0.034)
+
+
 def atmosphere(config: dict):
     """The atmosphere model of the config."""
     from .atmosphere import NRLMSIS, USSA76
