@@ -31,6 +31,7 @@ from . import (  # noqa: E402
     sampling,
     statistics,
 )
+from ._cache import use_compilation_cache  # noqa: E402
 from .atmosphere import NRLMSIS, USSA76  # noqa: E402
 from .closed_form import Oscillation  # noqa: E402
 from .design import Bounds, CubeSatDesign, Requirement, confirm  # noqa: E402
@@ -71,6 +72,7 @@ __all__ = [
     "SeparationSampler",
     "USSA76",
     "UniformRates",
+    "use_compilation_cache",
     "confirm",
     "descent_study",
     "energy",

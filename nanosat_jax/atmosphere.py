@@ -4,8 +4,8 @@ Every model is an immutable ``equinox.Module`` whose ``density`` is pure ``jax.n
 broadcasts over any shape of H and works under ``jit``, ``vmap`` and ``grad``. Tabulated
 profiles are interpolated in log rho with piecewise cubic Hermite polynomials, so rho and
 d(rho)/dH are continuous (gradients exist everywhere in range). An altitude outside a model's
-range, or NaN, raises: ``ValueError`` for concrete H, an ``equinox.error_if`` runtime error
-under tracing — never a silent extrapolation.
+range, or NaN, raises ``ValueError`` for concrete H and gives NaN under tracing (which the
+studies refuse) — never a silent extrapolation.
 
 * ``USSA76``: US Standard Atmosphere 1976 as the piecewise-exponential table of Curtis,
   *Orbital Mechanics for Engineering Students* (M-function ``atmosphere.m``), 0-1000 km.
@@ -70,14 +70,20 @@ _compiled_scale_height = eqx.filter_jit(_scale_height)
 
 
 def _checked_altitude(model: str, H: Float[ArrayLike, "..."], h_min: float, h_max: float):
-    """H as a float array, or an error if any element is outside [h_min, h_max] or NaN."""
+    """H as a float array: a ValueError if a concrete element is outside [h_min, h_max] or NaN.
+
+    Under tracing an element outside the range becomes NaN (so the density and everything built
+    on it is NaN there, which the studies refuse with an error naming the block). Not a runtime
+    error: a host callback would keep XLA from caching the compiled program (the persistent
+    compilation cache skips executables that contain one).
+    """
     H = jnp.asarray(H, dtype=float)
     message = f"{model}: altitude H must lie in [{h_min:g}, {h_max:g}] m (and not be NaN)"
     # Written as "not inside" so that NaN counts as out of range.
     outside = ~((H >= h_min) & (H <= h_max))
     # Under a jit trace even a constant H gives a traced ``outside`` (omnistaging): test that.
     if isinstance(outside, jax.core.Tracer):
-        return eqx.error_if(H, outside, message)
+        return jnp.where(outside, jnp.nan, H)
     if np.any(np.asarray(outside)):
         raise ValueError(f"{message}; got H = {np.asarray(H)[np.asarray(outside)]} m")
     return H

@@ -18,6 +18,7 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, ArrayLike, Float, PRNGKeyArray
 
+from ._xla_cpu import materialize
 from .closed_form import Oscillation
 from .motion import initial_rates
 from .orbit import orbital_rate
@@ -158,7 +159,10 @@ class SeparationStates(eqx.Module):
         alpha_dot0, omega_perp0 = initial_rates(omega, self.phi0)
         R = satellite.Jx * omega[..., 0] / satellite.Jn
         a = satellite.restoring_coefficient(H, atmosphere) if a is None else a
-        return Oscillation.from_initial_state(self.alpha0, alpha_dot0, omega_perp0, R, a)
+        # Computed once: XLA:CPU would otherwise recompute the trigonometry of the rates in every
+        # kernel of the closed form (3× the time of a study's block).
+        inputs = materialize(*jnp.broadcast_arrays(self.alpha0, alpha_dot0, omega_perp0, R, a))
+        return Oscillation.from_initial_state(*inputs)
 
 
 class SeparationSampler(eqx.Module):

@@ -199,7 +199,7 @@ def test_density_broadcasts(model):
     assert model.scale_height(H).shape == (3, 4)
 
 
-def test_out_of_range_raises(model):
+def test_out_of_range_raises_or_is_nan_under_jit(model):
     name = type(model).__name__
     jitted = jax.jit(lambda h: model.density(h))
     filtered = eqx.filter_jit(lambda atm, h: atm.density(h))
@@ -212,12 +212,11 @@ def test_out_of_range_raises(model):
         H = jnp.array([300e3, bad])
         with pytest.raises(ValueError, match=name):
             model.density(H)
-        with pytest.raises(RuntimeError, match=name):
-            jax.block_until_ready(jitted(H))
-        with pytest.raises(RuntimeError, match=name):
-            jax.block_until_ready(filtered(model, H))
-        with pytest.raises(RuntimeError, match=name):
-            jax.block_until_ready(jitted_grad(H))
+        # Traced: NaN where out of range (never a plausible density), the valid element intact.
+        for out in (jitted(H), filtered(model, H), jitted_grad(H)):
+            out = np.asarray(out)
+            assert np.isnan(out[1]) and np.isfinite(out[0])
+        np.testing.assert_allclose(np.asarray(jitted(H))[0], float(model.density(300e3)), rtol=1e-14)
     # The range ends themselves are valid.
     ends = jnp.array([model.h_min, model.h_max])
     assert np.all(np.isfinite(np.asarray(jitted(ends))))
