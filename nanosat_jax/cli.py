@@ -159,12 +159,18 @@ def _models(config):
     return sat, atm, beta_fn, jax.random.PRNGKey(config["study"]["seed"])
 
 
-def _model(args):
-    """The study model of ``--model``/``--orbits``: "closed_form" or a `full_model.FullModel`."""
-    from . import full_model
+def _model(args, config):
+    """The study model of ``--model``/``--orbits``/``--aero``: "closed_form" or a `full_model.FullModel`
+    (with ``--aero panels`` the panel moment of the config's satellite geometry)."""
+    from . import _checks, config as cfg, full_model
 
     if getattr(args, "model", "closed_form") == "closed_form":
+        if getattr(args, "aero", "axisymmetric") != "axisymmetric":
+            raise ValueError("--aero panels needs --model full (the closed form has the axisymmetric moment only)")
         return "closed_form"
+    if args.aero == "panels":
+        _checks.check_count("--aero-degree", args.aero_degree, 2, 24)
+        return full_model.FullModel.with_panels(cfg.geometry(config), degree=args.aero_degree, orbits=args.orbits)
     return full_model.FullModel(orbits=args.orbits)
 
 
@@ -215,7 +221,7 @@ def separation(args) -> int:
     res = _run_study(args, lambda: monte_carlo.separation_study(
         sat, cfg.sampler(config), key, study["n"], study["altitude_km"] * 1e3, atm, beta_fn, progress=not args.quiet,
         checkpoint_dir=ckpt, max_samples=None if args.allow_huge else monte_carlo.MAX_SAMPLES,
-        model=_model(args), keep=() if args.no_samples else None,
+        model=_model(args, config), keep=() if args.no_samples else None,
     ))  # fmt: skip
     _say_validity(res)
     res.provenance["inputs"]["config"] = config
@@ -247,7 +253,7 @@ def _descent(args, config, sat, atm, beta_fn, key, sampler, ckpt):
         sat, sampler, key, study["n"], study["altitude_km"] * 1e3, d["H_end_km"] * 1e3, d["dH_km"] * 1e3,
         [h * 1e3 for h in d["report_heights_km"]], atm, beta_fn, progress=not args.quiet, checkpoint_dir=ckpt,
         solar_activity=cfg.solar_activity(config), max_samples=None if args.allow_huge else monte_carlo.MAX_SAMPLES,
-        model=_model(args), keep=() if getattr(args, "no_samples", False) else None,
+        model=_model(args, config), keep=() if getattr(args, "no_samples", False) else None,
     ))  # fmt: skip
 
 
@@ -357,6 +363,10 @@ def main(argv=None) -> int:
                            help="closed_form: the article's model; full: the rigid body with the flow turning at n(H) "
                                 "and gravity gradient, integrated over --orbits (descent: hands its final state over)")
             p.add_argument("--orbits", type=float, default=10.0, help="full-model horizon in orbital periods")
+            p.add_argument("--aero", choices=("axisymmetric", "panels"), default="axisymmetric",
+                           help="full model's aerodynamic moment: m0 sin α, or the panel model's whole moment c_M(e_V) "
+                                "of the satellite's geometry (φ-dependent; fitted once, steps of 0.1 rad)")
+            p.add_argument("--aero-degree", type=int, default=12, help="degree of the panel moment's fit on the sphere")
             p.add_argument("--no-samples", action="store_true",
                            help="keep no per-sample arrays: memory one block whatever n (no sample bound), and only "
                                 "summary.json, with streamed statistics, is written")

@@ -193,3 +193,27 @@ def test_compilation_cache_is_written_by_default_and_not_with_no_cache(tmp_path)
     assert on.is_dir() and any(p.name.endswith("-cache") for p in on.iterdir())
     _separation_process(tmp_path, off, "--no-cache")
     assert not off.exists() or not any(off.iterdir())
+
+
+def test_panel_moment_from_the_command_line(tmp_path, capsys):
+    """``--aero panels`` asks for the full model, and builds the panel moment of the config's geometry."""
+    import argparse
+
+    from nanosat_jax import aero, config, geometry
+
+    assert cli.main(["separation", "--aero", "panels", "--out", str(tmp_path / "a"), "--quiet"]) == 2
+    assert "--aero panels needs --model full" in _error_line(capsys)
+    args = argparse.Namespace(model="full", aero="panels", aero_degree=4, orbits=1.0)
+    model = cli._model(args, config.load(None))
+    assert model.aerodynamics == "panels" and model.step == 0.1 and model.orbits == 1.0
+    # The field is the preset box's: its fit reproduces the panel model's moment within the
+    # reported fit error at directions off the fit nodes.
+    geo = geometry.box(0.34, 0.1, 2.0, 0.034)
+    rng = np.random.default_rng(3)
+    alpha, phi = rng.uniform(0.05, np.pi - 0.05, 8), rng.uniform(0, 2 * np.pi, 8)
+    direct = np.asarray(aero.coefficients(geo, alpha, phi, aero.FlowModel()).moment)
+    fitted = np.asarray(model.moment(aero.flow_direction(alpha, phi)))
+    assert np.max(np.abs(fitted - direct)) <= float(model.moment.fit_error) * 1.01
+    args.aero_degree = 1
+    with pytest.raises(ValueError, match="--aero-degree"):
+        cli._model(args, config.load(None))
