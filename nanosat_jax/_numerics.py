@@ -92,8 +92,8 @@ def bracketed_root(
     ``residual(x)`` returns ``(p, dp)`` (Newton) or ``(p, dp, d2p)`` (Halley's step, cubic
     convergence for one division). Each trip moves ``lo`` to x where ``rising_lo(p)`` (default
     ``p < 0``) and ``hi`` to x elsewhere, then takes the Newton/Halley step if it lands inside
-    the bracket and ``dp > 0``, else bisects. Once a step is zero (or within ``xtol``) the
-    iterate stays.
+    the bracket and ``dp > 0``, else bisects. With ``xtol`` > 0 an iterate that has converged
+    (a step within ``xtol``) stays.
 
     Rounding: the bracket is widened by a few ulps of x for the test and the step clipped into
     it. At a converged root p is rounding noise, and XLA may compute the sign test and the step
@@ -118,6 +118,8 @@ def bracketed_root(
     """
     below_fn = (lambda p: p < 0) if rising_lo is None else rising_lo
     x, lo, hi = (_SG(jnp.asarray(v, jnp.float64)) for v in jnp.broadcast_arrays(x0, lo, hi))
+    slack = _ULPS * jnp.maximum(jnp.abs(lo), jnp.abs(hi))  # a few ulps of the bracket's scale
+    freeze = xtol > 0  # with xtol = 0 a converged step is exactly zero and leaves x as it is anyway
 
     def body(_, state):
         x, lo, hi, done = state
@@ -133,13 +135,13 @@ def bracketed_root(
         else:
             xn = x - safe_div(p, dp)
             ok = dp > 0
-        slack = _ULPS * jnp.maximum(jnp.abs(lo), jnp.abs(hi))
         inside = (xn >= lo - slack) & (xn <= hi + slack) & ok
-        step = jnp.abs(xn - x)
         x_new = jnp.where(inside, jnp.clip(xn, lo, hi), 0.5 * (lo + hi))
-        x_new = jnp.where(done, x, x_new)
-        done = done | (inside & (step <= xtol)) | (hi - lo <= xtol)
-        return x_new, lo, hi, done
+        converged = (inside & (jnp.abs(xn - x) <= xtol)) | (hi - lo <= xtol)
+        if freeze:
+            x_new = jnp.where(done, x, x_new)
+            converged = converged | done
+        return x_new, lo, hi, converged
 
     state = (x, lo, hi, jnp.zeros(x.shape, bool))
     if unroll:
