@@ -100,8 +100,9 @@ def test_every_bad_config_value_is_a_one_line_error_naming_its_key(data):
 )
 def test_bad_satellite_box_is_refused(box, field, value):
     cfg = copy.deepcopy(config.DEFAULTS)
-    if field in ("width", "length") and isinstance(value, float) and math.isfinite(value) and value > 0:
-        value = -value  # any positive size is valid for width/length alone
+    valid_alone = {"width": 10.0, "length": 10.0, "mass": 1000.0}  # (0, hi] is valid for these alone
+    if field in valid_alone and isinstance(value, float) and math.isfinite(value) and 0 < value <= valid_alone[field]:
+        value = -value
     cfg["satellite"] = {"box": {**box, field: value}}
     with pytest.raises(ValueError, match=rf"\[satellite\] box.{field}"):
         config.validate(cfg)
