@@ -140,15 +140,19 @@ def _mesh():
     return jax.sharding.Mesh(np.array(devices), ("samples",)) if len(devices) > 1 else None
 
 
-def _padded_size(n: int, multiple: int) -> int:
-    """Batch size compiled for n samples: the next of 2^k·(1, 1.25, 1.5, 1.75) (≥ 1024, ≤ BLOCK),
-    so a study compiles for at most a few shapes and pads by under 25 %, rounded up to a multiple
-    of the device count."""
+MIN_BATCH = 1024
+"""Smallest batch a closed-form block is compiled for (small studies share one compiled shape)."""
+
+
+def _padded_size(n: int, multiple: int, minimum: int = MIN_BATCH) -> int:
+    """Batch size compiled for n samples: the next of 2^k·(1, 1.25, 1.5, 1.75) (≥ ``minimum``,
+    ≤ BLOCK), so a study compiles for at most a few shapes and pads by under 25 %, rounded up to a
+    multiple of the device count."""
     _checks.check_count("n", n, 1, BLOCK)
     _checks.check_count("multiple", multiple, 1)
     octave = 1 << max(n - 1, 1).bit_length() - 1  # largest power of two below n
     size = next(octave * q // 4 for q in (4, 5, 6, 7, 8) if octave * q // 4 >= n)
-    size = min(BLOCK, max(1024, size))
+    size = min(BLOCK, max(minimum, size))
     return -(-size // multiple) * multiple
 
 
@@ -224,12 +228,15 @@ def run_chunks(
     discard_checkpoints: bool = False,
     on_block: Callable[[dict[str, np.ndarray]], dict[str, np.ndarray]] | None = None,
     outputs: tuple[str, ...] | None = None,
+    min_batch: int = MIN_BATCH,
 ) -> dict[str, np.ndarray] | None:
     """Evaluate ``fn(args[0], states, *args[1:])`` block by block over n samples; concatenate.
 
     ``on_block``: called with each block's outputs (numpy, in block order), it returns the
     per-sample arrays to hold (default: all outputs), so a caller can stream statistics and keep
-    only what it needs: memory is then one block plus the returned arrays. ``outputs``: the names
+    only what it needs: memory is then one block plus the returned arrays. ``min_batch``: the
+    smallest padded batch (the full model pads to its lanes instead: every padded trajectory is
+    integrated). ``outputs``: the names
     of ``fn``'s outputs to compute (default all; ignored with a ``checkpoint_dir``, whose blocks
     always hold every output).
 
@@ -290,7 +297,7 @@ def run_chunks(
                 resumed += 1
             else:
                 states = sample_block(sampler, key, block, size)
-                states = _pad(states, _padded_size(size, 1 if mesh is None else mesh.devices.size))
+                states = _pad(states, _padded_size(size, 1 if mesh is None else mesh.devices.size, min_batch))
                 if mesh is not None:
                     spec = jax.sharding.NamedSharding(mesh, jax.sharding.PartitionSpec("samples"))
                     states = jax.device_put(states, spec)
@@ -416,6 +423,12 @@ def _full_model_of(model, orbits) -> "full_model.FullModel | None":
         return model
     _checks.check_choice("model", model, MODELS)
     return None if model == "closed_form" else full_model.FullModel(orbits=orbits)
+
+
+def _min_batch(full) -> int:
+    """Smallest padded batch: MIN_BATCH for the closed form; for the full model, whose padded
+    trajectories are all integrated, its blocks of lanes on every device."""
+    return MIN_BATCH if full is None else full_model.LANES * jax.device_count()
 
 
 def _validity(satellite, H, atmosphere, full) -> dict:
@@ -556,7 +569,8 @@ def separation_study(
 
     needed = None if keep is None else ("alpha_max", "beta_bar", "stabilized", *keep)
     samples = run_chunks(fn, args, sampler, key, n, progress, checkpoint_dir, worker=worker, max_samples=max_samples,
-                         on_block=_Keep("separation_study", keep, stream), outputs=needed)
+                         on_block=_Keep("separation_study", keep, stream), outputs=needed,
+                         min_batch=_min_batch(full))
     if samples is None:
         return None
     kept = lambda name: samples.get(name)  # noqa: E731
@@ -672,7 +686,8 @@ def descent_study(
 
     needed = None if keep is None else ("alpha_max", "beta_bar", "time", *keep)
     samples = run_chunks(fn, args, run_sampler, key, n, progress, checkpoint_dir, worker=worker, max_samples=max_samples,
-                         on_block=_Keep("descent_study", keep, stream), outputs=needed)
+                         on_block=_Keep("descent_study", keep, stream), outputs=needed,
+                         min_batch=_min_batch(full))
     if samples is None:
         return None
     samples["heights"] = heights
