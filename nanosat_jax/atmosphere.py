@@ -83,7 +83,8 @@ def _checked_altitude(model: str, H: Float[ArrayLike, "..."], h_min: float, h_ma
     outside = ~((H >= h_min) & (H <= h_max))
     # Under a jit trace even a constant H gives a traced ``outside`` (omnistaging): test that.
     if isinstance(outside, jax.core.Tracer):
-        return jnp.where(outside, jnp.nan, H)
+        # Added, not selected: the derivative is NaN there too (a select would give it 0).
+        return H + jnp.where(outside, jnp.nan, 0.0)
     if np.any(np.asarray(outside)):
         raise ValueError(f"{message}; got H = {np.asarray(H)[np.asarray(outside)]} m")
     return H
