@@ -15,7 +15,7 @@ from scipy.integrate import quad, solve_ivp
 from scipy.optimize import brentq
 
 from nanosat_jax import closed_form as av, descent
-from nanosat_jax.closed_form import Oscillation
+from nanosat_jax.closed_form import Oscillation, action as cf_action
 
 
 # ----------------------------------------------------------------------------- reference
@@ -86,19 +86,19 @@ def test_worked_example():
     a, R, G = -1.0, 0.3, 0.5
     o = Oscillation.from_alpha_max(np.deg2rad(45.0), R, G, a)
     E = a * o.x1 + (R * R + G * G - 2 * R * G * o.x1) / (2 * (1 - o.x1**2))
-    rf, ee = o._carlson()
+    rf, ee = o.rf, o.rf - (o.m / 3.0) * o.rd  # K and E in Carlson form
     ref = dict(E=-0.579238815543, x1=0.707106781187, x2=0.967410406098, eta=1.03134438892,
                m=0.126196267565, gamma=1.01555127341, T=3.19868202874, K=1.62421280376,
                Ek=1.52000027294, n1=7.98732336742, n2=-0.132307740217, Pi1=0.532770875941,
                J=0.216756779251, cos=0.835064436817)
     got = dict(E=E, x1=o.x1, x2=o.x2, eta=o.eta, m=o.m, gamma=o.gamma, T=o.period, K=o.K, Ek=ee,
-               n1=o.amp / o.v2, n2=-o.amp / (1 + o.x2), Pi1=o._pi1(rf), J=o.action(),
+               n1=o.amp / o.v2, n2=-o.amp / (1 + o.x2), Pi1=cf_action._pi1(o, rf), J=o.action(),
                cos=o.mean_cos_powers(1)[1])
     for k, v in ref.items():
         assert abs(float(got[k]) - v) < 1e-10 * max(1.0, abs(v)) + 1e-11, k
     # Π2 = λΠ2 / λ (article "+n" convention), printed 1.7457398854
     lam = float(o.w1 / (o.amp + o.w1))
-    assert abs(float(o._lam_pi2(rf)) / lam - 1.7457398854) < 1e-9
+    assert abs(float(cf_action._lam_pi2(o, rf)) / lam - 1.7457398854) < 1e-9
     assert abs(np.rad2deg(float(o.alpha_min)) - 14.66775585) < 1e-7
     # the constants path reproduces it from the 12-digit E
     assert abs(float(av.action_integral(R, G, a, ref["E"])) - ref["J"]) < 1e-10

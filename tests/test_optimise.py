@@ -55,7 +55,10 @@ def test_quadratic_programme_with_one_active_constraint(grad_mode):
     # Bounds that fix every variable leave the start where it is.
     fixed = O.optimise(objective, constraints, base, D.Bounds(base, base), outer=2, inner=2, grad_mode=grad_mode)
     assert D.Bounds(base, base).free() == ()
-    assert fixed.design.variables() == pytest.approx(base.variables())
+    got, start = fixed.design.variables(), base.variables()
+    assert got.keys() == start.keys()
+    for k in start:
+        assert float(got[k]) == pytest.approx(float(start[k])), k
 
 
 @pytest.mark.parametrize(

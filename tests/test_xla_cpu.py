@@ -43,9 +43,9 @@ SCRIPT = textwrap.dedent(
     # Σ_i |∂out/∂x_i x_i| (forward mode), so that the comparison allows what rounding of the
     # inputs alone would move.
     cond = {k: np.zeros_like(v) for k, v in out.items()}
+    tangent = jax.jit(lambda x, t: jax.jvp(outputs, tuple(x), tuple(t))[1])  # one compilation
     for i in range(5):
-        t = [jnp.where(j == i, v, 0.0) for j, v in enumerate(x)]
-        _, d = jax.jit(lambda *x: jax.jvp(outputs, tuple(x), tuple(t)))(*x)
+        d = tangent(x, [v if j == i else jnp.zeros_like(v) for j, v in enumerate(x)])
         for k in cond:
             cond[k] += np.abs(np.asarray(d[k]))
     np.savez(sys.argv[1], **out, **{"cond_" + k: v for k, v in cond.items()})
