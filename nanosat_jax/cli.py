@@ -24,8 +24,6 @@ compilation; ``--no-cache`` (or ``NANOSAT_JAX_CACHE=""``) turns it off.
 import argparse
 import json
 import sys
-import time
-from pathlib import Path
 
 import numpy as np
 

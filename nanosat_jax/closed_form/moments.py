@@ -20,7 +20,6 @@ frozen values against it.
 
 from __future__ import annotations
 
-import functools
 from math import comb
 from typing import TYPE_CHECKING, Callable
 
@@ -203,8 +202,3 @@ def mean_swing_value(osc: "Oscillation", fn: Callable[[Array], Array]) -> Array:
     """⟨fn(α) y⟩ with y = (cos α − x1)/A ∈ [0, 1], by the quadrature of `mean_value`."""
     om, op, wt, y = _mapped_nodes(osc)
     return jnp.sum(wt * fn(half_angle(om, op)) * y, axis=-1)
-
-
-@functools.lru_cache(maxsize=None)
-def _check_tables_importable() -> bool:  # pragma: no cover - import-time sanity only
-    return len(CENTRED) == len(SWING)
