@@ -161,6 +161,30 @@ def _on_action_jvp(primals, tangents):
     return _on_action(al, fixed, R, G, a1, J1), d
 
 
+def _on_subsets(fn, todo, k, init, *args):
+    """``init`` (a tuple of arrays) with ``fn(*args)`` evaluated and written where ``todo``, on
+    gathered subsets of fixed size ``k`` (static): the work grows with the number of samples to
+    do, not with the batch, and a sample's result is the same whatever the others are. ``fn``
+    maps 1-d arrays of length k to a tuple like ``init``; every array broadcasts to todo.shape.
+    """
+    shape, size = todo.shape, todo.size
+    flat = lambda x: jnp.broadcast_to(x, shape).reshape(-1)  # noqa: E731
+    args, init = tuple(flat(x) for x in args), tuple(flat(x) for x in init)
+
+    def trip(_, state):
+        out, todo = state
+        (idx,) = jnp.nonzero(todo, size=k, fill_value=0)
+        at = jnp.where(jnp.arange(k) < jnp.sum(todo), idx, size)  # out of range: dropped
+        res = fn(*(x[idx] for x in args))
+        out = tuple(o.at[at].set(r, mode="drop") for o, r in zip(out, res))
+        return out, todo.at[at].set(False, mode="drop")
+
+    todo = flat(todo)
+    trips = (jnp.sum(todo) + k - 1) // k
+    out, _ = jax.lax.fori_loop(0, trips, trip, (init, todo))
+    return tuple(o.reshape(shape) for o in out)
+
+
 def alpha_max_path(
     alpha_max0: Float[ArrayLike, "..."],
     R: Float[ArrayLike, "..."],
@@ -181,13 +205,14 @@ def alpha_max_path(
 
     Where the motion crosses a separatrix (m → 1, e.g. from a near-180° swing into libration)
     dα_max/dL is unbounded and α_max jumps, while J(L) stays smooth. Given ``action0`` (J at
-    a[0], rad/s; e.g. ``Oscillation.action()``), each interval in which some sample ends with
-    m > ½ therefore ends with ``newton`` Newton steps on J(α_max; a) = J(L), each kept only
-    where it lowers the residual: the jump is solved rather than integrated. Samples it leaves
-    unsettled (|J residual| > 1e-10 J), or whose RK4 stages hit the bounds 0 or π (a start within
-    ~1e-3 rad of a separatrix; J is then held over that interval), get the bracketed
-    constant-action solve `at_altitude` on a gathered subset of 16 + n/64 samples
-    (more of them in one interval: more trips of it). Without ``action0`` the
+    a[0], rad/s; e.g. ``Oscillation.action()``), every sample that ends an interval with m > ½
+    therefore gets ``newton`` Newton steps on J(α_max; a) = J(L), each kept only where it lowers
+    the residual: the jump is solved rather than integrated. Samples it leaves unsettled
+    (|J residual| > 1e-10 J), or whose RK4 stages hit the bounds 0 or π (a start within ~1e-3 rad
+    of a separatrix; J is then held over that interval), get the bracketed constant-action solve
+    `at_altitude`. Both run on gathered subsets (n/8 and 16 + n/64 samples, as many trips as
+    needed), so the cost follows the samples near a separatrix and a sample's result does not
+    depend on the rest of the batch. Without ``action0`` the
     path is the plain RK4 solution (errors near a separatrix crossing up to ~0.05 rad on a 2 km
     grid). Differentiable: through the fixed RK4 steps, and where a correction moved α_max, by the
     implicit derivative of J(α_max; R, G, a) = J(L) (exact for the value returned; a crossing's
@@ -206,40 +231,29 @@ def alpha_max_path(
 
     Rs, Gs = jax.lax.stop_gradient((R, G))
 
-    def residual(al, a1, J1):
-        return _action_residual(al, Rs, Gs, a1, J1)
+    def newton_steps(al, R, G, a1, J1):
+        # Trip 0 evaluates the RK4 result itself; each later trip a Newton trial from the best
+        # point so far, kept only where it lowers |residual|. One residual (one action) per
+        # compiled program, in a loop.
+        def trip(i, state):
+            al, r, slope = state
+            trial = jnp.where(i == 0, al, jnp.clip(al - safe_div(r, slope), 0.0, hi_al))
+            r_trial, s_trial = _action_residual(trial, R, G, a1, J1)
+            better = (i == 0) | (jnp.abs(r_trial) < jnp.abs(r))
+            return jnp.where(better, trial, al), jnp.where(better, r_trial, r), jnp.where(better, s_trial, slope)
 
-    def newton_steps(al, a1, J1):
-        r, slope = residual(al, a1, J1)
-        for _ in range(newton):
-            trial = jnp.clip(al - safe_div(r, slope), 0.0, hi_al)
-            r_trial, s_trial = residual(trial, a1, J1)
-            better = jnp.abs(r_trial) < jnp.abs(r)
-            al = jnp.where(better, trial, al)
-            r, slope = jnp.where(better, r_trial, r), jnp.where(better, s_trial, slope)
+        zero = jnp.zeros_like(al)
+        al, r, _ = jax.lax.fori_loop(0, newton + 1, trip, (al, zero, zero))
         return al, jnp.abs(r) > 1e-10 * jnp.abs(J1)
 
-    def resolve(al, bad, start, a0, a1, J1):
-        # The bracketed constant-action solve for the samples Newton did not settle, on gathered
-        # subsets of fixed size k (a crossing is rare per interval; the solve is 40 action
-        # evaluations): the batch pays for the subset only, and more such samples take more
-        # trips of the same compiled solve.
-        shape = al.shape
-        flat = lambda x: jnp.broadcast_to(x, shape).reshape(-1)  # noqa: E731
-        k = min(al.size, 16 + al.size // 64)
+    def constant_action(start, R, G, a0, a1, J1):
+        # The bracketed constant-action solve (40 action evaluations) from the interval's start.
+        osc = Oscillation.from_alpha_max(start, R, G, a0)
+        return (jnp.clip(at_altitude(osc, a1, n_iter=40, action=J1).alpha_max, 0.0, hi_al),)
 
-        def trip(_, state):
-            out, todo = state
-            (idx,) = jnp.nonzero(todo, size=k, fill_value=0)
-            at = jnp.where(jnp.arange(k) < jnp.sum(todo), idx, al.size)  # out of range: dropped
-            sub = lambda x: flat(x)[idx]  # noqa: E731
-            osc = Oscillation.from_alpha_max(sub(start), sub(Rs), sub(Gs), sub(a0))
-            solved = jnp.clip(at_altitude(osc, sub(a1), n_iter=40, action=sub(J1)).alpha_max, 0.0, hi_al)
-            return out.at[at].set(solved, mode="drop"), todo.at[at].set(False, mode="drop")
-
-        bad = flat(bad)
-        trips = (jnp.sum(bad) + k - 1) // k
-        return jax.lax.fori_loop(0, trips, trip, (flat(al), bad))[0].reshape(shape)
+    n_all = int(np.prod(al0.shape, dtype=int))
+    k_newton = max(1, min(n_all, max(64, n_all // 8)))
+    k_resolve = max(1, min(n_all, 16 + n_all // 64))
 
     def interval(carry, ends):
         al, J = carry
@@ -266,21 +280,23 @@ def alpha_max_path(
         al, J = jax.lax.fori_loop(0, substeps, rk4, (al, J))
         if correct:
             a_end = -jnp.exp(L1)
-            # Away from a separatrix the RK4 step is already accurate: skip the action integrals
-            # (the costly part) unless some sample is near one.
+            # Away from a separatrix the RK4 step is already accurate: only the samples that end
+            # the interval with m > _M_NEAR get the action integrals (the costly part), gathered
+            # into subsets, so a sample's result never depends on the others in the batch.
             al_s, a_s, J_s = jax.lax.stop_gradient((al, a_end, J))
-            near = jnp.any(Oscillation.from_alpha_max(al_s, Rs, Gs, a_s).m > _M_NEAR)
-            skip = lambda al, a1, J1: (al, jnp.zeros(al.shape, bool))  # noqa: E731
-            fixed, unsettled = jax.lax.cond(near, newton_steps, skip, al_s, a_s, J_s)
+            near = Oscillation.from_alpha_max(al_s, Rs, Gs, a_s).m > _M_NEAR
+            fixed, unsettled = _on_subsets(newton_steps, near, k_newton, (al_s, jnp.zeros(al.shape, bool)),
+                                           al_s, Rs, Gs, a_s, J_s)
             # A swing that starts the interval within ~1e-3 rad of a separatrix can send an RK4
             # stage to the clip bounds (dα_max/dL is unbounded there), leaving Newton no basin;
             # its J drift, integrated along the same stages, is lost too: J is held over this
             # one interval.
             lost = (al_s <= 0.0) | (al_s >= hi_al)
             J = jnp.where(lost, J_start, J)
-            bad = lost | unsettled
-            fixed = jax.lax.cond(jnp.any(bad), resolve, lambda f, *_: f, fixed, bad,
-                                 *jax.lax.stop_gradient((start, -jnp.exp(L0), a_s, J)))
+            # The samples Newton did not settle get the bracketed solve, a few at a time (rare per
+            # interval): the batch pays for the subset only.
+            (fixed,) = _on_subsets(constant_action, lost | unsettled, k_resolve, (fixed,),
+                                   *jax.lax.stop_gradient((start, Rs, Gs, -jnp.exp(L0), a_s, J)))
             al = _on_action(al, fixed, R, G, a_end, J)
         return (al, J), al
 
@@ -360,10 +376,13 @@ def at_altitude(
     root = bracketed_root(resid_and_slope, x0, jnp.zeros_like(x0), jnp.full_like(x0, hi_al), n_iter=n_iter,
                           rising_lo=lambda p: p <= 0)
     x = root.value
-    _, dp = resid_and_slope(x)
-    p = Oscillation.from_alpha_max(x, R, G, a_s).action() - J0  # with gradients w.r.t. R, G, a_new, J0
+    # One action evaluation, stacked on a trailing axis, gives the residual at the root (with
+    # gradients w.r.t. R, G, a_new, J0, for the implicit step) and J at the ceiling (tumbling).
+    two = lambda v, w: jnp.stack([v, w], axis=-1)  # noqa: E731
+    p2, dp2 = _action_residual(two(x, jnp.full_like(x, hi_al)), two(R, Rs), two(G, Gs), two(a_s, a_ss), two(J0, J0s))
+    p, dp = p2[..., 0], jax.lax.stop_gradient(dp2[..., 0])
     x = jnp.clip(x - safe_div(p, dp), 0.0, hi_al)
-    tumbling = Oscillation.from_alpha_max(jnp.full_like(x, hi_al), Rs, Gs, a_ss).action() < J0s
+    tumbling = jax.lax.stop_gradient(p2[..., 1]) < 0
     new = Oscillation.from_alpha_max(x, R, G, a_s)
     stab = new.stabilized & ok & ~tumbling & osc.restoring
     return eqx.tree_at(lambda o: (o.restoring, o.stabilized), new, (ok & osc.restoring, stab))

@@ -36,6 +36,7 @@ __all__ = [
     "elliprf",
     "elliprd",
     "elliprj",
+    "elliprj_complete",
     "ellipk",
     "ellipe",
     "ellip_e_minus_m1k",
@@ -50,6 +51,8 @@ __all__ = [
 _N_DUPLICATION = 16
 # Landen/AGM steps for the Jacobi functions: AGM(1, √m1) with m1 = 1e-300 converges in 13.
 _N_LANDEN = 16
+# Bulirsch cel steps for the complete R_J: quadratic in every p > 0; 12 reach ~3e-16 at m1 = 1e-300.
+_N_CEL = 12
 # |t − 1| below which R_C(1, t) is summed as a series (17 terms: error < 1e-18).
 _RC_SERIES_RADIUS = 0.1
 _RC_SERIES_TERMS = 17
@@ -186,6 +189,36 @@ def elliprj(
     X, Y, Z = scale * dx / a, scale * dy / a, scale * dz / a
     P = -(X + Y + Z) / 2
     return 3 * rj_sum + scale * _rd_tail(X, Y, Z, P) / (a * jnp.sqrt(a))
+
+
+def elliprj_complete(y: Float[ArrayLike, "..."], p: Float[ArrayLike, "..."]) -> Float[Array, "..."]:
+    """The complete R_J(0, y, 1, p) (DLMF 19.16.2) for 0 < y ≤ 1, p > 0: 3 cel(√y, p, 0, 1).
+
+    Bulirsch's general complete integral cel(k_c, p, a, b) = ∫₀^{π/2} (a cos²θ + b sin²θ) dθ /
+    ((cos²θ + p sin²θ) √(cos²θ + k_c² sin²θ)) (Bulirsch 1969, Numer. Math. 13, 305; the
+    iteration of Numerical Recipes §6.11) converges quadratically for every p > 0, so
+    ``_N_CEL`` = 12 fixed steps (a few divisions and one √ each) give ≈ 1e-15 relative from
+    y = 1e-300 and p = 1e-30 to p ~ 1e3 (tests/test_elliptic.py). With a = 0, b = 1 the integrand
+    is sin²θ/((1 + n sin²θ)√(1 − m sin²θ)) = (K − Π_article(n))/n, p = 1 + n, m = 1 − y, which is
+    R_J/3 without the cancellation of K − Π at small n. An order of magnitude cheaper than the
+    duplication of `elliprj` (whose every step evaluates R_C), and differentiable through the steps.
+    """
+    y, p = _as_float_arrays(y, p)
+    qc = jnp.sqrt(y)
+    e, em = qc, jnp.ones_like(qc)
+    sp = jnp.sqrt(p)
+    a, b = jnp.zeros_like(qc), 1.0 / sp
+    for _ in range(_N_CEL):
+        f = a
+        a = a + b / sp
+        g = e / sp
+        b = 2.0 * (b + f * g)
+        sp = g + sp
+        g = em
+        em = em + qc
+        qc = 2.0 * jnp.sqrt(e)
+        e = qc * em
+    return (1.5 * jnp.pi) * (b + a * em) / (em * (em + sp))
 
 
 def ellipk(m: Float[ArrayLike, "..."], m1: Float[ArrayLike, "..."] | None = None) -> Float[Array, "..."]:

@@ -53,10 +53,14 @@ def test_spatial_paths_match_the_action_solve_including_separatrix_crossings():
     m_start = np.asarray(Oscillation.from_alpha_max(solve, osc.R, osc.G, A_PATH[:, None]).m)
     assert np.sum(np.any(m_start > 0.99, axis=0)) > 10
     # Transient error within the interval of a crossing (this grid's Δ ln|a| = 0.08 is ~2× the
-    # 2 km grid's); once past it the corrected path is back on J = J0 to rounding.
+    # 2 km grid's); once past it a sample still near a separatrix (m > ½, Newton-corrected) is
+    # back on J = J0 to rounding, and one away from it is on the RK4 path, within its error.
     assert np.percentile(err.max(axis=0), 90) < 1e-8
     assert err.max() < 2e-3
-    assert np.max(err[-1]) < 1e-12
+    near_end = np.asarray(Oscillation.from_alpha_max(ode[-1], osc.R, osc.G, A_PATH[-1]).m) > 0.5
+    assert near_end.sum() > 10 and (~near_end).sum() > 10
+    assert np.max(err[-1][near_end]) < 1e-12
+    assert np.max(err[-1][~near_end]) < 1e-8
     # Independently of the closed form's action and of its solve: mpmath's quadrature of the
     # action (eq. 7) at the path's end equals that at its start, for librating samples that cross.
     crossing = np.flatnonzero(np.any(m_start > 0.99, axis=0) & np.asarray(osc.stabilized))[:4]

@@ -299,6 +299,33 @@ def test_carlson_gradients_match_dlmf_19_18():
     assert float(g[1]) == pytest.approx(-sp.elliprd(0.0, y, z) / 6, rel=1e-13)
 
 
+def test_complete_rj_matches_mpmath_and_duplication_over_its_domain():
+    """R_J(0, y, 1, p) by Bulirsch's cel against mpmath (30 digits) from y = 1e-300 and p = 1e-30 to 1e3,
+    and against the duplication `elliprj` where both apply."""
+    ys = np.geomspace(1e-300, 1.0, 13)
+    ps = np.concatenate([np.geomspace(1e-30, 1e3, 12), [0.999, 1.0, 1.001]])
+    Y, P = np.meshgrid(ys, ps)
+    got = np.asarray(el.elliprj_complete(Y, P))
+    with mpmath.workdps(30):
+        ref = np.array([[float(mpmath.elliprj(0, mpmath.mpf(y), 1, mpmath.mpf(p))) for y in ys] for p in ps])
+    assert np.max(np.abs(got / ref - 1)) < 2e-15
+    common = (Y >= 1e-100) & (P <= 2.0)
+    assert_rel(got[common], np.asarray(el.elliprj(0.0, Y, 1.0, P))[common], rtol=5e-15)
+
+
+def test_complete_rj_gradient_matches_finite_differences_of_scipy():
+    """∂R_J(0, y, 1, p)/∂(y, p) through the cel steps against central differences of scipy.special.elliprj."""
+    y = np.array([1e-12, 1e-4, 0.05, 0.4, 0.9, 1.0])
+    p = np.array([1e-6, 0.02, 0.5, 1.0, 1.7, 40.0])
+    gy, gp = jax.vmap(jax.grad(el.elliprj_complete, argnums=(0, 1)))(jnp.asarray(y), jnp.asarray(p))
+    for grad, i in ((gy, 0), (gp, 1)):
+        h = 1e-5 * (y if i == 0 else p)
+        up = [y + h, p] if i == 0 else [y, p + h]
+        down = [y - h, p] if i == 0 else [y, p - h]
+        fd = (sp.elliprj(0.0, up[0], 1.0, up[1]) - sp.elliprj(0.0, down[0], 1.0, down[1])) / (2 * h)
+        assert_rel(np.asarray(grad), fd, rtol=1e-8)
+
+
 def test_ellipj_derivatives():
     """d/du (sn, cn, dn, am) = (cn dn, −sn dn, −m sn cn, dn); d/dm by central differences."""
     u, m = (a.ravel() for a in np.meshgrid(np.linspace(-6, 6, 25), [0.0, 0.3, 0.99, 1 - 1e-9]))

@@ -17,7 +17,7 @@ import numpy as np
 from jaxtyping import Array
 
 from .._numerics import safe_div, safe_sqrt
-from ..elliptic import elliprj
+from ..elliptic import elliprj_complete
 
 if TYPE_CHECKING:
     from .oscillation import Oscillation
@@ -38,34 +38,35 @@ _SIN2 = np.sin(_THETA) ** 2
 _COS2 = np.cos(_THETA) ** 2
 
 
-def _pi1(osc: "Oscillation", rf):
-    """Π_article(n1, k), n1 = A/(1 − x2) (possibly ∞): "+n" convention, n → m/n for n1 > 1."""
+def _pi_terms(osc: "Oscillation", rf):
+    """(Π_article(n1, k), λ Π_article(n2, k)) from one R_J evaluation on both argument sets.
+
+    n1 = A/(1 − x2) (possibly ∞): "+n" convention, n → m/n for n1 > 1, so R_J's fourth argument
+    is 1 + n1 or 1 + m/n1. n2 = −A/(1 + x2), λ = 1 + n2 = (1 + x1)/(1 + x2) (λΠ2 → 0 as √λ).
+    Both complete R_J come from one `elliprj_complete` call (stacked on a trailing axis).
+    """
     A, v2, m, m1 = osc.amp, osc.v2, osc.m, osc.m1
     big = A > v2
     n1 = safe_div(A, jnp.where(big, 1.0, v2))
     r = safe_div(v2, jnp.where(big, A, 1.0))  # 1/n1
-    # One R_J serves both forms: its fourth argument is 1 + n1, or 1 + m/n1 after n → m/n.
-    rj = elliprj(0.0, m1, 1.0, jnp.where(big, 1.0 + m * r, 1.0 + n1))
-    small = rf - (n1 / 3.0) * rj
-    large = 0.5 * jnp.pi * safe_sqrt(safe_div(r, (1.0 + r) * (1.0 + m * r))) + (m * r / 3.0) * rj
-    return jnp.where(big, large, small)
-
-
-def _lam_pi2(osc: "Oscillation", rf):
-    """λ Π_article(n2, k), n2 = −A/(1 + x2), λ = 1 + n2 = (1 + x1)/(1 + x2) (→ 0 as √λ)."""
     w2 = osc.amp + osc.w1
     lam = safe_div(osc.w1, w2)
     ok = lam > 0
     lam = jnp.where(ok, lam, 1.0)
-    # elliprj's gradient is NaN for p ≲ 1e-21 (its value is fine). There R_J is evaluated on
-    # stopped arguments, and λ R_J gets the gradient of its p → 0 form (3π/2) √(λ/m1), exact in
-    # the value and to relative O(√(λ/m1)) in the derivative.
+    # For λ < 1e-18 R_J is evaluated on stopped arguments, and λ R_J gets the gradient of its
+    # p → 0 form (3π/2) √(λ/m1), exact in the value and to relative O(√(λ/m1)) in the derivative.
     tiny = lam < 1e-18
-    lam_s, m1_s = _SG(lam), _SG(osc.m1)
-    rj = elliprj(0.0, jnp.where(tiny, m1_s, osc.m1), 1.0, jnp.where(tiny, lam_s, lam))
-    lam_rj = jnp.where(tiny, lam_s * rj * jnp.sqrt(lam / lam_s) * jnp.sqrt(m1_s / osc.m1), lam * rj)
+    lam_s, m1_s = _SG(lam), _SG(m1)
+    y = jnp.stack([m1, jnp.where(tiny, m1_s, m1)], axis=-1)
+    p = jnp.stack([jnp.where(big, 1.0 + m * r, 1.0 + n1), jnp.where(tiny, lam_s, lam)], axis=-1)
+    rj = elliprj_complete(y, p)
+    rj1, rj2 = rj[..., 0], rj[..., 1]
+    small = rf - (n1 / 3.0) * rj1
+    large = 0.5 * jnp.pi * safe_sqrt(safe_div(r, (1.0 + r) * (1.0 + m * r))) + (m * r / 3.0) * rj1
+    pi1 = jnp.where(big, large, small)
+    lam_rj = jnp.where(tiny, lam_s * rj2 * jnp.sqrt(lam / lam_s) * jnp.sqrt(m1_s / m1), lam * rj2)
     n2 = -safe_div(osc.amp, w2)
-    return jnp.where(ok, lam * rf - (n2 / 3.0) * lam_rj, 0.0)
+    return pi1, jnp.where(ok, lam * rf - (n2 / 3.0) * lam_rj, 0.0)
 
 
 def action(osc: "Oscillation") -> Array:
@@ -74,8 +75,7 @@ def action(osc: "Oscillation") -> Array:
     v1, w2 = A + v2, A + w1
     rf = osc.rf
     ee = rf - (m / 3.0) * osc.rd  # E(m) in Carlson form
-    pi1 = _pi1(osc, rf)
-    lam_pi2 = _lam_pi2(osc, rf)
+    pi1, lam_pi2 = _pi_terms(osc, rf)
     # a14 Π2 = (w1 w0/η) Π2 = w2 w0/η · λΠ2.
     inner = (
         -2.0 * safe_div(osc.x1 + osc.x2, eta) * rf
