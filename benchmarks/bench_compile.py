@@ -6,9 +6,9 @@ with the cache disabled (then a second call: the run alone), ``cold`` with an em
 (filled by that run), ``warm`` on the folder ``cold`` left. Imports are timed apart and excluded.
 Sizes are small (compilation dominates): studies of 1000 samples (descent 380 → 230 km, 2 km
 grid), the H* estimators on 1000 draws with H* = 230 km below H = 300 km, `full_model.run` on 16
-states. The estimators and `design.probability_of` are not compiled as a whole by themselves: called
-as they are, every call re-traces and re-compiles their loops (a second call costs as much as the
-first), so they are timed under ``equinox.filter_jit``, as a user must call them today.
+states. The estimators are compiled by themselves and timed as a user calls them;
+`design.probability_of` builds the satellite from the design eagerly and is timed under
+``equinox.filter_jit``, as an optimisation loop calls it.
 
 Goals of issue #15: ≤ 10 s per study and ≤ 20 s per H* estimator (first call, 2 cores). Prints a
 table and writes benchmarks/results/compile.md and compile.json.
@@ -54,11 +54,11 @@ def _entry_points():
         "separation_study": lambda: monte_carlo.separation_study(sat, smp, key, 1000, progress=False),
         "descent_study": lambda: monte_carlo.descent_study(sat, smp, key, 1000, H0=380e3, H_end=230e3,
                                                            report_heights=(380e3, 230e3), progress=False),
-        "probability(H*)": jit(lambda: probability.probability(sat, draws, rates, 45 * deg, H, atm, H_star=H_star)),
-        "grad probability(H*)": jit(lambda: jax.grad(  # d/dσ through the rate law's parameters
+        "probability(H*)": lambda: block(probability.probability(sat, draws, rates, 45 * deg, H, atm, H_star=H_star)),
+        "grad probability(H*)": lambda: block(jax.grad(  # d/dσ through the rate law's parameters
             lambda r: probability.probability(sat, draws, r, 45 * deg, H, atm, H_star=H_star)[0])(rates)),
-        "expected_beta(H*)": jit(lambda: probability.expected_beta(sat, draws, rates, H, atm, H_star=H_star)),
-        "quantile(H*)": jit(lambda: probability.quantile(sat, draws, rates, 0.9, H, atm, H_star=H_star)),
+        "expected_beta(H*)": lambda: block(probability.expected_beta(sat, draws, rates, H, atm, H_star=H_star)),
+        "quantile(H*)": lambda: block(probability.quantile(sat, draws, rates, 0.9, H, atm, H_star=H_star)),
         "design.probability_of(H*)": jit(lambda: design.probability_of(base, req, draws)),
         "full_model.run": lambda: block(full_model.run(sat, monte_carlo.sample_block(smp, key, 0, 16), H, atm)[0].alpha_max),
     }

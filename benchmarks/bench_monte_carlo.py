@@ -21,13 +21,17 @@
    ``jax.jit(closed_form.separation_outputs)`` (α_max, β̄, blockwise) on the same draws (the
    study's own blocks, sampled beforehand: the core's time excludes sampling), in one process,
    compile excluded; issue #15 asks for ≥ 0.5×. ``--ratio-only`` runs this part alone.
-Writes benchmarks/results/bench_monte_carlo.json (``--ratio-only``: bench_study_vs_core.json).
+5. ``--descent-only``: `descent_study` of ``--descent`` samples 380 → 230 km on the 2 km grid (issue
+   #15's case: ≤ 2 s after compilation for 10⁴), first and second call, alone.
+Writes benchmarks/results/bench_monte_carlo.json (``--ratio-only``: bench_study_vs_core.json,
+``--descent-only``: bench_descent_study.json).
 
-    python benchmarks/bench_monte_carlo.py [--separation 1000000] [--descent 10000] [--subset 4] [--ratio-only]
+    python benchmarks/bench_monte_carlo.py [--separation 1000000] [--descent 10000] [--subset 4] [--ratio-only | --descent-only]
 """
 
 import argparse
 import itertools
+import os
 import time
 
 import jax
@@ -94,7 +98,6 @@ def brute_force_heyoka(sat, states, ts, tol, H_low):
 def study_vs_core(sat, smp, key, n, H=380e3):
     """Samples/s of separation_study (keep all, keep nothing) and of the jitted core on the same draws."""
     import math
-    import os
 
     from nanosat_jax import closed_form
     from nanosat_jax.orbit import orbital_rate
@@ -138,6 +141,7 @@ def main():
     p = argparse.ArgumentParser()
     p.add_argument("--separation", type=int, default=1_000_000)
     p.add_argument("--ratio-only", action="store_true", help="only the study-vs-core throughput (part 4)")
+    p.add_argument("--descent-only", action="store_true", help="only descent_study 380 → 230 km (part 5)")
     p.add_argument("--descent", type=int, default=10_000)
     p.add_argument("--subset", type=int, default=4)
     args = p.parse_args()
@@ -147,6 +151,17 @@ def main():
     result = {}
     if args.ratio_only:
         print(f"wrote {write('bench_study_vs_core', {'study_vs_core': study_vs_core(sat, smp, key, args.separation)})}")
+        return
+    if args.descent_only:
+        kw = dict(H0=H0, H_end=230e3, dH=DH, report_heights=(H0, 230e3), progress=False)
+        desc = lambda: monte_carlo.descent_study(sat, smp, key, args.descent, **kw).samples["lifetime"]  # noqa: E731
+        _, t_first = timed(desc)
+        _, t = timed(desc)
+        out = {"samples": args.descent, "H0_m": H0, "H_end_m": 230e3, "dH_m": DH, "seconds": t, "first_call_seconds": t_first,
+               "load_average": os.getloadavg(), "goal_seconds": 2.0}
+        print(f"descent_study {H0 / 1e3:g} → 230 km, {args.descent} samples: {t:.2f} s after compilation, first call "
+              f"{t_first:.1f} s (load {out['load_average'][0]:.1f})")
+        print(f"wrote {write('bench_descent_study', {'descent_study': out})}")
         return
     result["study_vs_core"] = study_vs_core(sat, smp, key, args.separation)
 

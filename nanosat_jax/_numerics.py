@@ -5,11 +5,12 @@ zero or a square root of a negative number on the branch not taken still puts Na
 gradient. These helpers feed the untaken branch a harmless operand (the pattern of optax's
 `numerics.py`).
 
-Roots: `bracketed_root` is the one scalar root search of the package (vectorized elementwise): a
+Roots: `bracketed_root` is the scalar root search of the package (vectorized elementwise): a
 safeguarded Newton (or Halley) iteration with bisection fallback inside a bracket, a fixed trip
 count (so that it vectorizes and runs under `vmap`, `jit` and forward-mode autodiff alike), a
 converged flag, and the implicit-function derivative instead of differentiation through the
-iterations (`implicit_step`).
+iterations (`implicit_step`). `bracketed_secant` is its derivative-free form, for a residual
+whose derivative costs several evaluations (a whole descent path under forward-mode autodiff).
 """
 
 from __future__ import annotations
@@ -24,6 +25,7 @@ __all__ = [
     "NONE",
     "Root",
     "bracketed_root",
+    "bracketed_secant",
     "horner_desc",
     "implicit_step",
     "nan_if_any",
@@ -150,6 +152,55 @@ def bracketed_root(
     else:
         state = jax.lax.fori_loop(0, n_iter, body, state)
     return Root(state[0], state[3])
+
+
+def bracketed_secant(
+    residual: Callable[[Array], Array],
+    x0: Float[ArrayLike, "..."],
+    x1: Float[ArrayLike, "..."],
+    lo: Float[ArrayLike, "..."],
+    hi: Float[ArrayLike, "..."],
+    *,
+    n_iter: int,
+    expand: Callable[[Array], Array],
+    xtol: float = 0.0,
+) -> Root:
+    """A root of an increasing residual by the secant method, safeguarded in [lo, hi].
+
+    One evaluation of ``residual(x)`` (the value only) per trip: trip 0 evaluates ``x0`` and
+    steps to ``x1``; every later trip takes the secant through the last two iterates where it
+    lands inside the bracket with a positive slope, else bisects, or where ``hi`` is still
+    infinite steps to ``expand(x)`` (> x). p ≤ 0 moves ``lo``, p > 0 moves ``hi``. Superlinear
+    (order 1.6) near a simple root; ``n_iter`` (static) trips.
+
+    Returns `Root`: the evaluated iterate of smallest |residual| (no gradient), converged where
+    the last two iterates are within ``xtol`` or the bracket is. Take the derivative with
+    `implicit_step`.
+    """
+    x, x1, lo, hi = (_SG(jnp.asarray(v, jnp.float64)) for v in jnp.broadcast_arrays(x0, x1, lo, hi))
+    slack = _ULPS * jnp.maximum(jnp.abs(lo), jnp.where(jnp.isfinite(hi), jnp.abs(hi), 0.0))
+
+    def body(i, state):
+        x, x_prev, p_prev, lo, hi, best, p_best, done = state
+        p = residual(x)
+        below = p <= 0
+        lo, hi = jnp.where(below, x, lo), jnp.where(below, hi, x)
+        better = (i == 0) | (jnp.abs(p) < p_best)
+        best, p_best = jnp.where(better, x, best), jnp.where(better, jnp.abs(p), p_best)
+        slope = safe_div(p - p_prev, x - x_prev)
+        xn = x - safe_div(p, slope)
+        inside = (slope > 0) & (xn >= lo - slack) & (xn <= hi + slack) & jnp.isfinite(xn)
+        fallback = jnp.where(jnp.isfinite(hi), 0.5 * (lo + hi), expand(x))
+        xn = jnp.where(i == 0, x1, jnp.where(inside, jnp.clip(xn, lo, hi), fallback))
+        # Converged: a zero residual, the last step within xtol, or the bracket; then x stays
+        # (a secant through two equal iterates has no slope and would bisect away).
+        done = done | (p == 0) | ((i > 0) & (jnp.abs(x - x_prev) <= xtol)) | (hi - lo <= xtol)
+        return jnp.where(done, x, xn), x, p, lo, hi, best, p_best, done
+
+    zero = jnp.zeros_like(x)
+    state = (x, zero, zero, lo, hi, x, jnp.full_like(x, jnp.inf), jnp.zeros(x.shape, bool))
+    state = jax.lax.fori_loop(0, n_iter, body, state)
+    return Root(state[5], state[7])
 
 
 def implicit_step(p: Float[Array, "..."], dp: Float[Array, "..."], x: Float[Array, "..."]) -> Float[Array, "..."]:

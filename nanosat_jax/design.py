@@ -18,7 +18,7 @@ notebook does. A requirement is evaluated at the altitude where the rates are gi
 separation altitude H) unless it names a lower H* (``Requirement.H_star``): then α_max is followed
 down the adiabatic descent from H to H* (`probability.descent_probability_samples`; the descent
 only lowers α_max, so the separation-altitude reading is the conservative one), at the cost of
-a few path evaluations per estimate. `expected_beta` follows the same H* (each draw carried down
+a few path evaluations per estimate. `expected_beta_of` follows the same H* (each draw carried down
 the descent, `probability.descent_oscillations`), as does `probability.quantile(...,
 H_star=req.H_star)` for the α_max percentiles. `optimise.sensitivities` takes any ``quantities``
 callable, so its outputs are at whatever altitude that callable evaluates them; through the
@@ -62,7 +62,7 @@ __all__ = [
     "CubeSatDesign",
     "Requirement",
     "confirm",
-    "expected_beta",
+    "expected_beta_of",
     "full_model_probability",
     "planar_lifetime",
     "planar_sigma",
@@ -230,8 +230,8 @@ def probability_of(design: CubeSatDesign, req: Requirement, draws: RateNoise | N
             a_star = sat.restoring_coefficient(req.H_star, req.atmosphere)
             alpha_star = descent.alpha_max_eq8(alpha_star, a_star, a, variant="exact")  # up the descent
         return probability.planar_probability(alpha_star, a, planar_sigma(rates), req.sampler.alpha0)
-    return probability.probability(sat, draws, rates, req.alpha_star, req.H, req.atmosphere, req.H_star,
-                                   req.coupling)[0]
+    return probability.probability(sat, draws, rates, req.alpha_star, req.H, req.atmosphere, H_star=req.H_star,
+                                   coupling=req.coupling)[0]
 
 
 def planar_sigma(rates) -> Float[Array, ""]:
@@ -248,12 +248,12 @@ def restoring_magnitude(design: CubeSatDesign, req: Requirement) -> Float[Array,
     return -design.satellite().restoring_coefficient(req.H, req.atmosphere)
 
 
-def expected_beta(design: CubeSatDesign, req: Requirement, draws: RateNoise, rates=None) -> Float[Array, ""]:
+def expected_beta_of(design: CubeSatDesign, req: Requirement, draws: RateNoise, rates=None) -> Float[Array, ""]:
     """E[β̄] (m²/kg) at the requirement's H* (H if none), pathwise Monte Carlo on ``draws``
     (through the descent with ``req.coupling`` where H* < H: `probability.expected_beta`)."""
     rates = req.rates if rates is None else rates
-    return probability.expected_beta(design.satellite(), draws, rates, req.H, req.atmosphere, req.H_star,
-                                     req.coupling)[0]
+    return probability.expected_beta(design.satellite(), draws, rates, req.H, req.atmosphere, H_star=req.H_star,
+                                     coupling=req.coupling)[0]
 
 
 def probability_constraint(p, p_star) -> Float[Array, ""]:

@@ -42,9 +42,9 @@ rates are given (the separation altitude); α_max only decreases during the adia
 grows), so that is the conservative reading of a requirement "α_max ≤ α* at H*". At H* < H the
 event is still ω_t ≤ ω_t* for fixed (ψ, ωx, α0), now with α_max(H*; ω_t*) = α* on the
 `descent.alpha_max_path` from H (ω_t enters α̇0, ω⊥0 and G = R cos α0 + ω⊥0 sin α0). ω_t* comes
-from a few safeguarded Newton steps (fixed trip count, slope by jvp through one scan over ~16
-heights), bracketed below by the separation threshold, and one implicit-function step, so the
-gradients stay exact. Checked numerically (normal rates, α0 ≤ 40°, α* = 40°, 300 → 250 km):
+from a few safeguarded secant steps (fixed trip count, one evaluation of the path over ~16
+heights each), bracketed below by the separation threshold, and one implicit-function step
+(slope by jvp through the path), so the gradients stay exact. Checked numerically (normal rates, α0 ≤ 40°, α* = 40°, 300 → 250 km):
 α_max(H*) crosses α* exactly once in ω_t ∈ [0, 3ω_t*] for every draw; it is *not* monotone
 everywhere — at small ω_t and large α0 it dips by up to 0.003 rad (a small swing about a
 coning angle descends differently from a pure coning) — but only well below α*, so the
@@ -93,7 +93,7 @@ import numpy as np
 from jaxtyping import Array, ArrayLike, Float, PRNGKeyArray
 
 from . import _checks, descent
-from ._numerics import safe_div as _safe_div, safe_sqrt as _safe_sqrt
+from ._numerics import bracketed_secant, safe_div as _safe_div, safe_sqrt as _safe_sqrt
 from .closed_form import Oscillation
 from .atmosphere import Atmosphere
 from .sampling import NormalRates, RayleighRates, SeparationSampler, SeparationStates, UniformRates
@@ -316,8 +316,8 @@ def probability_samples(satellite: Satellite, draws: RateNoise, rates: RateLaw, 
 
 DESCENT_HEIGHTS = 16
 """Default number of heights (H … H*, uniform in H, so nearly uniform in ln|a|) of the descent path."""
-DESCENT_NEWTON = 6
-"""Default number of safeguarded Newton steps on the threshold ω_t* at H*."""
+DESCENT_ROOT_TRIPS = 8
+"""Default number of safeguarded secant trips (path evaluations) on the threshold ω_t* at H*."""
 
 
 def _separation_root(alpha_star, sin_al0, sin_half_al0, sin_psi, R, a):
@@ -335,7 +335,7 @@ def _alpha_max_end(wt, cos_psi, sin_psi, alpha0, R, a_path, coupling, coeffs, se
     ``separatrix=True``: as `descent.track` at its last height (`_descend`, Newton-corrected on J
     near separatrix crossings, draws over the top captured). ``separatrix=False``: the plain RK4
     path only (no action integrals; draws over the top start at α_max = `descent.ALPHA_MAX_CEILING`), the cheap form
-    used inside the Newton iterations."""
+    used inside the root iterations."""
     osc0 = Oscillation.from_initial_state(alpha0, wt * cos_psi, wt * sin_psi, R, a_path[0])
     if not separatrix:
         return descent.alpha_max_path(jnp.minimum(osc0.alpha_max, descent.ALPHA_MAX_CEILING), R, osc0.G, a_path, coupling,
@@ -369,7 +369,7 @@ def _restoring_path(satellite, H, H_star, atmosphere, n_heights):
 
 
 def descent_threshold(satellite: Satellite, draws: RateNoise, rates: RateLaw, alpha_star: Scalar, H: Scalar, H_star: Scalar, atmosphere: Atmosphere, coupling: str = "drag",
-                      n_heights: int = DESCENT_HEIGHTS, n_newton: int = DESCENT_NEWTON):
+                      n_heights: int = DESCENT_HEIGHTS, n_iter: int = DESCENT_ROOT_TRIPS):
     """Per draw the threshold ω_t* (rad/s) with α_max(H*; ω_t*) = α*, and the draw's data.
 
     Returns (ω_t*, residual α_max(H*; ω_t*) − α* (rad, stopped), regular, p_sep, cdf): ``regular``
@@ -396,28 +396,20 @@ def descent_threshold(satellite: Satellite, draws: RateNoise, rates: RateLaw, al
     guess, up_guess = _separation_root(al_up, *args[1:])
     guess = jnp.where(up_guess, jnp.maximum(guess, lo), lo * ratio)
 
-    # Newton on stopped constants: nothing is differentiated through the iterations.
+    # The root search on stopped constants: nothing is differentiated through the iterations.
     cst = _SG((cos_psi, sin_psi, al0, R, a_path))
     h = lambda w, cp, sp, al, R, ap, full=True: _alpha_max_end(w, cp, sp, al, R, ap, coupling, coeffs, full) - alpha_star  # noqa: E731
-    # The iterations use the plain RK4 path: its action-based separatrix correction switches on
-    # for the whole batch as soon as one iterate is near a separatrix (costly, and heavy to
-    # compile under jvp); the final implicit step uses the corrected path.
+    # The iterations use the plain RK4 path (the action-based separatrix correction would put
+    # the action solves into every trip) and the secant method: a slope by forward-mode
+    # autodiff through the path costs ~6 path evaluations on XLA:CPU, one secant step one.
+    # The final implicit step uses the corrected path.
     h_sg = lambda w: h(w, *cst, full=False)  # noqa: E731
     unit = jnp.ones_like(lo)
     scale = 1e-3 * jnp.sqrt(jnp.maximum(-_SG(a0), _TINY))  # a rate step where x = 0 and no bracket
-
-    def body(_, state):
-        x, lo, hi = state
-        hx, dh = jax.jvp(h_sg, (x,), (unit,))
-        below = hx <= 0
-        lo, hi = jnp.where(below, x, lo), jnp.where(below, hi, x)
-        xn = x - _safe_div(hx, dh)
-        inside = (dh > 0) & (xn > lo) & (xn < hi) & jnp.isfinite(xn)
-        fallback = jnp.where(jnp.isfinite(hi), 0.5 * (lo + hi), jnp.maximum(2.0 * x, x + scale))
-        return jnp.where(inside, xn, fallback), lo, hi
-
-    lo_s = _SG(lo)
-    x, lo_n, hi_n = jax.lax.fori_loop(0, n_newton, body, (_SG(guess), lo_s, jnp.full_like(lo_s, jnp.inf)))
+    x0 = _SG(guess)
+    root = bracketed_secant(h_sg, x0, x0 + jnp.maximum(1e-2 * x0, scale), _SG(lo), jnp.full_like(lo, jnp.inf),
+                            n_iter=n_iter, expand=lambda x: jnp.maximum(2.0 * x, x + scale))
+    x = root.value
     x = _SG(x)
     # Implicit-function step: ω* = x − h(x; θ)/∂h/∂ω_t, with the slope stopped, gives
     # dω*/dθ = −(∂h/∂θ)/(∂h/∂ω_t) exactly.
@@ -435,16 +427,16 @@ def descent_threshold(satellite: Satellite, draws: RateNoise, rates: RateLaw, al
 
 def descent_probability_samples(satellite: Satellite, draws: RateNoise, rates: RateLaw, alpha_star: Scalar, H: Scalar, H_star: Scalar, atmosphere: Atmosphere,
                                 coupling: str = "drag", n_heights: int = DESCENT_HEIGHTS,
-                                n_newton: int = DESCENT_NEWTON) -> Float[Array, " n"]:
+                                n_iter: int = DESCENT_ROOT_TRIPS) -> Float[Array, " n"]:
     """Per-draw conditional probabilities P(α_max(H*) ≤ α* | θ, ωx, α0, φ0) after the descent
     from the separation altitude H (m) to H_star (m).
 
     For fixed (ψ, ωx, α0) the event is again ω_t ≤ ω_t*, now with α_max(H*; ω_t*) = α* on the
     `descent.alpha_max_path` (``coupling`` "drag" or "article"; ``n_heights`` heights uniform
-    in H from H to H*). ω_t* is found by ``n_newton`` safeguarded Newton steps (bracket
-    [ω_t*(H), ∞): the separation threshold is a lower bound, the descent lowers α_max; the slope
-    by forward-mode jvp through the path), started from the separation threshold of the angle
-    α* (a*/a0)^(1/4) (the small-amplitude law), and finished by an implicit-function step, so
+    in H from H to H*). ω_t* is found by ``n_iter`` safeguarded secant trips (`_numerics.bracketed_secant`,
+    bracket [ω_t*(H), ∞): the separation threshold is a lower bound, the descent lowers α_max),
+    started from the separation threshold of the angle α* (a*/a0)^(1/4) (the small-amplitude
+    law), and finished by an implicit-function step (slope by forward-mode jvp), so
     the gradient w.r.t. satellite, rates and design is exact without differentiating through the
     iterations. Then P = F_t(ω_t*).
 
@@ -452,7 +444,7 @@ def descent_probability_samples(satellite: Satellite, draws: RateNoise, rates: R
     not monotone in ω_t) keep their separation-altitude probability: a lower bound there.
     """
     w_star, _, regular, p_sep, cdf = descent_threshold(satellite, draws, rates, alpha_star, H, H_star, atmosphere,
-                                                       coupling, n_heights, n_newton)
+                                                       coupling, n_heights, n_iter)
     p = cdf(jnp.maximum(w_star, 0.0))
     return jnp.where(regular, p, p_sep)
 
@@ -477,20 +469,32 @@ def _check_entry(where, alpha_star=None, p=None, H=None, H_star=None):
             _checks.check_real(f"{where}: {name}", h, 0.0, lo_open=True, unit="m")
 
 
-def probability(satellite: Satellite, draws: RateNoise, rates: RateLaw, alpha_star: Scalar, H: Scalar, atmosphere: Atmosphere, H_star: Scalar | None = None, coupling: str = "drag",
-                n_heights: int = DESCENT_HEIGHTS, n_newton: int = DESCENT_NEWTON) -> tuple[Array, Array]:
+def _f64(x):
+    return jnp.asarray(x, jnp.float64)
+
+
+def probability(satellite: Satellite, draws: RateNoise, rates: RateLaw, alpha_star: Scalar, H: Scalar, atmosphere: Atmosphere, *,
+                H_star: Scalar | None = None, coupling: str = "drag", n_heights: int = DESCENT_HEIGHTS,
+                n_iter: int = DESCENT_ROOT_TRIPS) -> tuple[Array, Array]:
     """Conditional-MC estimate of P(α_max ≤ α*) and its standard error.
 
     At the altitude H (m) where the rates are given (``H_star=None``), or at a lower H_star (m)
     after the adiabatic descent from H (`descent_probability_samples`: ``coupling``,
-    ``n_heights``, ``n_newton``).
+    ``n_heights``, ``n_iter``). Compiled by itself: one compilation per draw count and option,
+    shared by every α*, H, H*, satellite and rate law of the same structure.
     """
     _check_entry("probability", alpha_star=alpha_star, H=H, H_star=H_star)
-    if _at_separation(H, H_star):
+    descent._check_coupling(coupling)
+    H_star = None if _at_separation(H, H_star) else _f64(H_star)
+    return _probability(satellite, draws, rates, _f64(alpha_star), _f64(H), atmosphere, H_star, coupling, n_heights, n_iter)
+
+
+@eqx.filter_jit
+def _probability(satellite, draws, rates, alpha_star, H, atmosphere, H_star, coupling, n_heights, n_iter):
+    if H_star is None:
         return _mean_se(probability_samples(satellite, draws, rates, alpha_star, H, atmosphere))
-    samples = descent_probability_samples(satellite, draws, rates, alpha_star, H, H_star, atmosphere, coupling,
-                                          n_heights, n_newton)
-    return _mean_se(samples)
+    return _mean_se(descent_probability_samples(satellite, draws, rates, alpha_star, H, H_star, atmosphere, coupling,
+                                                n_heights, n_iter))
 
 
 def _initial_oscillations(satellite, draws: RateNoise, rates, a) -> Oscillation:
@@ -526,24 +530,33 @@ def descent_oscillations(satellite: Satellite, draws: RateNoise, rates: RateLaw,
     return eqx.tree_at(lambda o: o.stabilized, osc, osc.stabilized & (end < jnp.pi))
 
 
-def expected_beta(satellite: Satellite, draws: RateNoise, rates: RateLaw, H: Scalar, atmosphere: Atmosphere, H_star: Scalar | None = None, coupling: str = "drag",
-                  n_heights: int = DESCENT_HEIGHTS) -> tuple[Array, Array]:
+def expected_beta(satellite: Satellite, draws: RateNoise, rates: RateLaw, H: Scalar, atmosphere: Atmosphere, *,
+                  H_star: Scalar | None = None, coupling: str = "drag", n_heights: int = DESCENT_HEIGHTS) -> tuple[Array, Array]:
     """Pathwise MC estimate of E[β̄] (eq. 6 on the satellite's series, m²/kg) and its standard error.
 
     At the altitude H (m) where the rates are given (``H_star=None``), or at a lower H_star (m),
     each draw carried down the adiabatic descent (`descent_oscillations`: ``coupling``,
     ``n_heights``). Unbiased for the β̄ of the discretized descent; rotating or unstable draws
-    enter with the β̄ that `descent.track` gives them.
+    enter with the β̄ that `descent.track` gives them. Compiled by itself.
     """
-    if _at_separation(H, H_star):
+    _check_entry("expected_beta", H=H, H_star=H_star)
+    descent._check_coupling(coupling)
+    H_star = None if _at_separation(H, H_star) else _f64(H_star)
+    return _expected_beta(satellite, draws, rates, _f64(H), atmosphere, H_star, coupling, n_heights)
+
+
+@eqx.filter_jit
+def _expected_beta(satellite, draws, rates, H, atmosphere, H_star, coupling, n_heights):
+    if H_star is None:
         osc = oscillations(satellite, draws, rates, H, atmosphere)
     else:
         osc = descent_oscillations(satellite, draws, rates, H, H_star, atmosphere, coupling, n_heights)
     return _mean_se(osc.mean_ballistic_coefficient(satellite.ballistic_coeffs))
 
 
-def quantile(satellite: Satellite, draws: RateNoise, rates: RateLaw, p: Scalar, H: Scalar, atmosphere: Atmosphere, n_iter: int = 60, H_star: Scalar | None = None, coupling: str = "drag",
-             n_heights: int = DESCENT_HEIGHTS) -> Float[Array, ""]:
+def quantile(satellite: Satellite, draws: RateNoise, rates: RateLaw, p: Scalar, H: Scalar, atmosphere: Atmosphere, *,
+             H_star: Scalar | None = None, coupling: str = "drag", n_heights: int = DESCENT_HEIGHTS,
+             n_iter: int = 60) -> Float[Array, ""]:
     """p-quantile of α_max (rad).
 
     At the separation altitude H (m) (``H_star=None``): the root of F̂(q) = p, F̂ the
@@ -554,10 +567,17 @@ def quantile(satellite: Satellite, draws: RateNoise, rates: RateLaw, p: Scalar, 
 
     At a lower H_star (m): `kernel_quantile` of the per-draw α_max(H*) of
     `descent_oscillations` (``coupling``, ``n_heights``); see the module docstring for its bias
-    and why it is not the conditional CDF's root.
+    and why it is not the conditional CDF's root. ``n_iter``: bisection trips. Compiled by itself.
     """
     _check_entry("quantile", p=p, H=H, H_star=H_star)
-    if not _at_separation(H, H_star):
+    descent._check_coupling(coupling)
+    H_star = None if _at_separation(H, H_star) else _f64(H_star)
+    return _quantile(satellite, draws, rates, _f64(p), _f64(H), atmosphere, H_star, coupling, n_heights, n_iter)
+
+
+@eqx.filter_jit
+def _quantile(satellite, draws, rates, p, H, atmosphere, H_star, coupling, n_heights, n_iter):
+    if H_star is not None:
         osc = descent_oscillations(satellite, draws, rates, H, H_star, atmosphere, coupling, n_heights)
         return kernel_quantile(osc.alpha_max, p, osc.stabilized, n_iter)
     R, sin_psi, a, cdf = _constants(satellite, draws, rates, H, atmosphere)

@@ -502,7 +502,10 @@ class DensityTable(eqx.Module):
         return full.reshape(full.shape[:-3] + (-1,))
 
     def _check_indices(self, f107, f107a, ap):
-        """The indices, or an error if any lies outside the table's nodes (slack: rounding)."""
+        """The indices, or a ValueError if a concrete one lies outside the table's nodes (slack:
+        rounding). Under tracing such indices become NaN (so is the density built on them, which
+        the studies refuse); not a runtime check (`equinox.error_if`), whose host callback would
+        keep every program using the table out of the persistent compilation cache."""
         coords = self._coordinates(f107, f107a, ap)
         outside = jnp.zeros(jnp.shape(coords[0]), bool)
         for c, ax in zip(coords, self.axes):
@@ -512,7 +515,9 @@ class DensityTable(eqx.Module):
         second = f"F10.7/F10.7a = {x[0]:g}" if self.ratio_axis else f"F10.7 in [{x[0]:g}, {x[-1]:g}] sfu"
         message = f"DensityTable: indices outside the table's F10.7a in [{a[0]:g}, {a[-1]:g}] sfu, {second}, Ap in [{p[0]:g}, {p[-1]:g}]"
         if isinstance(outside, jax.core.Tracer):
-            return eqx.error_if((f107, f107a, ap), outside, message)
+            # Added, not selected: the derivatives are NaN there too.
+            bad = jnp.where(outside, jnp.nan, 0.0)
+            return f107 + bad, f107a + bad, ap + bad
         if np.any(np.asarray(outside)):
             i = int(np.flatnonzero(np.asarray(outside).ravel())[0])
             got = [float(np.ravel(v)[i if np.size(v) > 1 else 0]) for v in (f107, f107a, ap)]

@@ -9,7 +9,7 @@ import mpmath as mp
 import numpy as np
 from scipy.optimize import brentq
 
-from nanosat_jax._numerics import bracketed_root, implicit_step
+from nanosat_jax._numerics import bracketed_root, bracketed_secant, implicit_step
 from nanosat_jax.closed_form import _moment_tables, moments
 
 
@@ -56,6 +56,26 @@ def test_bracketed_root_unrolled_equals_loop():
     a = bracketed_root(resid, M, jnp.zeros_like(M), jnp.full_like(M, 2 * np.pi), n_iter=8)
     b = bracketed_root(resid, M, jnp.zeros_like(M), jnp.full_like(M, 2 * np.pi), n_iter=8, unroll=True)
     np.testing.assert_allclose(np.asarray(a.value), np.asarray(b.value), rtol=0, atol=1e-15)
+
+
+def test_bracketed_secant_against_brentq_from_a_lower_bound_only():
+    """Kepler's equation from E = M/2 with only the lower bracket 0 known (hi = ∞: the search
+    must expand, then bracket): the secant's root equals brentq's within the rounding of p."""
+    M = jnp.linspace(0.05, 6.2, 31)
+    for e in (0.1, 0.7, 0.95):
+        ref = np.array([brentq(lambda E: E - e * np.sin(E) - m, 0.0, 2 * np.pi, xtol=1e-15) for m in np.asarray(M)])
+        Ms = jax.lax.stop_gradient(M)
+        resid = lambda E: E - e * jnp.sin(E) - Ms  # noqa: E731
+        root = jax.jit(lambda M: bracketed_secant(resid, 0.5 * M, 0.5 * M + 0.01, jnp.zeros_like(M),
+                                                  jnp.full_like(M, jnp.inf), n_iter=30, xtol=1e-13,
+                                                  expand=lambda x: 2.0 * x + 0.1))(M)
+        assert np.all(np.asarray(root.converged))
+        bound = 8 * np.finfo(float).eps * 2 * np.pi / (1 - e * np.cos(ref))
+        assert np.all(np.abs(np.asarray(root.value) - ref) <= bound)
+    # cut short it says so
+    short = bracketed_secant(lambda E: E - 0.95 * jnp.sin(E) - M, 0.5 * M, 0.5 * M + 0.01, jnp.zeros_like(M),
+                             jnp.full_like(M, jnp.inf), n_iter=3, xtol=1e-13, expand=lambda x: 2.0 * x + 0.1)
+    assert not np.any(np.asarray(short.converged))
 
 
 def test_implicit_derivative_against_finite_differences():

@@ -175,11 +175,11 @@ def test_rotating_and_unstable_draws_stay_finite():
 
 
 def test_design_requirement_at_h_star_agrees_with_confirm(plain_mc):
-    """`design.probability_of` and `design.expected_beta` with a `Requirement(H_star=...)` against
+    """`design.probability_of` and `design.expected_beta_of` with a `Requirement(H_star=...)` against
     the independent plain Monte Carlo of `design.confirm` at H*."""
     d = D.CubeSatDesign(cm_x=0.04, feather_count=0, num=31)
     req = D.Requirement(ALPHA_STAR, 0.5, H, SAMPLER, ATM, H_star=H_STAR)
-    p, beta = eqx.filter_jit(lambda d: (D.probability_of(d, req, DRAWS), D.expected_beta(d, req, DRAWS)))(d)
+    p, beta = eqx.filter_jit(lambda d: (D.probability_of(d, req, DRAWS), D.expected_beta_of(d, req, DRAWS)))(d)
     mc = D.confirm(d, req, jax.random.key(24), n=N_MC)
     n = DRAWS.alpha0.shape[0]
     assert 0.05 < mc["p"] < 0.95

@@ -230,6 +230,13 @@ def test_table_rejects_indices_outside(history_table):
     _, table = history_table
     with pytest.raises(ValueError, match=r"outside the table's F10.7a in \[173.5, 196.4\] sfu.*got \(F10.7, F10.7a, Ap\) = \(150.0, 150.0, 10.0\)"):
         table.at(150.0, 150.0, 10.0)
+    # Traced (inside a study's compiled block): NaN density and NaN derivative there, the
+    # in-range sample untouched.
+    H = jnp.asarray(300e3)
+    rho = jax.jit(lambda f: table.at(f, f, jnp.full(2, 10.0)).density(H))(jnp.asarray([150.0, 180.0]))
+    assert np.isnan(np.asarray(rho)[..., 0]).all() and np.isfinite(np.asarray(rho)[..., 1]).all()
+    d = jax.jit(jax.grad(lambda f: table.at(f, f, 10.0).density(H).sum()))(jnp.asarray([150.0]))
+    assert np.isnan(np.asarray(d)).all()
 
 
 # --- the random laws --------------------------------------------------------------------------
