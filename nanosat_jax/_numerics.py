@@ -24,6 +24,7 @@ from jaxtyping import Array, ArrayLike, Bool, Float
 __all__ = [
     "NONE",
     "Root",
+    "bisect",
     "bracketed_root",
     "bracketed_secant",
     "horner_desc",
@@ -76,6 +77,25 @@ class Root(NamedTuple):
 
     value: Float[Array, "..."]
     converged: Bool[Array, "..."]
+
+
+def bisect(below: Callable[[Array], Array], lo: Float[ArrayLike, "..."], hi: Float[ArrayLike, "..."], *,
+           n_iter: int) -> tuple[Array, Array]:
+    """The bracket [lo, hi] around the switch of a monotone predicate after ``n_iter`` halvings.
+
+    ``below(x)`` is True below the switch and False above it (e.g. F(x) < p for an increasing
+    F). Each trip moves ``lo`` or ``hi`` to the midpoint, so the width is (hi − lo)/2^n_iter:
+    60 trips take any bracket of width ≤ 4 to below 4e-18 (converged by construction). Returns
+    the final (lo, hi), without gradient; a caller polishes the root with `implicit_step`.
+    """
+    def body(_, lohi):
+        lo, hi = lohi
+        mid = 0.5 * (lo + hi)
+        b = below(mid)
+        return jnp.where(b, mid, lo), jnp.where(b, hi, mid)
+
+    lo, hi = (_SG(jnp.asarray(v, jnp.float64)) for v in jnp.broadcast_arrays(lo, hi))
+    return jax.lax.fori_loop(0, n_iter, body, (lo, hi))
 
 
 def bracketed_root(

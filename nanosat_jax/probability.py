@@ -93,7 +93,7 @@ import numpy as np
 from jaxtyping import Array, ArrayLike, Float, PRNGKeyArray
 
 from . import _checks, descent
-from ._numerics import bracketed_secant, safe_div as _safe_div, safe_sqrt as _safe_sqrt
+from ._numerics import bisect, bracketed_secant, safe_div as _safe_div, safe_sqrt as _safe_sqrt
 from .closed_form import Oscillation
 from .atmosphere import Atmosphere
 from .sampling import NormalRates, RayleighRates, SeparationSampler, SeparationStates, UniformRates
@@ -585,15 +585,7 @@ def _quantile(satellite, draws, rates, p, H, atmosphere, H_star, coupling, n_hei
         _conditional_probability(q, draws.sin_alpha0, draws.sin_half_alpha0, sin_psi, R, a, cdf)
     )
     R_, psi_, a_ = _SG(R), _SG(sin_psi), _SG(a)
-
-    def body(_, lohi):
-        lo, hi = lohi
-        mid = 0.5 * (lo + hi)
-        below = F(mid, R_, psi_, a_) < p
-        return jnp.where(below, mid, lo), jnp.where(below, hi, mid)
-
-    lo0 = jnp.max(draws.alpha0)
-    lo, hi = jax.lax.fori_loop(0, n_iter, body, (lo0, jnp.asarray(jnp.pi)))
+    lo, hi = bisect(lambda q: F(q, R_, psi_, a_) < p, jnp.max(draws.alpha0), jnp.pi, n_iter=n_iter)
     q = _SG(0.5 * (lo + hi))
     top = hi >= jnp.pi
     q = jnp.where(top, 0.5 * jnp.pi, q)  # keeps the untaken branch's derivatives finite
@@ -628,14 +620,7 @@ def kernel_quantile(alpha_max: Float[ArrayLike, " n"], p: Scalar, stabilized: Ar
         return jnp.sum(w * (ndtr((q - xl) / h) + ndtr((q + xl - 2 * jnp.pi) / h))) / n
 
     xs, hs = _SG(xl), _SG(h)
-
-    def body(_, lohi):
-        lo, hi = lohi
-        mid = 0.5 * (lo + hi)
-        below = F(mid, xs, hs) < p
-        return jnp.where(below, mid, lo), jnp.where(below, hi, mid)
-
-    lo, hi = jax.lax.fori_loop(0, n_iter, body, (jnp.asarray(0.0), jnp.asarray(jnp.pi)))
+    lo, hi = bisect(lambda q: F(q, xs, hs) < p, 0.0, jnp.pi, n_iter=n_iter)
     q = _SG(0.5 * (lo + hi))
     top = hi >= jnp.pi
     q = jnp.where(top, 0.5 * jnp.pi, q)
