@@ -126,6 +126,30 @@ def test_action_against_quadrature(alpha_max, R, G, a):
     assert x0 <= -1 <= x1 <= x2 <= 1
 
 
+def test_action_of_a_batch_is_that_of_its_samples():
+    """The small-amplitude quadrature runs only when some sample of the batch needs it: a batch
+    mixing both regimes, and each regime alone, give every sample the scipy quadrature of eq. 7."""
+    al = jnp.asarray([0.05, 0.08, 2.0, 3.0])  # quadrature for the first two, eq. 7 for the last two
+    R, G, a = 0.3, 0.31, -1.0
+    mixed = np.asarray(jax.jit(lambda al: Oscillation.from_alpha_max(al, R, G, a).action())(al))
+    parts = np.concatenate([np.asarray(jax.jit(lambda al: Oscillation.from_alpha_max(al, R, G, a).action())(al[i:i + 2]))
+                            for i in (0, 2)])
+    for k, alpha_max in enumerate(np.asarray(al)):
+        o = Oscillation.from_alpha_max(float(alpha_max), R, G, a)
+        A, v2, w1, d10 = (float(v) for v in (o.amp, o.v2, o.w1, o.d10))
+
+        def integrand(phi):
+            s, c = np.sin(phi) ** 2, np.cos(phi) ** 2
+            f = 2 * abs(a) * (A * s) * (A * c) * (d10 + A * s)
+            return np.sqrt(f) * 2 * A * np.sin(phi) * np.cos(phi) / ((v2 + A * c) * (w1 + A * s))
+
+        ref, _ = quad(integrand, 0, np.pi / 2, epsabs=0, epsrel=1e-13, limit=400)
+        assert abs(mixed[k] - ref) <= 1e-10 * ref and abs(parts[k] - ref) <= 1e-10 * ref, k
+    o = Oscillation.from_alpha_max(al, R, G, a)
+    quadrature = np.asarray((o.amp < cf_action.A_QUAD) & (o.m < 0.5))
+    assert quadrature.tolist() == [True, True, False, False]
+
+
 def test_action_planar_limit_and_kink():
     a, al = -1.7, 1.1
     o = Oscillation.from_alpha_max(al, 0.0, 0.0, a)

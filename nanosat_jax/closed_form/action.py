@@ -69,21 +69,10 @@ def _pi_terms(osc: "Oscillation", rf):
     return pi1, jnp.where(ok, lam * rf - (n2 / 3.0) * lam_rj, 0.0)
 
 
-def action(osc: "Oscillation") -> Array:
-    """J = ∫_{x1}^{x2} √f/(1 − u²) du (eq. 7), s⁻¹; 0 where a ≥ 0."""
-    A, v2, w1, d10, w0, eta, m, m1 = osc.amp, osc.v2, osc.w1, osc.d10, osc.w0, osc.eta, osc.m, osc.m1
+def _small_amplitude(osc: "Oscillation", pi1, lam_pi2) -> Array:
+    """J by Gauss–Legendre in θ where eq. 7 cancels (A < A_QUAD, m < ½), s⁻¹ (module docstring)."""
+    A, v2, w1, d10, w0, m, m1 = osc.amp, osc.v2, osc.w1, osc.d10, osc.w0, osc.m, osc.m1
     v1, w2 = A + v2, A + w1
-    rf = osc.rf
-    ee = rf - (m / 3.0) * osc.rd  # E(m) in Carlson form
-    pi1, lam_pi2 = _pi_terms(osc, rf)
-    # a14 Π2 = (w1 w0/η) Π2 = w2 w0/η · λΠ2.
-    inner = (
-        -2.0 * safe_div(osc.x1 + osc.x2, eta) * rf
-        + 4.0 * ee
-        - v1 * (2.0 + safe_div(v2, eta)) * pi1
-        + safe_div(w2 * w0, eta) * lam_pi2
-    )
-    closed = osc.gamma * inner
     # Quadrature, s = sin²θ, c = cos²θ: f/(1 − u²) = r P Q.
     ex = lambda v: jnp.asarray(v)[..., None]  # noqa: E731
     s, c = _SIN2, _COS2
@@ -102,6 +91,27 @@ def action(osc: "Oscillation") -> Array:
     )
     wt = _THETA_W / jnp.sqrt(ex(m1) + ex(m) * c)
     extra = jnp.where(near1, -Fp[..., 0] * pi1, jnp.where(near2, -Fq[..., 0] * lam_pi2, 0.0))
-    quad = safe_div(jnp.sum(wt * g, axis=-1) + extra, osc.gamma)
-    J = jnp.where((A < A_QUAD) & (m < 0.5), quad, closed)
+    return safe_div(jnp.sum(wt * g, axis=-1) + extra, osc.gamma)
+
+
+def action(osc: "Oscillation") -> Array:
+    """J = ∫_{x1}^{x2} √f/(1 − u²) du (eq. 7), s⁻¹; 0 where a ≥ 0."""
+    A, v2, w1, w0, eta, m = osc.amp, osc.v2, osc.w1, osc.w0, osc.eta, osc.m
+    v1, w2 = A + v2, A + w1
+    rf = osc.rf
+    ee = rf - (m / 3.0) * osc.rd  # E(m) in Carlson form
+    pi1, lam_pi2 = _pi_terms(osc, rf)
+    # a14 Π2 = (w1 w0/η) Π2 = w2 w0/η · λΠ2.
+    inner = (
+        -2.0 * safe_div(osc.x1 + osc.x2, eta) * rf
+        + 4.0 * ee
+        - v1 * (2.0 + safe_div(v2, eta)) * pi1
+        + safe_div(w2 * w0, eta) * lam_pi2
+    )
+    closed = osc.gamma * inner
+    small = (A < A_QUAD) & (m < 0.5)
+    # The quadrature only when some sample needs it: the descent's corrections evaluate the
+    # action on samples near a separatrix (m > ½) only, where it would be 32 nodes of waste.
+    quad = jax.lax.cond(jnp.any(small), lambda: _small_amplitude(osc, pi1, lam_pi2), lambda: jnp.zeros_like(closed))
+    J = jnp.where(small, quad, closed)
     return jnp.where(osc.restoring, J, 0.0)
