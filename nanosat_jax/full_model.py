@@ -425,15 +425,9 @@ def run(
 
     ``atmosphere`` may give each sample its own density (a(H) of shape (n,)). ``lanes``: the
     trajectories of similar step counts integrated side by side (`LANES`); it sets the speed,
-    not the numbers. Compiled by itself (once per batch shape, model and ``beta_fn``; a Python
-    number H is part of the compilation, an array H is not).
+    not the numbers.
     """
     _checks.check_count("run: lanes", lanes, 2)
-    return _run(satellite, states, H, atmosphere, beta_fn, model, lanes)
-
-
-@eqx.filter_jit
-def _run(satellite, states, H, atmosphere, beta_fn, model, lanes):
     rb = model.rigid_body(satellite, H, atmosphere)
     y0 = states.rigid_body_state(rb.orbital_rate)
     t1 = horizon(H, model.orbits)

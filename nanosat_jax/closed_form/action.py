@@ -17,7 +17,7 @@ import numpy as np
 from jaxtyping import Array
 
 from .._numerics import safe_div, safe_sqrt
-from ..elliptic import elliprj_complete
+from ..elliptic import elliprj
 
 if TYPE_CHECKING:
     from .oscillation import Oscillation
@@ -43,7 +43,9 @@ def _pi_terms(osc: "Oscillation", rf):
 
     n1 = A/(1 − x2) (possibly ∞): "+n" convention, n → m/n for n1 > 1, so R_J's fourth argument
     is 1 + n1 or 1 + m/n1. n2 = −A/(1 + x2), λ = 1 + n2 = (1 + x1)/(1 + x2) (λΠ2 → 0 as √λ).
-    Both complete R_J come from one `elliprj_complete` call (stacked on a trailing axis).
+    Both R_J come from one `elliprj` call (stacked on a trailing axis). (`elliprj_complete`,
+    Bulirsch's cel, is ~4× cheaper, but its rounding made the constant-action solve differ by
+    up to 1.6× the 1e-12 of tests/test_xla_cpu.py between the XLA:CPU builds on one state.)
     """
     A, v2, m, m1 = osc.amp, osc.v2, osc.m, osc.m1
     big = A > v2
@@ -53,13 +55,14 @@ def _pi_terms(osc: "Oscillation", rf):
     lam = safe_div(osc.w1, w2)
     ok = lam > 0
     lam = jnp.where(ok, lam, 1.0)
-    # For λ < 1e-18 R_J is evaluated on stopped arguments, and λ R_J gets the gradient of its
-    # p → 0 form (3π/2) √(λ/m1), exact in the value and to relative O(√(λ/m1)) in the derivative.
+    # elliprj's gradient is NaN for p ≲ 1e-21 (its value is fine). There R_J is evaluated on
+    # stopped arguments, and λ R_J gets the gradient of its p → 0 form (3π/2) √(λ/m1), exact in
+    # the value and to relative O(√(λ/m1)) in the derivative.
     tiny = lam < 1e-18
     lam_s, m1_s = _SG(lam), _SG(m1)
     y = jnp.stack([m1, jnp.where(tiny, m1_s, m1)], axis=-1)
     p = jnp.stack([jnp.where(big, 1.0 + m * r, 1.0 + n1), jnp.where(tiny, lam_s, lam)], axis=-1)
-    rj = elliprj_complete(y, p)
+    rj = elliprj(0.0, y, 1.0, p)
     rj1, rj2 = rj[..., 0], rj[..., 1]
     small = rf - (n1 / 3.0) * rj1
     large = 0.5 * jnp.pi * safe_sqrt(safe_div(r, (1.0 + r) * (1.0 + m * r))) + (m * r / 3.0) * rj1
