@@ -251,7 +251,7 @@ def alpha_max_path(
         osc = Oscillation.from_alpha_max(start, R, G, a0)
         return (jnp.clip(at_altitude(osc, a1, n_iter=40, action=J1).alpha_max, 0.0, hi_al),)
 
-    n_all = int(np.prod(al0.shape, dtype=int))
+    n_all = al0.size
     k_newton = max(1, min(n_all, max(64, n_all // 8)))
     k_resolve = max(1, min(n_all, 16 + n_all // 64))
 
