@@ -43,9 +43,10 @@ def _pi_terms(osc: "Oscillation", rf):
 
     n1 = A/(1 − x2) (possibly ∞): "+n" convention, n → m/n for n1 > 1, so R_J's fourth argument
     is 1 + n1 or 1 + m/n1. n2 = −A/(1 + x2), λ = 1 + n2 = (1 + x1)/(1 + x2) (λΠ2 → 0 as √λ).
-    Both R_J come from one `elliprj` call (stacked on a trailing axis). (`elliprj_complete`,
-    Bulirsch's cel, is ~4× cheaper, but its rounding made the constant-action solve differ by
-    up to 1.6× the 1e-12 of tests/test_xla_cpu.py between the XLA:CPU builds on one state.)
+    Both R_J come from one `elliprj` call (stacked on a trailing axis). `elliprj_complete` is ~4×
+    cheaper but not used here: with it the constant-action solve on one state of
+    tests/test_xla_cpu.py differs between the XLA:CPU builds by more than the test allows (J's
+    own rounding near G = −R, which that state's slope amplifies).
     """
     A, v2, m, m1 = osc.amp, osc.v2, osc.m, osc.m1
     big = A > v2
