@@ -27,6 +27,7 @@ from . import (  # noqa: E402
     orbit,
     presets,
     probability,
+    rate_noise,
     rigid_body,
     sampling,
     statistics,
@@ -47,14 +48,15 @@ from .integrate import (  # noqa: E402
 from .monte_carlo import descent_study, separation_study  # noqa: E402
 from .motion import energy, motion_constants  # noqa: E402
 from .optimise import OptimisationResult, optimise_multistart, sensitivities  # noqa: E402
-from .probability import RateNoise  # noqa: E402
+from .rate_noise import RateNoise  # noqa: E402
 from .rigid_body import RigidBodyModel  # noqa: E402
-from .sampling import NormalRates, RayleighRates, SeparationSampler, UniformRates  # noqa: E402
+from .sampling import AbstractRates, NormalRates, RayleighRates, SeparationSampler, UniformRates  # noqa: E402
 from .satellite import Satellite  # noqa: E402
 
 __version__ = "0.1.0"
 
 __all__ = [
+    "AbstractRates",
     "Bounds",
     "CubeSatDesign",
     "NRLMSIS",
@@ -99,6 +101,7 @@ __all__ = [
     "orbit",
     "presets",
     "probability",
+    "rate_noise",
     "rigid_body",
     "sampling",
     "statistics",

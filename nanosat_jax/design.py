@@ -52,7 +52,7 @@ from .closed_form import Oscillation
 from .full_model import FullModel
 from .orbit import circular_velocity, dynamic_pressure, gravity
 from .probability import RateNoise
-from .sampling import NormalRates, RayleighRates, SeparationSampler
+from .sampling import AbstractRates, SeparationSampler
 from .satellite import Satellite
 
 __all__ = [
@@ -234,13 +234,13 @@ def probability_of(design: CubeSatDesign, req: Requirement, draws: RateNoise | N
                                    coupling=req.coupling)[0]
 
 
-def planar_sigma(rates) -> Float[Array, ""]:
-    """σ of the transverse rate components (Rayleigh law, or normal with σy = σz), rad/s."""
-    if isinstance(rates, RayleighRates):
-        return rates.sigma_transverse
-    if isinstance(rates, NormalRates):
-        return rates.sigma_y
-    raise TypeError(f"the planar path needs normal or Rayleigh transverse rates, got {type(rates).__name__}")
+def planar_sigma(rates: AbstractRates) -> Float[Array, ""]:
+    """σ of the transverse rate components (Rayleigh law, or normal with σy = σz), rad/s: the law's
+    `AbstractRates.transverse_sigma` (``TypeError`` for other laws, ``ValueError`` for a normal
+    law with concrete σy ≠ σz)."""
+    if not isinstance(rates, AbstractRates):
+        raise TypeError(f"the planar path needs normal or Rayleigh transverse rates, got {type(rates).__name__}")
+    return rates.transverse_sigma()
 
 
 def restoring_magnitude(design: CubeSatDesign, req: Requirement) -> Float[Array, ""]:

@@ -96,111 +96,17 @@ from . import _checks, descent
 from ._numerics import bisect, bracketed_secant, safe_div as _safe_div, safe_sqrt as _safe_sqrt
 from .closed_form import Oscillation
 from .atmosphere import Atmosphere
-from .sampling import NormalRates, RayleighRates, SeparationSampler, SeparationStates, UniformRates
+from .rate_noise import RateNoise
+from .sampling import AbstractRates, SeparationSampler
 from .satellite import Satellite
 
 Scalar = Float[ArrayLike, ""]
 """A scalar: an angle (rad), a probability, an altitude (m)."""
-RateLaw = NormalRates | RayleighRates | UniformRates
-"""The rate samplers whose conditional law the estimators integrate out."""
+RateLaw = AbstractRates
+"""The rate laws whose conditional law the estimators integrate out (`sampling.AbstractRates`)."""
 
 _SG = jax.lax.stop_gradient
 _TINY = 1e-300
-
-
-class RateNoise(eqx.Module):
-    """Standardized draws behind a separation sample, independent of every parameter.
-
-    ``noise`` (n, 3): standard normal (normal law), (N(0,1), U(0,1), U(0,1)) for the Rayleigh law
-    (ωx, magnitude, direction) or U(−1, 1) (uniform law); ``alpha0`` and ``phi0`` (n,) in rad.
-    The rates are rebuilt from them by `omega` with the law's current parameters, so gradients
-    with respect to σ are pathwise.
-    """
-
-    noise: Float[Array, "n 3"]
-    alpha0: Float[Array, " n"]
-    phi0: Float[Array, " n"]
-    sin_alpha0: Float[Array, " n"]
-    sin_half_alpha0: Float[Array, " n"]
-    cos_phi0: Float[Array, " n"]
-    sin_phi0: Float[Array, " n"]
-
-    def __init__(self, noise, alpha0, phi0):
-        """From the standardized ``noise`` (n, 3), α0 and φ0 (n,) (rad); sin α0, sin(α0/2), cos φ0
-        and sin φ0 are derived here, once: they depend on no parameter, and inside a compiled
-        gradient XLA would otherwise recompute each of them in every fused loop that reads them."""
-        self.noise, self.alpha0, self.phi0 = (jnp.asarray(x, jnp.float64) for x in (noise, alpha0, phi0))
-        self.sin_alpha0, self.sin_half_alpha0 = jnp.sin(self.alpha0), jnp.sin(0.5 * self.alpha0)
-        self.cos_phi0, self.sin_phi0 = jnp.cos(self.phi0), jnp.sin(self.phi0)
-
-    @classmethod
-    def draw(cls, sampler: SeparationSampler, key: PRNGKeyArray, n: int) -> "RateNoise":
-        """n draws for ``sampler`` (a `SeparationSampler` over normal, Rayleigh or uniform rates)."""
-        k_rates, k_alpha, k_phi = jax.random.split(key, 3)
-        rates = sampler.rates
-        if isinstance(rates, NormalRates):
-            noise = jax.random.normal(k_rates, (n, 3))
-        elif isinstance(rates, RayleighRates):
-            kx, ku = jax.random.split(k_rates)
-            u = jax.random.uniform(ku, (n, 2), minval=jnp.finfo(jnp.float64).tiny)
-            noise = jnp.concatenate([jax.random.normal(kx, (n, 1)), u], axis=1)
-        elif isinstance(rates, UniformRates):
-            noise = jax.random.uniform(k_rates, (n, 3), minval=-1.0, maxval=1.0)
-        else:
-            raise TypeError(f"no conditional law for rate sampler {type(rates).__name__}")
-        if sampler.alpha0_range is None:
-            alpha0 = jnp.full((n,), sampler.alpha0)
-        else:
-            alpha0 = jax.random.uniform(k_alpha, (n,), minval=sampler.alpha0_range[0], maxval=sampler.alpha0_range[1])
-        phi0 = jax.random.uniform(k_phi, (n,), maxval=2 * jnp.pi)
-        return cls(noise, alpha0, phi0)
-
-    def omega(self, rates) -> Float[Array, "n 3"]:
-        """Body rates (rad/s) of these draws under ``rates`` (same law as drawn)."""
-        e = self.noise
-        if isinstance(rates, NormalRates):
-            return e * jnp.stack([rates.sigma_x, rates.sigma_y, rates.sigma_z])
-        if isinstance(rates, RayleighRates):
-            mag = rates.sigma_transverse * jnp.sqrt(-2.0 * jnp.log(e[:, 1]))
-            th = 2 * jnp.pi * e[:, 2]
-            return jnp.stack([rates.sigma_x * e[:, 0], mag * jnp.cos(th), mag * jnp.sin(th)], axis=-1)
-        return e * jnp.stack([rates.half_width_x, rates.half_width_y, rates.half_width_z])
-
-    def states(self, rates) -> SeparationStates:
-        """The full separation states (for plain Monte Carlo with the same draws)."""
-        return SeparationStates(self.omega(rates), self.alpha0, self.phi0)
-
-    def direction(self, rates):
-        """(ωx (rad/s), θ (rad), conditional CDF r ↦ P(ω_t ≤ r | θ)) of these draws."""
-        wx, c, s, cdf = self.transverse(rates)
-        if isinstance(rates, RayleighRates):
-            return wx, 2 * jnp.pi * self.noise[:, 2], cdf
-        return wx, jnp.arctan2(s, c), cdf
-
-    def transverse(self, rates):
-        """(ωx (rad/s), cos θ, sin θ, conditional CDF r ↦ P(ω_t ≤ r | θ)) of these draws.
-
-        The direction θ of (ωy, ωz) enters only through cos θ and sin θ, formed as ωy/ω_t, ωz/ω_t
-        (no arctan2, cos, sin: cheaper, and so are their derivatives). For the normal law the
-        conditional scale is cos²θ/σy² + sin²θ/σz² = (e_y² + e_z²)/ω_t² in the standard draws e.
-        """
-        e = self.noise
-        if isinstance(rates, RayleighRates):
-            th = 2 * jnp.pi * e[:, 2]
-            k = 0.5 / rates.sigma_transverse**2
-            return rates.sigma_x * e[:, 0], jnp.cos(th), jnp.sin(th), lambda r: -jnp.expm1(-k * (r * r))
-        w = self.omega(rates)
-        r2 = w[:, 1] ** 2 + w[:, 2] ** 2
-        ok = r2 > 0
-        inv_r = jnp.where(ok, jax.lax.rsqrt(jnp.where(ok, r2, 1.0)), 0.0)
-        c, s = jnp.where(ok, w[:, 1] * inv_r, 1.0), w[:, 2] * inv_r
-        if isinstance(rates, NormalRates):
-            k = jnp.where(ok, (0.5 * (e[:, 1] ** 2 + e[:, 2] ** 2)) * (inv_r * inv_r), jnp.inf)
-            return w[:, 0], c, s, lambda r: -jnp.expm1(-k * (r * r))
-        # Uniform on a rectangle: given θ the radius has density ∝ r up to the edge r_max(θ),
-        # 1/r_max = max(|cos θ|/w_y, |sin θ|/w_z) = max(|e_y|, |e_z|)/ω_t.
-        inv_rmax = jnp.where(ok, jnp.maximum(jnp.abs(e[:, 1]), jnp.abs(e[:, 2])) * inv_r, jnp.inf)
-        return w[:, 0], c, s, lambda r: jnp.clip(r * inv_rmax, 0.0, 1.0) ** 2
 
 
 @jax.custom_jvp

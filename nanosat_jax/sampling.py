@@ -10,7 +10,18 @@ flight direction, e_N = e_R × e_V), which turns at the mean motion n about e_N;
 `SeparationStates.relative_rates` gives ω_rel in either case: the closed form, whose flow direction
 is fixed, uses ω_rel; the full model (`full_model`) integrates ω. ψ0 is the zenith azimuth about
 the flow (see `rigid_body.initial_state`): it matters only to the full model.
+
+Rate laws. `NormalRates`, `UniformRates` and `RayleighRates` are the concrete (final) subclasses of
+`AbstractRates`, which says what a law must provide besides ``sample``: standardized,
+parameter-free draws and the map from them to rates (``standard_draws``, ``from_standard``: the
+reparametrization behind the pathwise gradients of `rate_noise.RateNoise`), and the conditional law
+of the transverse magnitude given its direction (``conditional_transverse``,
+``conditional_direction``) that the conditional Monte Carlo of `probability` integrates out, and
+the σ of the planar analysis (``transverse_sigma``).
 """
+
+import abc
+from collections.abc import Callable
 
 import equinox as eqx
 import jax
@@ -18,6 +29,7 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, ArrayLike, Float, PRNGKeyArray
 
+from ._checks import is_concrete
 from ._xla_cpu import materialize
 from .closed_form import Oscillation
 from .motion import initial_rates
@@ -31,7 +43,77 @@ def _positive(name, value):
         raise ValueError(f"{name} must be finite and non-negative, got {value}")
 
 
-class NormalRates(eqx.Module):
+ConditionalCDF = Callable[[Float[ArrayLike, "..."]], Float[Array, "..."]]
+"""r ↦ P(ω_t ≤ r | θ) per draw: the conditional law of the transverse magnitude ω_t (r in rad/s)."""
+
+
+class AbstractRates(eqx.Module):
+    """A law of the body rates ω (rad/s) at separation; the concrete laws are final subclasses.
+
+    Besides ``sample`` and ``describe``, a law gives the conditional Monte Carlo estimators of
+    `probability` what they integrate: parameter-free standardized draws e (``standard_draws``),
+    the rates they stand for under the law's current parameters (``from_standard``: reparametrized,
+    so gradients with respect to the parameters are pathwise), and, writing the transverse rate as
+    (ωy, ωz) = ω_t (cos θ, sin θ), the conditional law of ω_t given θ for each draw
+    (``conditional_transverse``, ``conditional_direction``). ``sample`` draws by its own scheme
+    (its keys' draws are kept as they were); ``from_standard(standard_draws(key, n))`` has the same
+    law, not the same draws.
+    """
+
+    @abc.abstractmethod
+    def sample(self, key: PRNGKeyArray, n: int) -> Float[Array, "n 3"]:
+        """n rate vectors (n, 3), rad/s."""
+
+    @abc.abstractmethod
+    def describe(self) -> dict:
+        """The law and its parameters, as plain JSON values."""
+
+    @abc.abstractmethod
+    def standard_draws(self, key: PRNGKeyArray, n: int) -> Float[Array, "n 3"]:
+        """n standardized draws (n, 3), independent of every parameter of the law."""
+
+    @abc.abstractmethod
+    def from_standard(self, e: Float[Array, "n 3"]) -> Float[Array, "n 3"]:
+        """The body rates (n, 3), rad/s, of the standardized draws ``e`` under this law's parameters."""
+
+    @abc.abstractmethod
+    def conditional_transverse(
+        self, e: Float[Array, "n 3"]
+    ) -> tuple[Float[Array, " n"], Float[Array, " n"], Float[Array, " n"], ConditionalCDF]:
+        """(ωx (rad/s), cos θ, sin θ, r ↦ P(ω_t ≤ r | θ)) of the standardized draws ``e``."""
+
+    @abc.abstractmethod
+    def conditional_direction(self, e: Float[Array, "n 3"]) -> tuple[Float[Array, " n"], Float[Array, " n"], ConditionalCDF]:
+        """(ωx (rad/s), θ (rad), r ↦ P(ω_t ≤ r | θ)) of the standardized draws ``e``."""
+
+    @abc.abstractmethod
+    def transverse_sigma(self) -> Float[Array, ""]:
+        """σ (rad/s) of the transverse components ωy, ωz for the planar Rayleigh analysis; a
+        ``TypeError`` for a law whose transverse magnitude is not Rayleigh."""
+
+
+def _transverse_direction(w):
+    """(ω_t² > 0, 1/ω_t (0 where ω_t = 0), cos θ, sin θ) of the rates ``w`` (n, 3).
+
+    The direction θ of (ωy, ωz) enters only through cos θ and sin θ, formed as ωy/ω_t, ωz/ω_t (no
+    arctan2, cos, sin: cheaper, and so are their derivatives); θ = 0 where ω_t = 0."""
+    r2 = w[:, 1] ** 2 + w[:, 2] ** 2
+    ok = r2 > 0
+    inv_r = jnp.where(ok, jax.lax.rsqrt(jnp.where(ok, r2, 1.0)), 0.0)
+    return ok, inv_r, jnp.where(ok, w[:, 1] * inv_r, 1.0), w[:, 2] * inv_r
+
+
+def _arctan2_direction(law, e):
+    """(ωx, θ = arctan2(sin θ, cos θ), cdf) from ``law.conditional_transverse(e)``."""
+    wx, c, s, cdf = law.conditional_transverse(e)
+    return wx, jnp.arctan2(s, c), cdf
+
+
+def _planar_only(law) -> TypeError:
+    return TypeError(f"the planar path needs normal or Rayleigh transverse rates, got {type(law).__name__}")
+
+
+class NormalRates(AbstractRates):
     """Independent normal rate components ω_i ~ N(0, σ_i²), rad/s (the article's sampler)."""
 
     sigma_x: Float[Array, ""] = eqx.field(converter=jnp.asarray)
@@ -54,8 +136,38 @@ class NormalRates(eqx.Module):
     def describe(self) -> dict:
         return {"law": "normal", "sigma_rad_s": [float(self.sigma_x), float(self.sigma_y), float(self.sigma_z)]}
 
+    def standard_draws(self, key: PRNGKeyArray, n: int) -> Float[Array, "n 3"]:
+        """e ~ N(0, 1) (n, 3): the same draws as ``sample`` of the same key, before scaling."""
+        return jax.random.normal(key, (n, 3))
 
-class UniformRates(eqx.Module):
+    def from_standard(self, e: Float[Array, "n 3"]) -> Float[Array, "n 3"]:
+        """ω = σ e (rad/s)."""
+        return e * jnp.stack([self.sigma_x, self.sigma_y, self.sigma_z])
+
+    def conditional_transverse(self, e: Float[Array, "n 3"]):
+        """Given θ, ω_t is Rayleigh with σ_θ⁻² = cos²θ/σy² + sin²θ/σz² (any σy, σz): the 2-D normal
+        density along the ray, ∝ r exp(−r²/(2σ_θ²)). In the standard draws e that scale is
+        1/(2σ_θ²) = (e_y² + e_z²)/(2ω_t²)."""
+        w = self.from_standard(e)
+        ok, inv_r, c, s = _transverse_direction(w)
+        k = jnp.where(ok, (0.5 * (e[:, 1] ** 2 + e[:, 2] ** 2)) * (inv_r * inv_r), jnp.inf)
+        return w[:, 0], c, s, lambda r: -jnp.expm1(-k * (r * r))
+
+    def conditional_direction(self, e: Float[Array, "n 3"]):
+        return _arctan2_direction(self, e)
+
+    def transverse_sigma(self) -> Float[Array, ""]:
+        """σy, which must equal σz (an isotropic transverse law: the planar analysis is Rayleigh);
+        the check runs on concrete values only."""
+        if is_concrete((self.sigma_y, self.sigma_z)) and np.any(np.asarray(self.sigma_y) != np.asarray(self.sigma_z)):
+            raise ValueError(
+                "NormalRates.sigma_y and NormalRates.sigma_z must be equal for the planar path (an isotropic "
+                f"transverse law), got sigma_y={self.sigma_y}, sigma_z={self.sigma_z}"
+            )
+        return self.sigma_y
+
+
+class UniformRates(AbstractRates):
     """Independent uniform rate components ω_i ~ U(−w_i, w_i), rad/s."""
 
     half_width_x: Float[Array, ""] = eqx.field(converter=jnp.asarray)
@@ -73,8 +185,32 @@ class UniformRates(eqx.Module):
     def describe(self) -> dict:
         return {"law": "uniform", "half_width_rad_s": [float(self.half_width_x), float(self.half_width_y), float(self.half_width_z)]}
 
+    def standard_draws(self, key: PRNGKeyArray, n: int) -> Float[Array, "n 3"]:
+        """e ~ U(−1, 1) (n, 3): the same draws as ``sample`` of the same key, before scaling."""
+        return jax.random.uniform(key, (n, 3), minval=-1.0, maxval=1.0)
 
-class RayleighRates(eqx.Module):
+    def from_standard(self, e: Float[Array, "n 3"]) -> Float[Array, "n 3"]:
+        """ω = w e (rad/s)."""
+        return e * jnp.stack([self.half_width_x, self.half_width_y, self.half_width_z])
+
+    def conditional_transverse(self, e: Float[Array, "n 3"]):
+        """Uniform on a rectangle: given θ the radius has density ∝ r up to the edge r_max(θ), so
+        P(ω_t ≤ r | θ) = min(r/r_max, 1)², with 1/r_max = max(|cos θ|/w_y, |sin θ|/w_z) =
+        max(|e_y|, |e_z|)/ω_t."""
+        w = self.from_standard(e)
+        ok, inv_r, c, s = _transverse_direction(w)
+        inv_rmax = jnp.where(ok, jnp.maximum(jnp.abs(e[:, 1]), jnp.abs(e[:, 2])) * inv_r, jnp.inf)
+        return w[:, 0], c, s, lambda r: jnp.clip(r * inv_rmax, 0.0, 1.0) ** 2
+
+    def conditional_direction(self, e: Float[Array, "n 3"]):
+        return _arctan2_direction(self, e)
+
+    def transverse_sigma(self):
+        """No σ: the transverse magnitude of a uniform law is not Rayleigh (``TypeError``)."""
+        raise _planar_only(self)
+
+
+class RayleighRates(AbstractRates):
     """Transverse rate magnitude ω_t ~ Rayleigh(σ_t) in a uniform direction; ωx ~ N(0, σ_x²), rad/s.
 
     (A Rayleigh magnitude with uniform direction is the same law as normal ωy, ωz of σ_t; this form
@@ -99,6 +235,34 @@ class RayleighRates(eqx.Module):
 
     def describe(self) -> dict:
         return {"law": "rayleigh", "sigma_transverse_rad_s": float(self.sigma_transverse), "sigma_x_rad_s": float(self.sigma_x)}
+
+    def standard_draws(self, key: PRNGKeyArray, n: int) -> Float[Array, "n 3"]:
+        """(N(0, 1), U(0, 1), U(0, 1)) (n, 3): ωx, magnitude and direction (not the draws of
+        ``sample``, which splits its key differently)."""
+        kx, ku = jax.random.split(key)
+        u = jax.random.uniform(ku, (n, 2), minval=jnp.finfo(jnp.float64).tiny)
+        return jnp.concatenate([jax.random.normal(kx, (n, 1)), u], axis=1)
+
+    def from_standard(self, e: Float[Array, "n 3"]) -> Float[Array, "n 3"]:
+        """ωx = σx e_x, ω_t = σ_t √(−2 ln e_1) (inverse CDF), θ = 2π e_2 (rad/s)."""
+        mag = self.sigma_transverse * jnp.sqrt(-2.0 * jnp.log(e[:, 1]))
+        th = 2 * jnp.pi * e[:, 2]
+        return jnp.stack([self.sigma_x * e[:, 0], mag * jnp.cos(th), mag * jnp.sin(th)], axis=-1)
+
+    def conditional_transverse(self, e: Float[Array, "n 3"]):
+        """θ = 2π e_2 is drawn directly, and given θ, ω_t ~ Rayleigh(σ_t)."""
+        th = 2 * jnp.pi * e[:, 2]
+        k = 0.5 / self.sigma_transverse**2
+        return self.sigma_x * e[:, 0], jnp.cos(th), jnp.sin(th), lambda r: -jnp.expm1(-k * (r * r))
+
+    def conditional_direction(self, e: Float[Array, "n 3"]):
+        """θ = 2π e_2 itself (in [0, 2π), not arctan2's (−π, π])."""
+        wx, _, _, cdf = self.conditional_transverse(e)
+        return wx, 2 * jnp.pi * e[:, 2], cdf
+
+    def transverse_sigma(self) -> Float[Array, ""]:
+        """σ_t."""
+        return self.sigma_transverse
 
 
 FRAMES = ("orbital", "inertial")
@@ -169,7 +333,7 @@ class SeparationSampler(eqx.Module):
     """Rates from ``rates``; α0 fixed (a float) or uniform in ``alpha0_range``; φ0 ~ U(0, 2π).
 
     Attributes:
-        rates: a rate sampler (`NormalRates`, `UniformRates`, `RayleighRates`).
+        rates: a rate law (an `AbstractRates`: `NormalRates`, `UniformRates`, `RayleighRates`).
         alpha0: fixed initial angle of attack, rad (used when alpha0_range is None).
         alpha0_range: (lo, hi) in rad for a uniform random α0, or None.
     """
