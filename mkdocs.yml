@@ -58,6 +58,7 @@ nav:
       - multifidelity: api/multifidelity.md
       - statistics: api/statistics.md
       - figures: api/figures.md
+      - rate_noise: api/rate_noise.md
       - probability: api/probability.md
       - design: api/design.md
       - optimise: api/optimise.md
