@@ -34,6 +34,7 @@ from . import (  # noqa: E402
 )
 from ._cache import use_compilation_cache  # noqa: E402
 from .atmosphere import NRLMSIS, USSA76  # noqa: E402
+from .ballistic import BallisticModel, CosSeries, ExactBallistic  # noqa: E402
 from .closed_form import Oscillation  # noqa: E402
 from .design import Bounds, CubeSatDesign, Requirement, confirm  # noqa: E402
 from .integrate import (  # noqa: E402
@@ -57,8 +58,11 @@ __version__ = "0.1.0"
 
 __all__ = [
     "AbstractRates",
+    "BallisticModel",
     "Bounds",
+    "CosSeries",
     "CubeSatDesign",
+    "ExactBallistic",
     "NRLMSIS",
     "NormalRates",
     "OptimisationResult",

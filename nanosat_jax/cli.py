@@ -147,14 +147,14 @@ def _models(config):
     from . import config as cfg
 
     sat, beta_exact = cfg.satellite(config)
-    beta_fn = beta_exact if config["study"]["beta"] == "exact" else None
+    ballistic = beta_exact if config["study"]["beta"] == "exact" else None
     atm = cfg.atmosphere(config)
     cfg.sampler(config)
     for sigma in config["figures"]["sigmas_deg_s"]:
         cfg.sampler(config, sigma)
     if hasattr(cfg, "solar_activity"):
         cfg.solar_activity(config)
-    return sat, atm, beta_fn, jax.random.PRNGKey(config["study"]["seed"])
+    return sat, atm, ballistic, jax.random.PRNGKey(config["study"]["seed"])
 
 
 def _model(args, config):
@@ -214,10 +214,10 @@ def separation(args) -> int:
     matplotlib.use("Agg")
     from . import config as cfg, figures, monte_carlo
 
-    config, (sat, atm, beta_fn, key), out, ckpt = _study_setup(args, "separation")
+    config, (sat, atm, ballistic, key), out, ckpt = _study_setup(args, "separation")
     study = config["study"]
     res = _run_study(args, lambda: monte_carlo.separation_study(
-        sat, cfg.sampler(config), key, study["n"], study["altitude_km"] * 1e3, atm, beta_fn, progress=not args.quiet,
+        sat, cfg.sampler(config), key, study["n"], study["altitude_km"] * 1e3, atm, ballistic, progress=not args.quiet,
         checkpoint_dir=ckpt, max_samples=None if args.allow_huge else monte_carlo.MAX_SAMPLES,
         model=_model(args, config), keep=() if args.no_samples else None,
     ))  # fmt: skip
@@ -243,13 +243,13 @@ def _write_summary_only(out, res) -> None:
     print(f"wrote {out.path / 'summary.json'} (--no-samples: streamed statistics only)")
 
 
-def _descent(args, config, sat, atm, beta_fn, key, sampler, ckpt):
+def _descent(args, config, sat, atm, ballistic, key, sampler, ckpt):
     from . import config as cfg, monte_carlo
 
     study, d = config["study"], config["descent"]
     return _run_study(args, lambda: monte_carlo.descent_study(
         sat, sampler, key, study["n"], study["altitude_km"] * 1e3, d["H_end_km"] * 1e3, d["dH_km"] * 1e3,
-        [h * 1e3 for h in d["report_heights_km"]], atm, beta_fn, progress=not args.quiet, checkpoint_dir=ckpt,
+        [h * 1e3 for h in d["report_heights_km"]], atm, ballistic, progress=not args.quiet, checkpoint_dir=ckpt,
         solar_activity=cfg.solar_activity(config), max_samples=None if args.allow_huge else monte_carlo.MAX_SAMPLES,
         model=_model(args, config), keep=() if getattr(args, "no_samples", False) else None,
     ))  # fmt: skip
@@ -262,8 +262,8 @@ def descent(args) -> int:
     matplotlib.use("Agg")
     from . import config as cfg, figures
 
-    config, (sat, atm, beta_fn, key), out, ckpt = _study_setup(args, "descent")
-    res = _descent(args, config, sat, atm, beta_fn, key, cfg.sampler(config), ckpt)
+    config, (sat, atm, ballistic, key), out, ckpt = _study_setup(args, "descent")
+    res = _descent(args, config, sat, atm, ballistic, key, cfg.sampler(config), ckpt)
     res.provenance["inputs"]["config"] = config
     if args.no_samples:
         _write_summary_only(out, res)
@@ -287,18 +287,18 @@ def figures_command(args) -> int:
     matplotlib.use("Agg")
     from . import config as cfg, figures, monte_carlo, provenance
 
-    config, (sat, atm, beta_fn, key), out, ckpt = _study_setup(args, "figures")
+    config, (sat, atm, ballistic, key), out, ckpt = _study_setup(args, "figures")
     sigmas = config["figures"]["sigmas_deg_s"]
     results = {}
     for sigma in sigmas:
         if not args.quiet:
             print(f"σ = {sigma}°/s", file=sys.stderr)
-        results[sigma] = _descent(args, config, sat, atm, beta_fn, key, cfg.sampler(config, sigma), ckpt / f"sigma_{sigma:g}")
+        results[sigma] = _descent(args, config, sat, atm, ballistic, key, cfg.sampler(config, sigma), ckpt / f"sigma_{sigma:g}")
     first = results[sigmas[0]]
     heights = first.samples["heights"]
     label = lambda s: f"σy = σz = {s}°/s, σx = {s / 3:.3g}°/s"
     fig2_sigma = config["sampler"]["sigma_deg_s"]
-    fig2 = results.get(fig2_sigma) or _descent(args, config, sat, atm, beta_fn, key, cfg.sampler(config), ckpt / "fig2")
+    fig2 = results.get(fig2_sigma) or _descent(args, config, sat, atm, ballistic, key, cfg.sampler(config), ckpt / "fig2")
     figs = {
         "figure1": figures.beta_by_sigma({label(s): r.samples["beta_bar"][:, 0] for s, r in results.items()}, config["study"]["altitude_km"]),
         "figure2": figures.beta_by_height(heights, fig2.samples["beta_bar"], [h * 1e3 for h in config["descent"]["report_heights_km"]]),

@@ -236,8 +236,10 @@ def _date(section, key, value) -> None:
 
 
 def satellite(config: dict):
-    """The `Satellite` of the config, and the exact roll-averaged β(α) (rad → m²/kg) if known."""
+    """The `Satellite` of the config, and its exact roll-averaged β(α) (α in rad → m²/kg) as a
+    `ballistic.ExactBallistic` (what ``[study] beta = "exact"`` averages)."""
     from . import aero, presets
+    from .ballistic import ExactBallistic
     from .satellite import Satellite
 
     sat_cfg = config["satellite"]
@@ -246,15 +248,15 @@ def satellite(config: dict):
 
         kwargs = dict(sat_cfg["mesh"])
         geo = mesh.from_file(kwargs.pop("file"), **kwargs)
-        return Satellite.from_geometry(geo), lambda alpha: aero.ballistic_coefficient(geo, alpha)
+        return Satellite.from_geometry(geo), ExactBallistic(lambda alpha: aero.ballistic_coefficient(geo, alpha))
     if "box" in sat_cfg:
         b = sat_cfg["box"]
         sat = Satellite.from_box(**b)
-        return sat, lambda alpha: aero.box_ballistic_coefficient(alpha, b["width"], b["length"], b["mass"])
+        return sat, ExactBallistic(lambda alpha: aero.box_ballistic_coefficient(alpha, b["width"], b["length"], b["mass"]))
     name = sat_cfg.get("preset", "samsat_qb50_like")
     if name != "samsat_qb50_like":
         raise ValueError(f"unknown satellite preset {name!r}; known: 'samsat_qb50_like'")
-    return presets.samsat_qb50_like(), lambda alpha: aero.box_ballistic_coefficient(alpha, 0.1, 0.34, 2.0)
+    return presets.samsat_qb50_like(), ExactBallistic(lambda alpha: aero.box_ballistic_coefficient(alpha, 0.1, 0.34, 2.0))
 
 
 def geometry(config: dict):

@@ -9,7 +9,7 @@ dE/dt = ȧ cos α exactly, i.e. dE = cos α da pointwise. Over one period, a cha
   Ḣ ∝ β(α) (eq. 2): the period's da is accumulated fastest where β is large, so
   dE = (⟨β cos α⟩/⟨β⟩) da and J drifts at first order, dJ/dH = (T/2)(da/dH)(⟨β cos α⟩/⟨β⟩ −
   ⟨cos α⟩). Direct integration of eqs. (1)+(2) follows this and not a constant J
-  (tests/test_monte_carlo.py).
+  (tests/test_monte_carlo.py). β comes from a `ballistic.BallisticModel` (``ballistic=``).
 
 The turning point x1 = cos α_max stays a root of f (eq. 4 with u̇ = 0): f′(x1) dx1 +
 2(1 − x1²)(dE − x1 da) = 0 with f′(x1) = 2|a| A (x1 − x0) and dE − x1 da = A μ da, where
@@ -29,8 +29,7 @@ captures them into libration once the separatrix action exceeds theirs.
 
 from __future__ import annotations
 
-from math import comb
-from typing import Callable, Literal
+from typing import Literal
 
 import equinox as eqx
 import jax
@@ -40,6 +39,7 @@ from jaxtyping import Array, ArrayLike, Float
 
 from ._numerics import bracketed_root, nan_if_any, safe_div, safe_sqrt
 from ._xla_cpu import sincos
+from .ballistic import BallisticModel, check_model
 from .closed_form import Oscillation
 from .elliptic import _k_e_series
 
@@ -69,42 +69,34 @@ def _check_coupling(coupling):
         raise ValueError(f"coupling must be 'drag' or 'article', got {coupling!r}")
 
 
-def _swing_means(osc, coupling, coeffs, beta_fn):
-    """(μ_w, μ_1): μ of `mean_swing` for the coupling's weight and for w = 1."""
+def _check_ballistic(coupling, ballistic):
     _check_coupling(coupling)
+    if check_model(ballistic) is None and coupling == "drag":
+        raise ValueError("coupling='drag' needs the β model: ballistic=CosSeries(satellite.ballistic_coeffs) "
+                         "(eq. 3) or ExactBallistic(fn)")
+
+
+def _swing_means(osc, coupling, ballistic):
+    """(μ_w, μ_1): μ of `mean_swing` for the coupling's weight and for w = 1."""
+    _check_ballistic(coupling, ballistic)
     if coupling == "article":
         mu1 = osc.mean_swing_powers(1)[..., 1]
         return mu1, mu1
-    if beta_fn is not None:
-        return osc.mean_swing_value(beta_fn) / osc.mean_value(beta_fn), osc.mean_swing_powers(1)[..., 1]
-    if coeffs is None:
-        raise ValueError("coupling='drag' needs the β series coeffs or beta_fn")
-    c = jnp.asarray(coeffs, jnp.float64)
-    n = c.shape[-1] - 1
-    g = osc.mean_swing_powers(n + 1)
-    # β(x1 + A y) = Σ_r b_r y^r with b_r = A^r Σ_i C(i, r) x1^(i−r) c_i; then ⟨β⟩ = Σ b_r ⟨y^r⟩
-    # and ⟨β y⟩ = Σ b_r ⟨y^(r+1)⟩. Written as a few array ops (compiles small, also backwards).
-    k = np.arange(n + 1)
-    shift = np.array([[comb(i, r) if i >= r else 0 for i in k] for r in k], dtype=np.float64)
-    x1p = jnp.stack([osc.x1**j for j in k], axis=-1)
-    Ap = jnp.stack([osc.amp**j for j in k], axis=-1)
-    b = Ap * jnp.einsum("ri,...ri->...r", shift * c, x1p[..., np.clip(k[None, :] - k[:, None], 0, n)])
-    beta, beta_y = jnp.sum(b * g[..., :-1], axis=-1), jnp.sum(b * g[..., 1:], axis=-1)
-    return beta_y / beta, g[..., 1]
+    return ballistic.swing_means(osc)
 
 
 def mean_swing(
     osc: Oscillation,
     coupling: Coupling = "drag",
-    coeffs: Float[ArrayLike, " n+1"] | None = None,
-    beta_fn: Callable[[Array], Array] | None = None,
+    ballistic: BallisticModel | None = None,
 ) -> Float[Array, "..."]:
     """μ = ⟨w y⟩/⟨w⟩, y = (cos α − x1)/A ∈ [0, 1]: w = 1 ("article") or w = β(α) ("drag").
 
-    β from ``beta_fn(α)`` (m²/kg, α in rad; exact quadrature) or else from the eq. (3) series
-    ``coeffs`` = (a_σ0, …, a_σn) through the offset-free moments ⟨y^j⟩ (eq. 6).
+    β (m²/kg) from the `ballistic.BallisticModel` ``ballistic`` (needed for "drag"): the eq. (3)
+    series `CosSeries` through the offset-free moments ⟨y^j⟩ (eq. 6), or `ExactBallistic` by
+    quadrature.
     """
-    return _swing_means(osc, coupling, coeffs, beta_fn)[0]
+    return _swing_means(osc, coupling, ballistic)[0]
 
 
 def drift_rate(osc: Oscillation, mu: Float[ArrayLike, "..."]) -> Float[Array, "..."]:
@@ -113,11 +105,11 @@ def drift_rate(osc: Oscillation, mu: Float[ArrayLike, "..."]) -> Float[Array, ".
     return -safe_div(sin_al * mu, osc.d10)
 
 
-def _rates(al, L, R, G, coupling, coeffs, beta_fn):
+def _rates(al, L, R, G, coupling, ballistic):
     """(dα_max/dL, dJ/dL) at α_max = al, L = ln|a|."""
     a = -jnp.exp(L)
     osc = Oscillation.from_alpha_max(al, R, G, a)
-    mu, mu1 = _swing_means(osc, coupling, coeffs, beta_fn)
+    mu, mu1 = _swing_means(osc, coupling, ballistic)
     # dJ = (T/2)(dE − ⟨cos α⟩ da) with dE = (⟨w cos α⟩/⟨w⟩) da, da/dL = a, T/2 = K/γ.
     dJ = jnp.zeros_like(al) if coupling == "article" else safe_div(osc.rf, osc.gamma) * a * osc.amp * (mu - mu1)
     return drift_rate(osc, mu), dJ
@@ -191,8 +183,7 @@ def alpha_max_path(
     G: Float[ArrayLike, "..."],
     a: Float[ArrayLike, "h ..."],
     coupling: Coupling = "drag",
-    coeffs: Float[ArrayLike, " n+1"] | None = None,
-    beta_fn: Callable[[Array], Array] | None = None,
+    ballistic: BallisticModel | None = None,
     substeps: int = 1,
     action0: Float[ArrayLike, "..."] | None = None,
     newton: int = 2,
@@ -202,6 +193,8 @@ def alpha_max_path(
     R, G (rad/s) are fixed; ``a`` runs along the leading axis (e.g. a(H) on a descending height
     grid; |a| need not be monotone). Classical RK4 in L = ln|a| with ``substeps`` steps per
     interval, for α_max and for the action J (its drift; zero for ``coupling="article"``).
+    ``ballistic``: the β(α) model (`ballistic.CosSeries` or `ballistic.ExactBallistic`) that
+    weights the "drag" coupling (`mean_swing`); required for it, unused for "article".
 
     Where the motion crosses a separatrix (m → 1, e.g. from a near-180° swing into libration)
     dα_max/dL is unbounded and α_max jumps, while J(L) stays smooth. Given ``action0`` (J at
@@ -220,13 +213,13 @@ def alpha_max_path(
     """
     if substeps < 1 or newton < 0:
         raise ValueError(f"need substeps >= 1 and newton >= 0, got {substeps}, {newton}")
-    _check_coupling(coupling)
+    _check_ballistic(coupling, ballistic)
     a = jnp.asarray(a, jnp.float64)
     al0, R, G = jnp.broadcast_arrays(*(jnp.asarray(v, jnp.float64) for v in (alpha_max0, R, G)))
     L = jnp.log(jnp.maximum(jnp.abs(a), 1e-300))
     correct = action0 is not None and newton > 0
     J0 = jnp.broadcast_to(jnp.asarray(action0 if correct else 0.0, jnp.float64), al0.shape)
-    rates = lambda al, Lk: _rates(al, Lk, R, G, coupling, coeffs, beta_fn)
+    rates = lambda al, Lk: _rates(al, Lk, R, G, coupling, ballistic)
     hi_al = ALPHA_MAX_CEILING
 
     Rs, Gs = jax.lax.stop_gradient((R, G))
@@ -308,15 +301,15 @@ def track(
     osc0: Oscillation,
     a: Float[ArrayLike, "h ..."],
     coupling: Coupling = "drag",
-    coeffs: Float[ArrayLike, " n+1"] | None = None,
-    beta_fn: Callable[[Array], Array] | None = None,
+    ballistic: BallisticModel | None = None,
     substeps: int = 1,
 ) -> Oscillation:
     """The oscillations at each a[k] (leading axis) descending from ``osc0`` at a[0].
 
     Librating samples follow `alpha_max_path`; samples that reach 180° at the start (planar
     rotation over the top) follow the constant-J solve `at_altitude` (evaluated only
-    when some are present). Unstable satellites (a ≥ 0) stay unstabilized.
+    when some are present). Unstable satellites (a ≥ 0) stay unstabilized. ``ballistic``: as in
+    `alpha_max_path` (e.g. ``CosSeries(satellite.ballistic_coeffs)``; required for "drag").
     """
     a = jnp.asarray(a, jnp.float64)
     if a.ndim == 1:  # one a per step, shared by every sample
@@ -324,7 +317,7 @@ def track(
     librating = osc0.stabilized
     al0 = jnp.where(librating, osc0.alpha_max, 0.5 * jnp.pi)  # keeps the unused paths finite
     J0 = osc0.action()
-    alpha = alpha_max_path(al0, osc0.R, osc0.G, a, coupling, coeffs, beta_fn, substeps, J0)
+    alpha = alpha_max_path(al0, osc0.R, osc0.G, a, coupling, ballistic, substeps, J0)
 
     def rotating(alpha):
         captured = jax.vmap(lambda ak: at_altitude(osc0, ak, n_iter=40, action=J0).alpha_max)(a)

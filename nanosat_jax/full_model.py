@@ -45,6 +45,7 @@ import numpy as np
 from jaxtyping import Array, ArrayLike, Float
 
 from . import _checks, aero
+from .ballistic import BallisticModel, ballistic_model
 from .closed_form import Oscillation
 from .orbit import orbital_rate
 from .rigid_body import RigidBodyModel, jacobi_integral, moment_scale_of, osculating_state
@@ -361,13 +362,6 @@ def integrate(
     )
 
 
-def _beta_of_flow(satellite, beta_fn):
-    if beta_fn is None:
-        coeffs = satellite.ballistic_coeffs
-        return lambda e_V: jnp.polyval(coeffs[::-1], e_V[0])
-    return lambda e_V: beta_fn(jnp.arctan2(jnp.hypot(e_V[1], e_V[2]), e_V[0]))
-
-
 LANES = 64
 """Trajectories integrated side by side in one vectorized loop (`run`). A loop runs as many steps
 as its longest member, so `run` fills each loop with trajectories of similar step counts. On
@@ -417,7 +411,7 @@ def run(
     states,
     H,
     atmosphere,
-    beta_fn: Callable | None = None,
+    ballistic: BallisticModel | None = None,
     model: FullModel = FullModel(),
     lanes: int = LANES,
 ):
@@ -425,13 +419,14 @@ def run(
 
     ``atmosphere`` may give each sample its own density (a(H) of shape (n,)). ``lanes``: the
     trajectories of similar step counts integrated side by side (`LANES`); it sets the speed,
-    not the numbers.
+    not the numbers. ``ballistic``: the β model (`ballistic.BallisticModel`, β of the flow
+    direction by its ``of_flow``) for β̄; None: the satellite's eq. (3) series.
     """
     _checks.check_count("run: lanes", lanes, 2)
     rb = model.rigid_body(satellite, H, atmosphere)
     y0 = states.rigid_body_state(rb.orbital_rate)
     t1 = horizon(H, model.orbits)
-    beta = _beta_of_flow(satellite, beta_fn)
+    beta = ballistic_model(satellite, ballistic, "run: ballistic").of_flow
     a = jnp.broadcast_to(rb.a, states.alpha0.shape)
     t1 = jnp.broadcast_to(t1, states.alpha0.shape)
     model_of = lambda a: eqx.tree_at(lambda m: m.a, rb, a)  # noqa: E731
@@ -448,14 +443,14 @@ def handover(rb: RigidBodyModel, final) -> Oscillation:
 
 
 def separation_outputs(
-    satellite, states, H, atmosphere, beta_fn: Callable | None = None, model: FullModel = FullModel()
+    satellite, states, H, atmosphere, ballistic: BallisticModel | None = None, model: FullModel = FullModel()
 ) -> dict:
     """Per-sample α_max, α_min (rad), β̄ (m²/kg) over the horizon, and the hand-over to the closed form.
 
     Args:
         satellite: a `Satellite`. states: `SeparationStates` (with ψ0). H: altitude, m.
-        atmosphere: density model. beta_fn: exact β(α) (m²/kg, α in rad) or None for eq. (3)'s
-            cos-series. model: the `FullModel` options.
+        atmosphere: density model. ballistic: the β(α) model (`ballistic.BallisticModel`, e.g.
+            ``ExactBallistic(fn)``) or None for eq. (3)'s cos-series. model: the `FullModel` options.
 
     Returns:
         ``alpha_max``, ``alpha_min``, ``beta_bar`` over the horizon; ``osculating_alpha_max``, the
@@ -466,7 +461,7 @@ def separation_outputs(
     """
     _checks.require_x64("full_model.separation_outputs")
     _checks.check_float64("full_model.separation_outputs: inputs", (satellite, states))
-    traj, rb, y0 = run(satellite, states, H, atmosphere, beta_fn, model)
+    traj, rb, y0 = run(satellite, states, H, atmosphere, ballistic, model)
     alpha, alpha_dot, omega_perp, R = osculating_state(rb, traj.final)
     osc = Oscillation.from_initial_state(alpha, alpha_dot, omega_perp, R, rb.a)  # `handover`, state kept
     C0, C1 = jacobi_integral(rb, y0), jacobi_integral(rb, traj.final)

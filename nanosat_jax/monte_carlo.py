@@ -33,6 +33,7 @@ from tqdm.auto import tqdm
 
 from . import _checks, _io, descent, full_model, provenance, statistics, validity
 from .atmosphere import USSA76
+from .ballistic import BallisticModel, CosSeries, ballistic_model, check_model
 from .closed_form import Oscillation
 from .orbit import circular_velocity, dynamic_pressure, gravity
 from .sampling import SeparationStates
@@ -58,20 +59,15 @@ def oscillation_at_separation(satellite, states: SeparationStates, H, atmosphere
     return states.oscillation(satellite, H, atmosphere)
 
 
-def mean_beta(osc: Oscillation, satellite, beta_fn: Callable | None):
-    """β̄ (m²/kg): eq. (6) on the satellite's cos-series, or the exact average of ``beta_fn(α)``."""
-    if beta_fn is None:
-        return osc.mean_ballistic_coefficient(satellite.ballistic_coeffs)
-    return osc.mean_value(beta_fn)
+def separation_outputs(satellite, states: SeparationStates, H, atmosphere, ballistic: BallisticModel | None = None) -> dict:
+    """Per-sample α_max (rad), α_min (rad), β̄ (m²/kg), period (s), R, G (rad/s), stabilized.
 
-
-def separation_outputs(satellite, states: SeparationStates, H, atmosphere, beta_fn=None) -> dict:
-    """Per-sample α_max (rad), α_min (rad), β̄ (m²/kg), period (s), R, G (rad/s), stabilized."""
+    β̄ is ``ballistic.mean`` (`ballistic.BallisticModel`; None: eq. (6) on the satellite's series)."""
     osc = oscillation_at_separation(satellite, states, H, atmosphere)
     return {
         "alpha_max": osc.alpha_max,
         "alpha_min": osc.alpha_min,
-        "beta_bar": mean_beta(osc, satellite, beta_fn),
+        "beta_bar": ballistic_model(satellite, ballistic).mean(osc),
         "period": osc.period,
         "R": osc.R,
         "G": osc.G,
@@ -92,7 +88,7 @@ def descent_outputs(
     states: SeparationStates,
     heights: Float[Array, " h"],
     atmosphere,
-    beta_fn=None,
+    ballistic: BallisticModel | None = None,
     substeps: int = 1,
     coupling: str = "drag",
     model: "full_model.FullModel | None" = None,
@@ -105,7 +101,8 @@ def descent_outputs(
     ``coupling="drag"`` (default) accounts for the descent rate depending on the phase of the
     oscillation (Ḣ ∝ β(α)), which makes J drift at first order; ``"article"`` holds J fixed as
     the article does. The direct integration of eqs. (1)+(2) in the tests agrees with the first
-    and not with the second.
+    and not with the second. ``ballistic``: the β(α) model (`ballistic.BallisticModel`) of the
+    coupling and of β̄; None: the satellite's eq. (3) series (`ballistic.CosSeries`).
 
     ``model``: None (the closed form at heights[0]) or a `full_model.FullModel`: the full model is
     integrated over its horizon at heights[0] and the osculating oscillation at its end
@@ -116,16 +113,17 @@ def descent_outputs(
     (h, 1) to (h, n), e.g. `space_weather.DensityTable.at` (per-sample space weather).
     """
     H = heights[:, None]  # (h, 1): broadcasts against a per-sample atmosphere's (h, n)
+    ballistic = ballistic_model(satellite, ballistic)
     extra = {}
     if model is None:
         osc0 = oscillation_at_separation(satellite, states, heights[0], atmosphere)
     else:
-        traj, rb, _ = full_model.run(satellite, states, heights[0], atmosphere, beta_fn, model)
+        traj, rb, _ = full_model.run(satellite, states, heights[0], atmosphere, ballistic, model)
         osc0 = full_model.handover(rb, traj.final)
         extra = {"full_alpha_max": traj.alpha_max, "full_beta_bar": traj.beta_bar}
     a = satellite.restoring_coefficient(H, atmosphere)
-    osc = descent.track(osc0, a, coupling, satellite.ballistic_coeffs, beta_fn, substeps)
-    alpha_max, beta, stabilized = osc.alpha_max, mean_beta(osc, satellite, beta_fn), osc.stabilized
+    osc = descent.track(osc0, a, coupling, ballistic, substeps)
+    alpha_max, beta, stabilized = osc.alpha_max, ballistic.mean(osc), osc.stabilized
     rate = 2.0 * beta * (dynamic_pressure(H, atmosphere) * circular_velocity(H) / gravity(H))
     inv = 1.0 / rate
     dH = -jnp.diff(heights)[:, None]
@@ -392,7 +390,7 @@ class StudyResult:
         return folder.path
 
 
-def _check_study_inputs(where, satellite, sampler, key, n, atmosphere, beta_fn, max_samples, heights) -> int:
+def _check_study_inputs(where, satellite, sampler, key, n, atmosphere, ballistic, max_samples, heights) -> int:
     """The checks every study makes before computing (x64, types, n, altitudes in the model's range)."""
     from .satellite import Satellite
 
@@ -403,8 +401,7 @@ def _check_study_inputs(where, satellite, sampler, key, n, atmosphere, beta_fn, 
         raise ValueError(f"{where}: sampler must be a SeparationSampler, got {type(sampler).__name__}")
     _checks.check_float64(f"{where}: satellite", satellite)
     _checks.check_float64(f"{where}: sampler", sampler)
-    if beta_fn is not None and not callable(beta_fn):
-        raise ValueError(f"{where}: beta_fn must be a function of α (rad) or None, got {beta_fn!r}")
+    check_model(ballistic, f"{where}: ballistic")
     _check_key(key)
     n = _check_n(n, max_samples)
     lo, hi = float(atmosphere.h_min), float(atmosphere.h_max)
@@ -454,15 +451,16 @@ BETA_BINS = 20_000
 """Bins of the streamed β̄ histogram, on the range of β(α) over α ∈ [0, π] (`beta_grid`)."""
 
 
-def beta_grid(satellite, beta_fn=None) -> statistics.HistogramGrid:
+def beta_grid(satellite, ballistic: BallisticModel | None = None) -> statistics.HistogramGrid:
     """Histogram grid of the streamed β̄ percentiles (m²/kg): `BETA_BINS` bins on the range of
     β(α), α ∈ [0, π] (by 20 001 points, widened by 1 % of the span), which holds every average of
-    β over a motion."""
+    β over a motion. ``ballistic``: the β model (None: the satellite's eq. (3) series)."""
     alpha = np.linspace(0.0, np.pi, 20_001)
-    if beta_fn is None:
-        beta = np.polynomial.polynomial.polyval(np.cos(alpha), np.asarray(satellite.ballistic_coeffs))
+    ballistic = ballistic_model(satellite, ballistic)
+    if isinstance(ballistic, CosSeries):  # on the host, in numpy
+        beta = np.polynomial.polynomial.polyval(np.cos(alpha), np.asarray(ballistic.coeffs))
     else:
-        beta = np.asarray(jax.jit(jax.vmap(beta_fn))(jnp.asarray(alpha)))
+        beta = np.asarray(jax.jit(jax.vmap(ballistic))(jnp.asarray(alpha)))
     lo, hi = float(np.min(beta)), float(np.max(beta))
     pad = max(0.01 * (hi - lo), 1e-9 * max(abs(lo), abs(hi)), 1e-300)
     return statistics.HistogramGrid.linear(lo - pad, hi + pad, (hi - lo + 2 * pad) / BETA_BINS, "m^2/kg")
@@ -507,7 +505,7 @@ def separation_study(
     n: int = 10_000,
     H: float = 380e3,
     atmosphere=None,
-    beta_fn: Callable | None = None,
+    ballistic: BallisticModel | None = None,
     progress: bool = True,
     checkpoint_dir=None,
     alpha_limits_deg=(30.0, 60.0, 90.0, 150.0),
@@ -522,8 +520,9 @@ def separation_study(
     Args:
         satellite: a `Satellite`. sampler: a `SeparationSampler`. key: PRNG key. n: samples.
         H: altitude, m. atmosphere: default `USSA76()`.
-        beta_fn: optional exact roll-averaged β(α) (m²/kg, α in rad); default: eq. (6) on
-            ``satellite.ballistic_coeffs``.
+        ballistic: the β(α) model (`ballistic.BallisticModel`), e.g. ``ExactBallistic(fn)`` for
+            an exact roll-averaged β(α) (m²/kg, α in rad) averaged by quadrature; default (None):
+            eq. (6) on ``satellite.ballistic_coeffs`` (`ballistic.CosSeries`).
         alpha_limits_deg: thresholds of the reported P(α_max > limit).
         worker: (index, count) to compute only this worker's share of the blocks into
             ``checkpoint_dir`` (multi-host runs; returns None) — see `run_chunks`.
@@ -546,17 +545,17 @@ def separation_study(
     keep = _check_keep("separation_study", keep)
     if keep == ():
         max_samples = None
-    n = _check_study_inputs("separation_study", satellite, sampler, key, n, atmosphere, beta_fn, max_samples, {"H": H})
+    n = _check_study_inputs("separation_study", satellite, sampler, key, n, atmosphere, ballistic, max_samples, {"H": H})
     for x in alpha_limits_deg:
         _checks.check_real("separation_study: alpha_limits_deg", x, 0.0, 180.0, lo_open=True, hi_open=True, unit="deg")
     full = _full_model_of(model, orbits)
-    args = (satellite, jnp.asarray(H, jnp.float64), atmosphere, beta_fn)
+    args = (satellite, jnp.asarray(H, jnp.float64), atmosphere, ballistic)
     fn = separation_outputs if full is None else full_model.separation_outputs
     if full is not None:
         args = args + (full,)
     valid = _validity(satellite, H, atmosphere, full)
     alpha = statistics.StreamingSummary(ALPHA_GRID)
-    beta = statistics.StreamingSummary(beta_grid(satellite, beta_fn))
+    beta = statistics.StreamingSummary(beta_grid(satellite, ballistic))
     limits = np.deg2rad(np.asarray(alpha_limits_deg, dtype=np.float64))
     counts = {"not_stabilized": 0, "above": np.zeros(limits.size, np.int64)}
 
@@ -584,7 +583,7 @@ def separation_study(
     prov = provenance.record(
         study="separation", n=n, key=np.asarray(jax.random.key_data(key)).tolist(), altitude_m=H,
         satellite=satellite.describe(), sampler=sampler.describe(), atmosphere=atmosphere.describe(),
-        beta="exact quadrature of beta_fn" if beta_fn is not None else "eq. (6) on the cos-series",
+        beta=ballistic_model(satellite, ballistic).describe(),
         block=BLOCK, model="closed_form" if full is None else full.describe(),
         kept_samples="all" if keep is None else list(keep),
     )
@@ -601,7 +600,7 @@ def descent_study(
     dH: float = 2e3,
     report_heights=(380e3, 330e3, 280e3, 230e3),
     atmosphere=None,
-    beta_fn: Callable | None = None,
+    ballistic: BallisticModel | None = None,
     progress: bool = True,
     checkpoint_dir=None,
     substeps: int = 1,
@@ -618,7 +617,7 @@ def descent_study(
     ``coupling``: "drag" (default) follows the action with its first-order drift due to the
     phase-dependent descent rate; "article" holds J fixed as the article does (see
     `descent_outputs`). ``substeps``: RK4 steps per grid interval of the drift equation.
-    ``worker``: as in `separation_study`.
+    ``ballistic``, ``worker``: as in `separation_study`.
 
     ``model``: "closed_form" starts the descent from the article's oscillation at H0; "full" (or a
     `full_model.FullModel`) integrates the full model over ``orbits`` orbital periods at H0 and
@@ -642,7 +641,7 @@ def descent_study(
     keep = _check_keep("descent_study", keep)
     if keep == ():
         max_samples = None
-    n = _check_study_inputs("descent_study", satellite, sampler, key, n, atmosphere, beta_fn, max_samples,
+    n = _check_study_inputs("descent_study", satellite, sampler, key, n, atmosphere, ballistic, max_samples,
                             {"H0": H0, "H_end": H_end, **{f"report height {h!r}": h for h in report_heights}})
     _checks.check_real("descent_study: dH", dH, 0.0, lo_open=True, unit="m")
     descent._check_coupling(coupling)
@@ -667,8 +666,8 @@ def descent_study(
     valid = _validity(satellite, H0, atmosphere, full)
     if solar_activity is not None:
         valid["atmosphere"] = "the template atmosphere's own indices (solar activity is drawn per sample)"
-    args = (satellite, grid, run_atmosphere, beta_fn, substeps, coupling) + (() if full is None else (full,))
-    b_grid = beta_grid(satellite, beta_fn)
+    args = (satellite, grid, run_atmosphere, ballistic, substeps, coupling) + (() if full is None else (full,))
+    b_grid = beta_grid(satellite, ballistic)
     streams = {i: (statistics.StreamingSummary(ALPHA_GRID), statistics.StreamingSummary(b_grid),
                    statistics.StreamingSummary(TIME_GRID)) for i in set(index.values())}
     lifetime = statistics.StreamingSummary(TIME_GRID)
@@ -712,7 +711,7 @@ def descent_study(
     prov = provenance.record(
         study="descent", n=n, key=np.asarray(jax.random.key_data(key)).tolist(), H0_m=H0, H_end_m=H_end, dH_m=dH,
         satellite=satellite.describe(), sampler=sampler.describe(), atmosphere=run_atmosphere.describe(),
-        beta="exact quadrature of beta_fn" if beta_fn is not None else "eq. (6) on the cos-series",
+        beta=ballistic_model(satellite, ballistic).describe(),
         substeps=substeps, coupling=coupling, block=BLOCK,
         model="closed_form" if full is None else {
             **full.describe(), "handover": "osculating R, G, E at the end of the horizon (rates relative to the orbital frame)"},

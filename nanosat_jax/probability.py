@@ -93,6 +93,7 @@ import numpy as np
 from jaxtyping import Array, ArrayLike, Float, PRNGKeyArray
 
 from . import _checks, descent
+from .ballistic import ballistic_model
 from ._numerics import bisect, bracketed_secant, safe_div as _safe_div, safe_sqrt as _safe_sqrt
 from .closed_form import Oscillation
 from .atmosphere import Atmosphere
@@ -234,7 +235,7 @@ def _separation_root(alpha_star, sin_al0, sin_half_al0, sin_psi, R, a):
     return jnp.where(d > 0, jnp.maximum(jnp.maximum(ra, rb), 0.0), 0.0), A2 > 0
 
 
-def _alpha_max_end(wt, cos_psi, sin_psi, alpha0, R, a_path, coupling, coeffs, separatrix=True):
+def _alpha_max_end(wt, cos_psi, sin_psi, alpha0, R, a_path, coupling, ballistic, separatrix=True):
     """α_max (rad) at a_path[-1] after the descent from a_path[0], per draw, for transverse-rate
     magnitude ``wt`` (α̇0 = ω_t cos ψ, ω⊥0 = ω_t sin ψ, so G = R cos α0 + ω⊥0 sin α0 moves with it).
 
@@ -245,11 +246,11 @@ def _alpha_max_end(wt, cos_psi, sin_psi, alpha0, R, a_path, coupling, coeffs, se
     osc0 = Oscillation.from_initial_state(alpha0, wt * cos_psi, wt * sin_psi, R, a_path[0])
     if not separatrix:
         return descent.alpha_max_path(jnp.minimum(osc0.alpha_max, descent.ALPHA_MAX_CEILING), R, osc0.G, a_path, coupling,
-                                      coeffs)[-1]
-    return _descend(osc0, a_path, coupling, coeffs)
+                                      ballistic)[-1]
+    return _descend(osc0, a_path, coupling, ballistic)
 
 
-def _descend(osc0: Oscillation, a_path, coupling, coeffs):
+def _descend(osc0: Oscillation, a_path, coupling, ballistic):
     """α_max (rad) at a_path[-1] (s⁻²) after the descent from ``osc0`` at a_path[0], per draw, as
     `descent.track` at its last height: librating draws on `descent.alpha_max_path`, corrected on
     J near separatrix crossings (implicit derivative); draws over the top at separation by the
@@ -259,7 +260,7 @@ def _descend(osc0: Oscillation, a_path, coupling, coeffs):
     lib = osc0.stabilized
     al0 = jnp.where(lib, osc0.alpha_max, 0.5 * jnp.pi)
     J0 = osc0.action()
-    end = descent.alpha_max_path(al0, R, G, a_path, coupling, coeffs, action0=J0)[-1]
+    end = descent.alpha_max_path(al0, R, G, a_path, coupling, ballistic, action0=J0)[-1]
 
     def capture(end):
         captured = descent.at_altitude(osc0, a_path[-1], n_iter=40, action=J0).alpha_max
@@ -283,7 +284,7 @@ def descent_threshold(satellite: Satellite, draws: RateNoise, rates: RateLaw, al
     separation-altitude conditional probability (used for the others), ``cdf`` the conditional
     law of ω_t. See `descent_probability_samples`.
     """
-    coeffs = satellite.ballistic_coeffs
+    ballistic = ballistic_model(satellite)
     wx, c, s, cdf = draws.transverse(rates)
     sin_psi = s * draws.cos_phi0 - c * draws.sin_phi0
     cos_psi = c * draws.cos_phi0 + s * draws.sin_phi0
@@ -304,7 +305,7 @@ def descent_threshold(satellite: Satellite, draws: RateNoise, rates: RateLaw, al
 
     # The root search on stopped constants: nothing is differentiated through the iterations.
     cst = _SG((cos_psi, sin_psi, al0, R, a_path))
-    h = lambda w, cp, sp, al, R, ap, full=True: _alpha_max_end(w, cp, sp, al, R, ap, coupling, coeffs, full) - alpha_star  # noqa: E731
+    h = lambda w, cp, sp, al, R, ap, full=True: _alpha_max_end(w, cp, sp, al, R, ap, coupling, ballistic, full) - alpha_star  # noqa: E731
     # The iterations use the plain RK4 path (the action-based separatrix correction would put
     # the action solves into every trip) and the secant method: a slope by forward-mode
     # autodiff through the path costs ~6 path evaluations on XLA:CPU, one secant step one.
@@ -431,7 +432,7 @@ def descent_oscillations(satellite: Satellite, draws: RateNoise, rates: RateLaw,
     """
     a_path = _restoring_path(satellite, H, H_star, atmosphere, n_heights)
     osc0 = _initial_oscillations(satellite, draws, rates, a_path[0])
-    end = _descend(osc0, a_path, coupling, satellite.ballistic_coeffs)
+    end = _descend(osc0, a_path, coupling, ballistic_model(satellite))
     osc = Oscillation.from_alpha_max(end, osc0.R, osc0.G, a_path[-1])
     return eqx.tree_at(lambda o: o.stabilized, osc, osc.stabilized & (end < jnp.pi))
 
@@ -457,7 +458,7 @@ def _expected_beta(satellite, draws, rates, H, atmosphere, H_star, coupling, n_h
         osc = oscillations(satellite, draws, rates, H, atmosphere)
     else:
         osc = descent_oscillations(satellite, draws, rates, H, H_star, atmosphere, coupling, n_heights)
-    return _mean_se(osc.mean_ballistic_coefficient(satellite.ballistic_coeffs))
+    return _mean_se(ballistic_model(satellite).mean(osc))
 
 
 def quantile(satellite: Satellite, draws: RateNoise, rates: RateLaw, p: Scalar, H: Scalar, atmosphere: Atmosphere, *,
@@ -574,14 +575,15 @@ def plain_monte_carlo(satellite: Satellite, sampler: SeparationSampler, key: PRN
 def _indicator_block(satellite, states, alpha_star, H, atmosphere):
     osc = states.oscillation(satellite, H, atmosphere)
     amax = osc.alpha_max
-    return (amax <= alpha_star).astype(jnp.float64), osc.mean_ballistic_coefficient(satellite.ballistic_coeffs), amax
+    return (amax <= alpha_star).astype(jnp.float64), ballistic_model(satellite).mean(osc), amax
 
 
 @eqx.filter_jit
 def _indicator_block_descent(satellite, states, alpha_star, heights, atmosphere, coupling):
     a = satellite.restoring_coefficient(heights, atmosphere)
     osc0 = states.oscillation(satellite, heights[0], atmosphere, a=a[0])
-    osc = descent.track(osc0, a, coupling, satellite.ballistic_coeffs)
+    ballistic = ballistic_model(satellite)
+    osc = descent.track(osc0, a, coupling, ballistic)
     end = jax.tree.map(lambda x: x[-1], osc)
     amax = end.alpha_max
-    return (amax <= alpha_star).astype(jnp.float64), end.mean_ballistic_coefficient(satellite.ballistic_coeffs), amax
+    return (amax <= alpha_star).astype(jnp.float64), ballistic.mean(end), amax

@@ -11,6 +11,7 @@ import pytest
 
 from nanosat_jax import descent, monte_carlo, sampling
 from nanosat_jax.atmosphere import USSA76
+from nanosat_jax.ballistic import CosSeries
 from nanosat_jax.closed_form import Oscillation
 from nanosat_jax.descent import alpha_max_eq8, at_altitude
 from nanosat_jax.presets import samsat_qb50_like
@@ -105,7 +106,8 @@ def test_swings_starting_at_the_separatrix_follow_the_action():
 @functools.partial(jax.jit, static_argnums=3)
 def _drag_path(al0, R, G, substeps):
     osc0 = Oscillation.from_alpha_max(al0, R, G, A_PATH[0])
-    return descent.alpha_max_path(al0, R, G, A_PATH, "drag", SAT.ballistic_coeffs, substeps=substeps, action0=osc0.action())
+    return descent.alpha_max_path(al0, R, G, A_PATH, "drag", CosSeries(SAT.ballistic_coeffs), substeps=substeps,
+                                  action0=osc0.action())
 
 
 def test_drag_coupled_path_converges_and_differs_from_constant_J():
@@ -156,7 +158,9 @@ def test_bad_arguments_raise():
     osc = Oscillation.from_alpha_max(0.5, 0.0, 0.0, -1e-5)
     with pytest.raises(ValueError, match="coupling"):
         descent.mean_swing(osc, "constant")
-    with pytest.raises(ValueError, match="coeffs"):
+    with pytest.raises(ValueError, match="coupling='drag' needs the β model"):
         descent.mean_swing(osc, "drag")
+    with pytest.raises(ValueError, match="ballistic must be a BallisticModel"):
+        descent.mean_swing(osc, "drag", SAT.ballistic_coeffs)
     with pytest.raises(ValueError, match="substeps"):
         descent.alpha_max_path(0.5, 0.0, 0.0, A_PATH, "article", substeps=0)

@@ -1,0 +1,174 @@
+"""The β(α) models of `nanosat_jax.ballistic`: their averages against an independent time average
+(scipy quadrature on the roots of the energy cubic, found by numpy), the series against an exact
+model of the same polynomial, β of the flow direction against β(α), and the refusals."""
+
+import json
+import warnings
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from scipy.integrate import quad
+
+import nanosat_jax as nj
+from nanosat_jax import _io, aero, descent, monte_carlo
+from nanosat_jax.ballistic import BallisticModel, CosSeries, ExactBallistic, ballistic_model, check_model
+from nanosat_jax.closed_form import Oscillation
+from nanosat_jax.presets import samsat_qb50_like
+
+SAT = samsat_qb50_like()
+COEFFS = np.array([0.0162, 0.0041, -0.0073, 0.0025, 0.0011])  # m²/kg, a degree-4 eq. (3) series
+# (α_max rad, R rad/s, G rad/s, a s⁻²): small, medium and large swings (the last m ≈ 0.97),
+# with and without roll.
+CASES = [(0.2, 0.0, 1e-4, -3e-5), (1.0, 1e-3, 1.2e-3, -3e-5), (2.0, 4e-3, -1e-3, -2e-5), (2.9, 2e-3, 3e-4, -5e-5)]
+
+
+def _constants(alpha_max, R, G, a):
+    """(R, G, a, E) of the libration whose turning point is α_max (α̇ = 0 there)."""
+    w_perp = (G - R * np.cos(alpha_max)) / np.sin(alpha_max)
+    return R, G, a, 0.5 * (w_perp**2 + R**2) + a * np.cos(alpha_max)
+
+
+def _time_average(fn, R, G, a, E):
+    """(1/T)∫ fn(α(t)) dt over one period, independently of the library: with u = cos α,
+    u̇² = f(u) = (1 − u²)(2(E − a u) − R²) − (G − R u)² = 2a (u − r1)(u − r2)(u − r3) (numpy
+    roots); u swings between r2 < r1, and u = m + h cos θ makes dt = dθ/√(−2a (u − r3))."""
+    cubic = [2 * a, -(2 * E - R**2) - R**2, -2 * a + 2 * G * R, 2 * E - R**2 - G**2]
+    r = np.sort(np.roots(cubic).real)  # r3 < r2 < r1
+    r3, r2, r1 = r
+    m, h = 0.5 * (r1 + r2), 0.5 * (r1 - r2)
+    u = lambda th: m + h * np.cos(th)  # noqa: E731
+    w = lambda th: 1.0 / np.sqrt(-2 * a * (u(th) - r3))  # noqa: E731
+    num = quad(lambda th: fn(np.arccos(np.clip(u(th), -1.0, 1.0)), u(th), r2, r1) * w(th), 0, np.pi,
+               epsabs=0, epsrel=1e-13, limit=200)[0]
+    return num / quad(w, 0, np.pi, epsabs=0, epsrel=1e-13, limit=200)[0]
+
+
+def _oscillation(case):
+    return Oscillation.from_constants(*(jnp.float64(v) for v in _constants(*case)))
+
+
+def _poly(alpha):
+    return np.polynomial.polynomial.polyval(np.cos(alpha), COEFFS)
+
+
+@pytest.mark.parametrize("case", CASES)
+def test_averages_are_the_time_averages(case):
+    """β̄ = ⟨β⟩ (eq. 6) and μ = ⟨β y⟩/⟨β⟩, y = (cos α − x1)/A, of the series, and those of an exact
+    model (a smooth non-polynomial β: quadrature), against the independent time average."""
+    osc, consts = _oscillation(case), _constants(*case)
+    series = CosSeries(COEFFS)
+    beta = _time_average(lambda al, u, lo, hi: _poly(al), *consts)
+    beta_y = _time_average(lambda al, u, lo, hi: _poly(al) * (u - lo) / (hi - lo), *consts)
+    assert float(series.mean(osc)) == pytest.approx(beta, rel=1e-11, abs=0)
+    assert float(series.swing_mean(osc)) == pytest.approx(beta_y / beta, rel=1e-10, abs=1e-13)
+
+    smooth = ExactBallistic(lambda al: 0.02 + 0.01 * jnp.sin(al) + 0.003 * jnp.exp(jnp.cos(al)))
+    smooth_np = lambda al: 0.02 + 0.01 * np.sin(al) + 0.003 * np.exp(np.cos(al))  # noqa: E731
+    beta = _time_average(lambda al, u, lo, hi: smooth_np(al), *consts)
+    beta_y = _time_average(lambda al, u, lo, hi: smooth_np(al) * (u - lo) / (hi - lo), *consts)
+    assert float(smooth.mean(osc)) == pytest.approx(beta, rel=1e-11, abs=0)
+    assert float(smooth.swing_mean(osc)) == pytest.approx(beta_y / beta, rel=1e-10, abs=1e-13)
+
+
+def test_series_and_exact_model_of_the_same_polynomial_agree():
+    """Eq. (6) and the binomial shift of ⟨y^j⟩ against quadrature of the same β(α), on a batch
+    (jit): means, swing means, and the plain ⟨y⟩ that `descent` takes from the same call."""
+    al, R, G, a = (jnp.asarray(v) for v in zip(*CASES))
+    osc = Oscillation.from_alpha_max(al, R, G, a)
+    series = CosSeries(COEFFS)
+    exact = ExactBallistic(lambda alpha: jnp.polyval(jnp.asarray(COEFFS[::-1]), jnp.cos(alpha)))
+    both = eqx.filter_jit(lambda o, s, e: (s.mean(o), e.mean(o), s.swing_means(o), e.swing_means(o)))
+    m_s, m_e, (mu_s, y_s), (mu_e, y_e) = both(osc, series, exact)
+    np.testing.assert_allclose(m_s, m_e, rtol=1e-12, atol=0)
+    np.testing.assert_allclose(mu_s, mu_e, rtol=1e-12, atol=1e-14)
+    np.testing.assert_allclose(y_s, y_e, rtol=1e-13, atol=0)
+    # `descent.mean_swing` is the model's swing mean (both eager: the same operations).
+    np.testing.assert_array_equal(descent.mean_swing(osc, "drag", series), series.swing_mean(osc))
+    np.testing.assert_array_equal(descent.mean_swing(osc, "drag", exact), exact.swing_mean(osc))
+    np.testing.assert_array_equal(descent.mean_swing(osc, "article"), exact.swing_means(osc)[1])  # w = 1
+
+
+def test_gradient_reaches_the_coefficients():
+    """β̄ is linear in the coefficients: dβ̄/da_σi = ⟨cosⁱα⟩ (coeffs an array leaf, traced)."""
+    osc = _oscillation(CASES[1])
+    grad = jax.grad(lambda c: CosSeries(c).mean(osc))(jnp.asarray(COEFFS))
+    np.testing.assert_allclose(grad, osc.mean_cos_powers(COEFFS.size - 1), rtol=1e-13, atol=1e-16)
+
+
+@pytest.mark.parametrize("model", [CosSeries(COEFFS), CosSeries(SAT.ballistic_coeffs),
+                                   ExactBallistic(lambda al: aero.box_ballistic_coefficient(al, 0.1, 0.34, 2.0))],
+                         ids=["series", "satellite", "box"])
+def test_beta_of_the_flow_direction_is_beta_of_alpha(model):
+    alpha = jnp.linspace(0.0, np.pi, 13)
+    for phi in (0.0, 0.7, -2.5):
+        e_V = (jnp.cos(alpha), jnp.sin(alpha) * np.cos(phi), jnp.sin(alpha) * np.sin(phi))
+        np.testing.assert_allclose(model.of_flow(e_V), model(alpha), rtol=1e-13, atol=1e-16)
+    if isinstance(model, CosSeries):
+        np.testing.assert_allclose(model(alpha), np.polynomial.polynomial.polyval(np.cos(alpha), np.asarray(model.coeffs)),
+                                   rtol=1e-14, atol=1e-17)
+
+
+def test_default_is_the_satellites_series_and_records_describe():
+    default = ballistic_model(SAT)
+    assert isinstance(default, CosSeries) and isinstance(default, BallisticModel)
+    np.testing.assert_array_equal(default.coeffs, SAT.ballistic_coeffs)
+    np.testing.assert_array_equal(default(jnp.array([0.3, 2.0])), SAT.ballistic_coefficient(jnp.array([0.3, 2.0])))
+    exact = ExactBallistic(_poly)
+    assert ballistic_model(SAT, exact) is exact
+    series_rec, exact_rec = json.loads(json.dumps(default.describe())), json.loads(json.dumps(exact.describe()))
+    assert "eq. (6)" in series_rec["beta"] and series_rec["coeffs"] == np.asarray(SAT.ballistic_coeffs).tolist()
+    assert "exact quadrature" in exact_rec["beta"] and exact_rec["fn"].endswith("_poly")
+    assert nj.CosSeries is CosSeries and nj.ExactBallistic is ExactBallistic and nj.BallisticModel is BallisticModel
+
+
+def test_exact_model_fingerprint_is_stable():
+    """The checkpoint stamp of an exact model holds the function's code, not its address."""
+    make = lambda: ExactBallistic(lambda alpha: aero.box_ballistic_coefficient(alpha, 0.1, 0.34, 2.0))  # noqa: E731
+    a, b = _io.fingerprint(make()), _io.fingerprint(make())
+    assert a == b and " at 0x" not in json.dumps(a)
+    other = _io.fingerprint(ExactBallistic(lambda alpha: aero.box_ballistic_coefficient(alpha, 0.1, 0.3, 2.0)))
+    assert other != a
+
+
+def test_bad_input_names_the_argument():
+    osc = _oscillation(CASES[1])
+    with pytest.raises(ValueError, match=r"ballistic must be a BallisticModel.*CosSeries\(coeffs\)"):
+        descent.mean_swing(osc, "drag", SAT.ballistic_coeffs)  # the old positional coeffs
+    with pytest.raises(ValueError, match=r"ballistic must be a BallisticModel.*ExactBallistic\(fn\)"):
+        ballistic_model(SAT, _poly)  # the old beta_fn
+    with pytest.raises(ValueError, match="coupling='drag' needs the β model"):
+        descent.mean_swing(osc, "drag")
+    with pytest.raises(ValueError, match="coupling='drag' needs the β model"):
+        descent.track(osc, jnp.array([-3e-5, -4e-5]), "drag")
+    with pytest.raises(ValueError, match="where: ballistic must be"):
+        check_model("series", "where: ballistic")
+    with pytest.raises(ValueError, match="CosSeries: coeffs must be a non-empty 1-D array"):
+        CosSeries(np.ones((2, 3)))
+    with pytest.raises(ValueError, match="CosSeries: coeffs must be finite"):
+        CosSeries([1.0, np.nan])
+    with pytest.raises(ValueError, match="ExactBallistic: fn must be a function"):
+        ExactBallistic(3.0)
+    smp = nj.SeparationSampler(nj.NormalRates.article(np.deg2rad(1.0)))
+    with pytest.raises(ValueError, match="separation_study: ballistic must be a BallisticModel"):
+        monte_carlo.separation_study(SAT, smp, jax.random.PRNGKey(0), 10, ballistic=_poly, progress=False)
+    with pytest.raises(ValueError, match="descent_study: ballistic must be a BallisticModel"):
+        monte_carlo.descent_study(SAT, smp, jax.random.PRNGKey(0), 10, ballistic=SAT.ballistic_coeffs, progress=False)
+
+
+def test_study_with_an_exact_model():
+    """A study averages the exact model by quadrature and says so in its provenance; the exact
+    model of the satellite's own series gives the series' β̄ (to the quadrature's rounding)."""
+    smp = nj.SeparationSampler(nj.NormalRates.article(np.deg2rad(1.0)))
+    own = ExactBallistic(lambda alpha: jnp.polyval(SAT.ballistic_coeffs[::-1], jnp.cos(alpha)))
+    key = jax.random.PRNGKey(4)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # the closed form at 380 km is below validity.MIN_RATIO
+        exact = monte_carlo.separation_study(SAT, smp, key, 64, ballistic=own, progress=False)
+        series = monte_carlo.separation_study(SAT, smp, key, 64, progress=False)
+    assert exact.provenance["inputs"]["beta"]["model"] == "ExactBallistic"
+    assert series.provenance["inputs"]["beta"]["model"] == "CosSeries"
+    np.testing.assert_array_equal(exact.samples["alpha_max"], series.samples["alpha_max"])
+    np.testing.assert_allclose(exact.samples["beta_bar"], series.samples["beta_bar"], rtol=1e-10)
