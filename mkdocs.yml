@@ -38,6 +38,7 @@ nav:
       - mesh: api/mesh.md
       - aero: api/aero.md
       - satellite: api/satellite.md
+      - ballistic: api/ballistic.md
       - presets: api/presets.md
       - motion: api/motion.md
       - rigid_body: api/rigid_body.md
