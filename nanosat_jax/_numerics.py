@@ -108,6 +108,7 @@ def bracketed_root(
     xtol: float = 0.0,
     rising_lo: Callable[[Array], Array] | None = None,
     unroll: bool = False,
+    probe_hi: bool = False,
 ) -> Root:
     """A root of an increasing residual in [lo, hi] by safeguarded Newton/Halley and bisection.
 
@@ -134,17 +135,25 @@ def bracketed_root(
             below the root and the smallest root is wanted).
         unroll: trips as straight-line code (XLA:CPU then keeps the state of the whole search in
             registers inside one fused kernel) instead of a `fori_loop`.
+        probe_hi: trip 0 evaluates ``hi`` instead of ``x0`` and trip 1 starts from ``x0``. Where
+            p(hi) is still below (no root in the bracket), ``lo`` moves to ``hi`` and the value is
+            ``hi`` exactly: a caller learns that from the search itself rather than from an
+            extra evaluation of the residual (which, for a costly residual, is a second copy
+            of it to compile). Takes one of the ``n_iter`` trips.
 
     Returns:
         `Root` (value, converged): the value carries no gradient.
     """
     below_fn = (lambda p: p < 0) if rising_lo is None else rising_lo
     x, lo, hi = (_SG(jnp.asarray(v, jnp.float64)) for v in jnp.broadcast_arrays(x0, lo, hi))
+    x0 = x
     slack = _ULPS * jnp.maximum(jnp.abs(lo), jnp.abs(hi))  # a few ulps of the bracket's scale
     freeze = xtol > 0  # with xtol = 0 a converged step is exactly zero and leaves x as it is anyway
 
-    def body(_, state):
+    def body(i, state):
         x, lo, hi, done = state
+        if probe_hi:
+            x = jnp.where(i == 0, hi, x)
         out = residual(x)
         p, dp = out[0], out[1]
         below = below_fn(p)
@@ -160,6 +169,10 @@ def bracketed_root(
         inside = (xn >= lo - slack) & (xn <= hi + slack) & ok
         x_new = jnp.where(inside, jnp.clip(xn, lo, hi), 0.5 * (lo + hi))
         converged = (inside & (jnp.abs(xn - x) <= xtol)) | (hi - lo <= xtol)
+        if probe_hi:
+            # After the probe: x0 where the bracket still holds a root, else hi (lo = hi there).
+            x_new = jnp.where(i == 0, jnp.where(below, hi, x0), x_new)
+            converged = converged & (i > 0) | (below & (i == 0))
         if freeze:
             x_new = jnp.where(done, x, x_new)
             converged = converged | done

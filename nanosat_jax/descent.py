@@ -35,7 +35,7 @@ import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
-from jaxtyping import Array, ArrayLike, Float
+from jaxtyping import Array, ArrayLike, Bool, Float
 
 from ._numerics import bracketed_root, nan_if_any, safe_div, safe_sqrt
 from ._xla_cpu import sincos
@@ -183,10 +183,12 @@ def alpha_max_path(
     G: Float[ArrayLike, "..."],
     a: Float[ArrayLike, "h ..."],
     coupling: Coupling = "drag",
+    *,
     ballistic: BallisticModel | None = None,
     substeps: int = 1,
     action0: Float[ArrayLike, "..."] | None = None,
     newton: int = 2,
+    over_top: Bool[ArrayLike, "..."] | None = None,
 ) -> Float[Array, "h ..."]:
     """α_max (rad) at each restoring coefficient a[k] (s⁻², < 0), starting from α_max0 at a[0].
 
@@ -210,6 +212,11 @@ def alpha_max_path(
     grid). Differentiable: through the fixed RK4 steps, and where a correction moved α_max, by the
     implicit derivative of J(α_max; R, G, a) = J(L) (exact for the value returned; a crossing's
     α_max jump itself has no meaningful derivative).
+
+    ``over_top`` (with ``action0``) marks samples that start rotating through 180° rather than
+    librating: their path is the constant-action capture at every a[k] with J = action0 (no
+    drift), π while J exceeds the action of every libration there. They join the bracketed
+    solve's subsets, so the capture is the same compiled solve.
     """
     if substeps < 1 or newton < 0:
         raise ValueError(f"need substeps >= 1 and newton >= 0, got {substeps}, {newton}")
@@ -218,7 +225,10 @@ def alpha_max_path(
     al0, R, G = jnp.broadcast_arrays(*(jnp.asarray(v, jnp.float64) for v in (alpha_max0, R, G)))
     L = jnp.log(jnp.maximum(jnp.abs(a), 1e-300))
     correct = action0 is not None and newton > 0
+    if over_top is not None and not correct:
+        raise ValueError("alpha_max_path: over_top needs action0 and newton >= 1")
     J0 = jnp.broadcast_to(jnp.asarray(action0 if correct else 0.0, jnp.float64), al0.shape)
+    top = jnp.zeros(al0.shape, bool) if over_top is None else jnp.broadcast_to(jnp.asarray(over_top, bool), al0.shape)
     rates = lambda al, Lk: _rates(al, Lk, R, G, coupling, ballistic)
     hi_al = ALPHA_MAX_CEILING
 
@@ -249,9 +259,11 @@ def alpha_max_path(
     k_resolve = max(1, min(n_all, 16 + n_all // 64))
 
     def interval(carry, ends):
-        al, J = carry
+        start, J = carry
         L0, L1 = ends
-        start, J_start = al, J
+        J_start = J
+        # An over-the-top sample's drift path is unused: it runs from π/2, where it stays finite.
+        al = jnp.where(top, 0.5 * jnp.pi, start)
         h = (L1 - L0) / substeps
 
         def rk4(j, state):
@@ -277,7 +289,7 @@ def alpha_max_path(
             # the interval with m > _M_NEAR get the action integrals (the costly part), gathered
             # into subsets, so a sample's result never depends on the others in the batch.
             al_s, a_s, J_s = jax.lax.stop_gradient((al, a_end, J))
-            near = Oscillation.from_alpha_max(al_s, Rs, Gs, a_s).m > _M_NEAR
+            near = (Oscillation.from_alpha_max(al_s, Rs, Gs, a_s).m > _M_NEAR) & ~top
             fixed, unsettled = _on_subsets(newton_steps, near, k_newton, (al_s, jnp.zeros(al.shape, bool)),
                                            al_s, Rs, Gs, a_s, J_s)
             # A swing that starts the interval within ~1e-3 rad of a separatrix can send an RK4
@@ -285,30 +297,34 @@ def alpha_max_path(
             # its J drift, integrated along the same stages, is lost too: J is held over this
             # one interval.
             lost = (al_s <= 0.0) | (al_s >= hi_al)
-            J = jnp.where(lost, J_start, J)
+            J = jnp.where(lost | top, J_start, J)
             # The samples Newton did not settle get the bracketed solve, a few at a time (rare per
             # interval): the batch pays for the subset only.
-            (fixed,) = _on_subsets(constant_action, lost | unsettled, k_resolve, (fixed,),
+            (fixed,) = _on_subsets(constant_action, lost | unsettled | top, k_resolve, (fixed,),
                                    *jax.lax.stop_gradient((start, Rs, Gs, -jnp.exp(L0), a_s, J)))
             al = _on_action(al, fixed, R, G, a_end, J)
+            # π for a sample still over the top (J above every libration's action at a_end).
+            out = jnp.where(top & (fixed >= hi_al), jnp.pi, al)
+            return (al, J), out
         return (al, J), al
 
-    _, path = jax.lax.scan(interval, (al0, J0), (L[:-1], L[1:]))
-    return jnp.concatenate([al0[None], path])
+    _, path = jax.lax.scan(interval, (jnp.where(top, hi_al, al0), J0), (L[:-1], L[1:]))
+    return jnp.concatenate([jnp.where(top, jnp.pi, al0)[None], path])
 
 
 def track(
     osc0: Oscillation,
     a: Float[ArrayLike, "h ..."],
     coupling: Coupling = "drag",
+    *,
     ballistic: BallisticModel | None = None,
     substeps: int = 1,
 ) -> Oscillation:
     """The oscillations at each a[k] (leading axis) descending from ``osc0`` at a[0].
 
     Librating samples follow `alpha_max_path`; samples that reach 180° at the start (planar
-    rotation over the top) follow the constant-J solve `at_altitude` (evaluated only
-    when some are present). Unstable satellites (a ≥ 0) stay unstabilized. ``ballistic``: as in
+    rotation over the top) are captured by the constant-J solve (``over_top`` of
+    `alpha_max_path`; its cost follows their number). Unstable satellites (a ≥ 0) stay unstabilized. ``ballistic``: as in
     `alpha_max_path` (e.g. ``CosSeries(satellite.ballistic_coeffs)``; required for "drag").
     """
     a = jnp.asarray(a, jnp.float64)
@@ -316,16 +332,10 @@ def track(
         a = a.reshape(a.shape + (1,) * jnp.ndim(osc0.R))
     librating = osc0.stabilized
     al0 = jnp.where(librating, osc0.alpha_max, 0.5 * jnp.pi)  # keeps the unused paths finite
-    J0 = osc0.action()
-    alpha = alpha_max_path(al0, osc0.R, osc0.G, a, coupling, ballistic, substeps, J0)
-
-    def rotating(alpha):
-        captured = jax.vmap(lambda ak: at_altitude(osc0, ak, n_iter=40, action=J0).alpha_max)(a)
-        return jnp.where(librating, alpha, captured)
-
-    alpha = jax.lax.cond(jnp.any(osc0.restoring & ~librating), rotating, lambda x: x, alpha)
+    alpha = alpha_max_path(al0, osc0.R, osc0.G, a, coupling, ballistic=ballistic, substeps=substeps,
+                           action0=osc0.action(), over_top=osc0.restoring & ~librating)
     osc = Oscillation.from_alpha_max(alpha, osc0.R, osc0.G, a)
-    # at_altitude reports a still-rotating sample as α_max = π exactly.
+    # A still-rotating sample's α_max is π exactly.
     return eqx.tree_at(lambda o: o.stabilized, osc, osc.stabilized & (alpha < jnp.pi))
 
 
@@ -344,8 +354,10 @@ def at_altitude(
     trips, started from ``alpha_max_guess`` (rad; e.g. the previous altitude's solution when
     tracking a descent, which needs only a few trips) or else the planar eq. (8) series;
     ``action`` may pass J0 = osc.action() (s⁻¹) when it is already known. The gradient is
-    implicit (last Newton step with stopped derivative). If J0 exceeds the action of every
-    libration at a_new (tumbling over 180°), α_max = π and ``stabilized`` is False.
+    the implicit one of J(α_max; a_new, R, G) = J0 (no differentiation through the trips). If
+    J0 exceeds the action of every libration at a_new (tumbling over 180°), α_max = π and
+    ``stabilized`` is False. The search, its ceiling test included, is the only action
+    evaluation in the compiled value (one copy of J; the derivative adds one).
     """
     J0 = osc.action() if action is None else jnp.asarray(action, jnp.float64)
     a_new = jnp.asarray(a_new, jnp.float64)
@@ -366,19 +378,33 @@ def at_altitude(
     # p ≤ 0 moves lo: below the steady-coning angle J is flat at 0, so J0 = 0 converges to that
     # angle (the zero-amplitude libration) rather than to α_max = 0.
     x0 = jnp.clip(jax.lax.stop_gradient(guess), 1e-300, hi_al)
-    root = bracketed_root(resid_and_slope, x0, jnp.zeros_like(x0), jnp.full_like(x0, hi_al), n_iter=n_iter,
-                          rising_lo=lambda p: p <= 0)
-    x = root.value
-    # One action evaluation, stacked on a trailing axis, gives the residual at the root (with
-    # gradients w.r.t. R, G, a_new, J0, for the implicit step) and J at the ceiling (tumbling).
-    two = lambda v, w: jnp.stack([v, w], axis=-1)  # noqa: E731
-    p2, dp2 = _action_residual(two(x, jnp.full_like(x, hi_al)), two(R, Rs), two(G, Gs), two(a_s, a_ss), two(J0, J0s))
-    p, dp = p2[..., 0], jax.lax.stop_gradient(dp2[..., 0])
-    x = jnp.clip(x - safe_div(p, dp), 0.0, hi_al)
-    tumbling = jax.lax.stop_gradient(p2[..., 1]) < 0
+    # Trip 0 probes the ceiling: J0 above the action of every libration at a_new leaves the
+    # root at the ceiling exactly (tumbling), with no evaluation of J beyond the search's own.
+    root = bracketed_root(resid_and_slope, x0, jnp.zeros_like(x0), jnp.full_like(x0, hi_al), n_iter=n_iter + 2,
+                          rising_lo=lambda p: p <= 0, probe_hi=True)
+    tumbling = root.value >= hi_al
+    x = _on_root(root.value, R, G, a_s, J0)
     new = Oscillation.from_alpha_max(x, R, G, a_s)
     stab = new.stabilized & ok & ~tumbling & osc.restoring
     return eqx.tree_at(lambda o: (o.restoring, o.stabilized), new, (ok & osc.restoring, stab))
+
+
+@jax.custom_jvp
+def _on_root(x, R, G, a1, J1):
+    """The root x (rad) of J(x; R, G, a1) = J1, found without gradients, with the implicit
+    derivative dx = (dJ1 − ∂J/∂(R, G, a1)·d(R, G, a1)) / (∂J/∂x): only a derivative evaluates
+    the action again (the value needs no copy of it beyond the search's)."""
+    return x
+
+
+@_on_root.defjvp
+def _on_root_jvp(primals, tangents):
+    x, R, G, a1, J1 = primals
+    _, dR, dG, da1, dJ1 = tangents
+    x = jax.lax.stop_gradient(x)
+    (_, slope), (dr, _) = jax.jvp(lambda R, G, a1, J1: _action_residual(x, R, G, a1, J1), (R, G, a1, J1),
+                                  (dR, dG, da1, dJ1))
+    return x, -safe_div(dr, slope)
 
 
 def alpha_max_at_altitude(

@@ -122,7 +122,7 @@ def descent_outputs(
         osc0 = full_model.handover(rb, traj.final)
         extra = {"full_alpha_max": traj.alpha_max, "full_beta_bar": traj.beta_bar}
     a = satellite.restoring_coefficient(H, atmosphere)
-    osc = descent.track(osc0, a, coupling, ballistic, substeps)
+    osc = descent.track(osc0, a, coupling, ballistic=ballistic, substeps=substeps)
     alpha_max, beta, stabilized = osc.alpha_max, ballistic.mean(osc), osc.stabilized
     rate = 2.0 * beta * (dynamic_pressure(H, atmosphere) * circular_velocity(H) / gravity(H))
     inv = 1.0 / rate

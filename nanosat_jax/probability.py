@@ -246,27 +246,19 @@ def _alpha_max_end(wt, cos_psi, sin_psi, alpha0, R, a_path, coupling, ballistic,
     osc0 = Oscillation.from_initial_state(alpha0, wt * cos_psi, wt * sin_psi, R, a_path[0])
     if not separatrix:
         return descent.alpha_max_path(jnp.minimum(osc0.alpha_max, descent.ALPHA_MAX_CEILING), R, osc0.G, a_path, coupling,
-                                      ballistic)[-1]
+                                      ballistic=ballistic)[-1]
     return _descend(osc0, a_path, coupling, ballistic)
 
 
 def _descend(osc0: Oscillation, a_path, coupling, ballistic):
     """α_max (rad) at a_path[-1] (s⁻²) after the descent from ``osc0`` at a_path[0], per draw, as
     `descent.track` at its last height: librating draws on `descent.alpha_max_path`, corrected on
-    J near separatrix crossings (implicit derivative); draws over the top at separation by the
-    constant-J capture `descent.at_altitude` (implicit derivative; evaluated only when some
-    are present; π where still over the top)."""
-    R, G = osc0.R, osc0.G
+    J near separatrix crossings, and draws over the top at separation captured at constant J
+    (``over_top``; π where still over the top); implicit derivatives for both."""
     lib = osc0.stabilized
     al0 = jnp.where(lib, osc0.alpha_max, 0.5 * jnp.pi)
-    J0 = osc0.action()
-    end = descent.alpha_max_path(al0, R, G, a_path, coupling, ballistic, action0=J0)[-1]
-
-    def capture(end):
-        captured = descent.at_altitude(osc0, a_path[-1], n_iter=40, action=J0).alpha_max
-        return jnp.where(lib, end, captured)
-
-    return jax.lax.cond(jnp.any(osc0.restoring & ~lib), capture, lambda x: x, end)
+    return descent.alpha_max_path(al0, osc0.R, osc0.G, a_path, coupling, ballistic=ballistic, action0=osc0.action(),
+                                  over_top=osc0.restoring & ~lib)[-1]
 
 
 def _restoring_path(satellite, H, H_star, atmosphere, n_heights):
@@ -583,7 +575,7 @@ def _indicator_block_descent(satellite, states, alpha_star, heights, atmosphere,
     a = satellite.restoring_coefficient(heights, atmosphere)
     osc0 = states.oscillation(satellite, heights[0], atmosphere, a=a[0])
     ballistic = ballistic_model(satellite)
-    osc = descent.track(osc0, a, coupling, ballistic)
+    osc = descent.track(osc0, a, coupling, ballistic=ballistic)
     end = jax.tree.map(lambda x: x[-1], osc)
     amax = end.alpha_max
     return (amax <= alpha_star).astype(jnp.float64), ballistic.mean(end), amax

@@ -106,7 +106,7 @@ def test_swings_starting_at_the_separatrix_follow_the_action():
 @functools.partial(jax.jit, static_argnums=3)
 def _drag_path(al0, R, G, substeps):
     osc0 = Oscillation.from_alpha_max(al0, R, G, A_PATH[0])
-    return descent.alpha_max_path(al0, R, G, A_PATH, "drag", CosSeries(SAT.ballistic_coeffs), substeps=substeps,
+    return descent.alpha_max_path(al0, R, G, A_PATH, "drag", ballistic=CosSeries(SAT.ballistic_coeffs), substeps=substeps,
                                   action0=osc0.action())
 
 
