@@ -114,8 +114,8 @@ def study_vs_core(sat, smp, key, n, H=380e3):
     inputs = jax.block_until_ready((states.alpha0, alpha_dot0, omega_perp0, R, a, sat.ballistic_coeffs))
     runs = {
         "core": lambda: core(*inputs),
-        "study": lambda: monte_carlo.separation_study(sat, smp, key, n, H, atm, progress=False).summary,
-        "study_keep_none": lambda: monte_carlo.separation_study(sat, smp, key, n, H, atm, progress=False, keep=()).summary,
+        "study": lambda: monte_carlo.separation_study(sat, smp, key, n, H=H, atmosphere=atm, progress=False).summary,
+        "study_keep_none": lambda: monte_carlo.separation_study(sat, smp, key, n, H=H, atmosphere=atm, progress=False, keep=()).summary,
     }
     out = {}
     for name, run in runs.items():
@@ -124,7 +124,7 @@ def study_vs_core(sat, smp, key, n, H=380e3):
         for name, run in runs.items():
             _, t = timed(run)
             out[name] = min(out.get(name, np.inf), t)
-    study = monte_carlo.separation_study(sat, smp, key, n, H, atm, progress=False)
+    study = monte_carlo.separation_study(sat, smp, key, n, H=H, atmosphere=atm, progress=False)
     core_alpha = np.asarray(core(*inputs)[0])
     result = {"samples": n, "seconds": out, "samples_per_s": {k: n / t for k, t in out.items()},
               "ratio_study_to_core": out["core"] / out["study"], "ratio_study_keep_none_to_core": out["core"] / out["study_keep_none"],

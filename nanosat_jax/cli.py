@@ -217,7 +217,8 @@ def separation(args) -> int:
     config, (sat, atm, ballistic, key), out, ckpt = _study_setup(args, "separation")
     study = config["study"]
     res = _run_study(args, lambda: monte_carlo.separation_study(
-        sat, cfg.sampler(config), key, study["n"], study["altitude_km"] * 1e3, atm, ballistic, progress=not args.quiet,
+        sat, cfg.sampler(config), key, study["n"], H=study["altitude_km"] * 1e3, atmosphere=atm, ballistic=ballistic,
+        progress=not args.quiet,
         checkpoint_dir=ckpt, max_samples=None if args.allow_huge else monte_carlo.MAX_SAMPLES,
         model=_model(args, config), keep=() if args.no_samples else None,
     ))  # fmt: skip
@@ -248,8 +249,9 @@ def _descent(args, config, sat, atm, ballistic, key, sampler, ckpt):
 
     study, d = config["study"], config["descent"]
     return _run_study(args, lambda: monte_carlo.descent_study(
-        sat, sampler, key, study["n"], study["altitude_km"] * 1e3, d["H_end_km"] * 1e3, d["dH_km"] * 1e3,
-        [h * 1e3 for h in d["report_heights_km"]], atm, ballistic, progress=not args.quiet, checkpoint_dir=ckpt,
+        sat, sampler, key, study["n"], H0=study["altitude_km"] * 1e3, H_end=d["H_end_km"] * 1e3, dH=d["dH_km"] * 1e3,
+        report_heights=[h * 1e3 for h in d["report_heights_km"]], atmosphere=atm, ballistic=ballistic,
+        progress=not args.quiet, checkpoint_dir=ckpt,
         solar_activity=cfg.solar_activity(config), max_samples=None if args.allow_huge else monte_carlo.MAX_SAMPLES,
         model=_model(args, config), keep=() if getattr(args, "no_samples", False) else None,
     ))  # fmt: skip

@@ -67,7 +67,7 @@ def run(
     t = time.perf_counter()
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")  # reported in the summary and printed by the CLI
-        sep = monte_carlo.separation_study(satellite, sampler, key, n, H, atmosphere, progress=progress)
+        sep = monte_carlo.separation_study(satellite, sampler, key, n, H=H, atmosphere=atmosphere, progress=progress)
     timings["separation_closed_form_s"] = time.perf_counter() - t
 
     # 2. Brute force on the first draws: eq. (1) (same model) and the full model (what flies).
@@ -94,7 +94,8 @@ def run(
     report = (H, H_end_km * 1e3)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")  # the same validity warning as the separation's
-        des = monte_carlo.descent_study(satellite, sampler, key, n, H, H_end_km * 1e3, dH, report, atmosphere, progress=progress)
+        des = monte_carlo.descent_study(satellite, sampler, key, n, H0=H, H_end=H_end_km * 1e3, dH=dH,
+                                        report_heights=report, atmosphere=atmosphere, progress=progress)
     timings["descent_s"] = time.perf_counter() - t
 
     # 4. P(α_max ≤ α*) and its derivative with respect to the static margin Δ/l (m0 = −2Δ/l).

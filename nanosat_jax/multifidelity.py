@@ -70,7 +70,7 @@ from __future__ import annotations
 import dataclasses
 import math
 import time
-from typing import Callable, Sequence
+from typing import Sequence
 
 import equinox as eqx
 import jax
@@ -79,6 +79,7 @@ import numpy as np
 from jaxtyping import Array, ArrayLike, Float, PRNGKeyArray
 
 from . import _checks, full_model, monte_carlo, probability
+from .ballistic import BallisticModel
 from .full_model import FullModel
 from .probability import RateNoise
 from .sampling import SeparationStates
@@ -300,7 +301,7 @@ def smoothed_probability(
     n: int,
     model: FullModel = FullModel(),
     bandwidth: float = DEFAULT_BANDWIDTH,
-    beta_fn: Callable | None = None,
+    ballistic: BallisticModel | None = None,
 ) -> tuple[Array, Array]:
     """Smoothed multi-fidelity P(α_max ≤ α*) under the full model and its standard error.
 
@@ -327,7 +328,7 @@ def smoothed_probability(
     p = probability.probability_samples(satellite, draws, rates, alpha_star, H, atmosphere)
     sub = jax.tree.map(lambda x: x[:n], draws)
     states = SeparationStates(sub.omega(rates), sub.alpha0, sub.phi0, jnp.asarray(psi0, jnp.float64)[:n])
-    y_f = full_model.separation_outputs(satellite, states, H, atmosphere, beta_fn, model)["alpha_max"]
+    y_f = full_model.separation_outputs(satellite, states, H, atmosphere, ballistic, model)["alpha_max"]
     y_c = probability.oscillations(satellite, sub, rates, H, atmosphere).alpha_max
     d = jax.nn.sigmoid((alpha_star - y_f) / bandwidth) - jax.nn.sigmoid((alpha_star - y_c) / bandwidth)
     value = jnp.mean(p) + jnp.mean(d)
@@ -338,14 +339,14 @@ def smoothed_probability(
 
 # ----------------------------------------------------------------------- the two models
 @eqx.filter_jit
-def _closed_outputs(satellite, states, H, atmosphere, beta_fn):
-    out = monte_carlo.separation_outputs(satellite, states, H, atmosphere, beta_fn)
+def _closed_outputs(satellite, states, H, atmosphere, ballistic):
+    out = monte_carlo.separation_outputs(satellite, states, H, atmosphere, ballistic)
     return {k: out[k] for k in ("alpha_max", "beta_bar")}
 
 
 @eqx.filter_jit
-def _full_outputs(satellite, states, H, atmosphere, beta_fn, model):
-    out = full_model.separation_outputs(satellite, states, H, atmosphere, beta_fn, model)
+def _full_outputs(satellite, states, H, atmosphere, ballistic, model):
+    out = full_model.separation_outputs(satellite, states, H, atmosphere, ballistic, model)
     return {k: out[k] for k in ("alpha_max", "alpha_min", "beta_bar", "steps")}
 
 
@@ -372,7 +373,7 @@ def _timed(fn, batches) -> tuple[list, dict]:
 
 
 def evaluate_full(satellite, states: SeparationStates, H, atmosphere, model: FullModel = FullModel(),
-                  beta_fn: Callable | None = None, chunk: int = 256) -> tuple[dict[str, np.ndarray], dict]:
+                  ballistic: BallisticModel | None = None, chunk: int = 256) -> tuple[dict[str, np.ndarray], dict]:
     """The full model on ``states`` in chunks of ``chunk`` samples (the last padded): per-sample
     ``alpha_max``, ``alpha_min`` (rad), ``beta_bar`` (m²/kg), ``steps``, and the timing
     {compile_s, run_s, samples_evaluated, s_per_sample} (wall clock, s)."""
@@ -380,13 +381,13 @@ def evaluate_full(satellite, states: SeparationStates, H, atmosphere, model: Ful
     n = int(states.alpha0.shape[0])
     padded = monte_carlo._pad(states, -(-n // chunk) * chunk)
     H = jnp.asarray(H, jnp.float64)
-    batches = [(satellite, jax.tree.map(lambda x: x[i : i + chunk], padded), H, atmosphere, beta_fn, model)
+    batches = [(satellite, jax.tree.map(lambda x: x[i : i + chunk], padded), H, atmosphere, ballistic, model)
                for i in range(0, n, chunk)]
     outs, timing = _timed(_full_outputs, batches)
     return {k: np.concatenate([np.asarray(o[k]) for o in outs])[:n] for k in outs[0]}, timing
 
 
-def evaluate_closed(satellite, sampler, key: PRNGKeyArray, N: int, H, atmosphere, beta_fn: Callable | None = None):
+def evaluate_closed(satellite, sampler, key: PRNGKeyArray, N: int, H, atmosphere, ballistic: BallisticModel | None = None):
     """The closed form on the first N draws of the studies' block stream (`monte_carlo.sample_block`).
 
     Returns (outputs {alpha_max (rad), beta_bar (m²/kg)} of shape (N,), timing as `evaluate_full`,
@@ -398,7 +399,7 @@ def evaluate_closed(satellite, sampler, key: PRNGKeyArray, N: int, H, atmosphere
     size = monte_carlo.BLOCK if blocks > 1 else N
     H = jnp.asarray(H, jnp.float64)
     states = [monte_carlo.sample_block(sampler, key, b, size) for b in range(blocks)]
-    outs, timing = _timed(_closed_outputs, [(satellite, s, H, atmosphere, beta_fn) for s in states])
+    outs, timing = _timed(_closed_outputs, [(satellite, s, H, atmosphere, ballistic) for s in states])
     out = {k: np.concatenate([np.asarray(o[k]) for o in outs])[:N] for k in outs[0]}
     return out, timing, states
 
@@ -456,7 +457,7 @@ def separation_estimates(
     model: FullModel = FullModel(),
     alpha_star: float | Sequence[float] = (),
     percentiles: Sequence[float] = (50.0, 90.0),
-    beta_fn: Callable | None = None,
+    ballistic: BallisticModel | None = None,
     weight: str = "difference",
     chunk: int = 256,
 ) -> SeparationEstimates:
@@ -479,11 +480,11 @@ def separation_estimates(
     weight = _check_weight(weight)
     if not isinstance(model, FullModel):
         raise ValueError(f"model must be a full_model.FullModel, got {type(model).__name__}")
-    monte_carlo._check_study_inputs("separation_estimates", satellite, sampler, key, N, atmosphere, beta_fn, None,
+    monte_carlo._check_study_inputs("separation_estimates", satellite, sampler, key, N, atmosphere, ballistic, None,
                                     {"H": H})
-    closed, t_closed, blocks = evaluate_closed(satellite, sampler, key, N, H, atmosphere, beta_fn)
+    closed, t_closed, blocks = evaluate_closed(satellite, sampler, key, N, H, atmosphere, ballistic)
     first = jax.tree.map(lambda *x: jnp.concatenate(x)[:n], *blocks[: math.ceil(n / blocks[0].alpha0.shape[0])])
-    full, t_full = evaluate_full(satellite, first, H, atmosphere, model, beta_fn, chunk)
+    full, t_full = evaluate_full(satellite, first, H, atmosphere, model, ballistic, chunk)
     return SeparationEstimates(
         probability={a: probability_estimate(full["alpha_max"], closed["alpha_max"], a, weight) for a in stars},
         beta_bar=mean(full["beta_bar"], closed["beta_bar"], weight),
