@@ -109,6 +109,7 @@ def bracketed_root(
     rising_lo: Callable[[Array], Array] | None = None,
     unroll: bool = False,
     probe_hi: bool = False,
+    early_exit: bool = False,
 ) -> Root:
     """A root of an increasing residual in [lo, hi] by safeguarded Newton/Halley and bisection.
 
@@ -140,6 +141,9 @@ def bracketed_root(
             ``hi`` exactly: a caller learns that from the search itself rather than from an
             extra evaluation of the residual (which, for a costly residual, is a second copy
             of it to compile). Takes one of the ``n_iter`` trips.
+        early_exit: stop once every element has converged (needs ``xtol`` > 0; a `while_loop`
+            of at most ``n_iter`` trips): the cost follows the slowest element, not ``n_iter``.
+            The value is the same as with all trips (a converged element stays).
 
     Returns:
         `Root` (value, converged): the value carries no gradient.
@@ -179,7 +183,12 @@ def bracketed_root(
         return x_new, lo, hi, converged
 
     state = (x, lo, hi, jnp.zeros(x.shape, bool))
-    if unroll:
+    if early_exit:
+        if not freeze or unroll:
+            raise ValueError("bracketed_root: early_exit needs xtol > 0 and unroll=False")
+        _, state = jax.lax.while_loop(lambda c: (c[0] < n_iter) & ~jnp.all(c[1][3]),
+                                      lambda c: (c[0] + 1, body(c[0], c[1])), (0, state))
+    elif unroll:
         for i in range(n_iter):
             state = body(i, state)
     else:

@@ -60,7 +60,10 @@ ALPHA_MAX_CEILING = np.pi * (1.0 - 1e-9)
 """Largest α_max (rad) of a libration the descent solves return: the action's slope vanishes at π."""
 
 _M_NEAR = 0.5
-"""Newton-correct an interval's α_max on J when some sample ends with m above this."""
+"""Solve an interval's α_max on J for the samples that end it with m above this."""
+_SOLVE_XTOL = 1e-12
+"""A path's constant-action solve has converged once its Newton step is within this (rad): the
+step after it is then at rounding level (quadratic convergence)."""
 Coupling = Literal["drag", "article"]
 
 
@@ -187,7 +190,7 @@ def alpha_max_path(
     ballistic: BallisticModel | None = None,
     substeps: int = 1,
     action0: Float[ArrayLike, "..."] | None = None,
-    newton: int = 2,
+    n_iter: int = 40,
     over_top: Bool[ArrayLike, "..."] | None = None,
 ) -> Float[Array, "h ..."]:
     """α_max (rad) at each restoring coefficient a[k] (s⁻², < 0), starting from α_max0 at a[0].
@@ -201,14 +204,14 @@ def alpha_max_path(
     Where the motion crosses a separatrix (m → 1, e.g. from a near-180° swing into libration)
     dα_max/dL is unbounded and α_max jumps, while J(L) stays smooth. Given ``action0`` (J at
     a[0], rad/s; e.g. ``Oscillation.action()``), every sample that ends an interval with m > ½
-    therefore gets ``newton`` Newton steps on J(α_max; a) = J(L), each kept only where it lowers
-    the residual: the jump is solved rather than integrated. Samples it leaves unsettled
-    (|J residual| > 1e-10 J), or whose RK4 stages hit the bounds 0 or π (a start within ~1e-3 rad
-    of a separatrix; J is then held over that interval), get the bracketed constant-action solve
-    `at_altitude`. Both run on gathered subsets (n/8 and 16 + n/64 samples, as many trips as
-    needed), so the cost follows the samples near a separatrix and a sample's result does not
-    depend on the rest of the batch. Without ``action0`` the
-    path is the plain RK4 solution (errors near a separatrix crossing up to ~0.05 rad on a 2 km
+    therefore gets the bracketed constant-action solve of `at_altitude` on J(α_max; a) = J(L),
+    started from the RK4 result, so the jump is solved rather than integrated; so does every
+    sample whose RK4 stages hit the bounds 0 or π (a start within ~1e-3 rad of a separatrix;
+    J is then held over that interval), started from eq. (8). The solve runs on gathered
+    subsets of n/8 samples (as many trips as needed; each stops once its samples have
+    converged, at most ``n_iter`` Newton/bisection trips), so the cost follows the samples near a
+    separatrix and a sample's result does not depend on the rest of the batch. Without
+    ``action0`` the path is the plain RK4 solution (errors near a separatrix crossing up to ~0.05 rad on a 2 km
     grid). Differentiable: through the fixed RK4 steps, and where a correction moved α_max, by the
     implicit derivative of J(α_max; R, G, a) = J(L) (exact for the value returned; a crossing's
     α_max jump itself has no meaningful derivative).
@@ -218,15 +221,15 @@ def alpha_max_path(
     drift), π while J exceeds the action of every libration there. They join the bracketed
     solve's subsets, so the capture is the same compiled solve.
     """
-    if substeps < 1 or newton < 0:
-        raise ValueError(f"need substeps >= 1 and newton >= 0, got {substeps}, {newton}")
+    if substeps < 1 or n_iter < 1:
+        raise ValueError(f"need substeps >= 1 and n_iter >= 1, got {substeps}, {n_iter}")
     _check_ballistic(coupling, ballistic)
     a = jnp.asarray(a, jnp.float64)
     al0, R, G = jnp.broadcast_arrays(*(jnp.asarray(v, jnp.float64) for v in (alpha_max0, R, G)))
     L = jnp.log(jnp.maximum(jnp.abs(a), 1e-300))
-    correct = action0 is not None and newton > 0
+    correct = action0 is not None
     if over_top is not None and not correct:
-        raise ValueError("alpha_max_path: over_top needs action0 and newton >= 1")
+        raise ValueError("alpha_max_path: over_top needs action0")
     J0 = jnp.broadcast_to(jnp.asarray(action0 if correct else 0.0, jnp.float64), al0.shape)
     top = jnp.zeros(al0.shape, bool) if over_top is None else jnp.broadcast_to(jnp.asarray(over_top, bool), al0.shape)
     rates = lambda al, Lk: _rates(al, Lk, R, G, coupling, ballistic)
@@ -234,29 +237,16 @@ def alpha_max_path(
 
     Rs, Gs = jax.lax.stop_gradient((R, G))
 
-    def newton_steps(al, R, G, a1, J1):
-        # Trip 0 evaluates the RK4 result itself; each later trip a Newton trial from the best
-        # point so far, kept only where it lowers |residual|. One residual (one action) per
-        # compiled program, in a loop.
-        def trip(i, state):
-            al, r, slope = state
-            trial = jnp.where(i == 0, al, jnp.clip(al - safe_div(r, slope), 0.0, hi_al))
-            r_trial, s_trial = _action_residual(trial, R, G, a1, J1)
-            better = (i == 0) | (jnp.abs(r_trial) < jnp.abs(r))
-            return jnp.where(better, trial, al), jnp.where(better, r_trial, r), jnp.where(better, s_trial, slope)
-
-        zero = jnp.zeros_like(al)
-        al, r, _ = jax.lax.fori_loop(0, newton + 1, trip, (al, zero, zero))
-        return al, jnp.abs(r) > 1e-10 * jnp.abs(J1)
-
-    def constant_action(start, R, G, a0, a1, J1):
-        # The bracketed constant-action solve (40 action evaluations) from the interval's start.
+    def solve(from_rk4, guess, start, R, G, a0, a1, J1):
+        # The bracketed constant-action solve, from the RK4 result where it is usable, else from
+        # eq. (8) on the interval's start; it stops once every sample of the subset has converged.
+        guess = jnp.where(from_rk4, guess, alpha_max_eq8(jnp.minimum(start, hi_al), a0, a1, variant="series"))
         osc = Oscillation.from_alpha_max(start, R, G, a0)
-        return (jnp.clip(at_altitude(osc, a1, n_iter=40, action=J1).alpha_max, 0.0, hi_al),)
+        return (jnp.clip(at_altitude(osc, a1, n_iter=n_iter, alpha_max_guess=guess, action=J1,
+                                     xtol=_SOLVE_XTOL).alpha_max, 0.0, hi_al),)
 
     n_all = al0.size
-    k_newton = max(1, min(n_all, max(64, n_all // 8)))
-    k_resolve = max(1, min(n_all, 16 + n_all // 64))
+    k_solve = max(1, min(n_all, max(64, n_all // 8)))
 
     def interval(carry, ends):
         start, J = carry
@@ -288,20 +278,16 @@ def alpha_max_path(
             # Away from a separatrix the RK4 step is already accurate: only the samples that end
             # the interval with m > _M_NEAR get the action integrals (the costly part), gathered
             # into subsets, so a sample's result never depends on the others in the batch.
-            al_s, a_s, J_s = jax.lax.stop_gradient((al, a_end, J))
-            near = (Oscillation.from_alpha_max(al_s, Rs, Gs, a_s).m > _M_NEAR) & ~top
-            fixed, unsettled = _on_subsets(newton_steps, near, k_newton, (al_s, jnp.zeros(al.shape, bool)),
-                                           al_s, Rs, Gs, a_s, J_s)
+            al_s, a_s = jax.lax.stop_gradient((al, a_end))
+            near = Oscillation.from_alpha_max(al_s, Rs, Gs, a_s).m > _M_NEAR
             # A swing that starts the interval within ~1e-3 rad of a separatrix can send an RK4
-            # stage to the clip bounds (dα_max/dL is unbounded there), leaving Newton no basin;
-            # its J drift, integrated along the same stages, is lost too: J is held over this
-            # one interval.
-            lost = (al_s <= 0.0) | (al_s >= hi_al)
-            J = jnp.where(lost | top, J_start, J)
-            # The samples Newton did not settle get the bracketed solve, a few at a time (rare per
-            # interval): the batch pays for the subset only.
-            (fixed,) = _on_subsets(constant_action, lost | unsettled | top, k_resolve, (fixed,),
-                                   *jax.lax.stop_gradient((start, Rs, Gs, -jnp.exp(L0), a_s, J)))
+            # stage to the clip bounds (dα_max/dL is unbounded there), leaving the solve no
+            # usable start; its J drift, integrated along the same stages, is lost too: J is held
+            # over this one interval (and always for a sample over the top: no drift).
+            lost = (al_s <= 0.0) | (al_s >= hi_al) | top
+            J = jnp.where(lost, J_start, J)
+            (fixed,) = _on_subsets(solve, near | lost, k_solve, (al_s,),
+                                   *jax.lax.stop_gradient((~lost, al_s, start, Rs, Gs, -jnp.exp(L0), a_s, J)))
             al = _on_action(al, fixed, R, G, a_end, J)
             # π for a sample still over the top (J above every libration's action at a_end).
             out = jnp.where(top & (fixed >= hi_al), jnp.pi, al)
@@ -347,13 +333,15 @@ def at_altitude(
     n_iter: int = 16,
     alpha_max_guess: Float[ArrayLike, "..."] | None = None,
     action: Float[ArrayLike, "..."] | None = None,
+    xtol: float = 0.0,
 ) -> Oscillation:
     """The oscillation after a changes slowly to ``a_new`` (s⁻²) with R, G and J fixed (adiabatic).
 
     Solves J(α_max; a_new, R, G) = J0 by bracketed Newton in α_max ∈ [0, π) with ``n_iter``
     trips, started from ``alpha_max_guess`` (rad; e.g. the previous altitude's solution when
     tracking a descent, which needs only a few trips) or else the planar eq. (8) series;
-    ``action`` may pass J0 = osc.action() (s⁻¹) when it is already known. The gradient is
+    ``action`` may pass J0 = osc.action() (s⁻¹) when it is already known; with ``xtol`` (rad)
+    > 0 the search stops once every element's Newton step is within it. The gradient is
     the implicit one of J(α_max; a_new, R, G) = J0 (no differentiation through the trips). If
     J0 exceeds the action of every libration at a_new (tumbling over 180°), α_max = π and
     ``stabilized`` is False. The search, its ceiling test included, is the only action
@@ -381,7 +369,7 @@ def at_altitude(
     # Trip 0 probes the ceiling: J0 above the action of every libration at a_new leaves the
     # root at the ceiling exactly (tumbling), with no evaluation of J beyond the search's own.
     root = bracketed_root(resid_and_slope, x0, jnp.zeros_like(x0), jnp.full_like(x0, hi_al), n_iter=n_iter + 2,
-                          rising_lo=lambda p: p <= 0, probe_hi=True)
+                          xtol=xtol, rising_lo=lambda p: p <= 0, probe_hi=True, early_exit=xtol > 0)
     tumbling = root.value >= hi_al
     x = _on_root(root.value, R, G, a_s, J0)
     new = Oscillation.from_alpha_max(x, R, G, a_s)

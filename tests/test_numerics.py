@@ -50,6 +50,30 @@ def test_bracketed_root_flags_a_search_cut_short():
     assert np.all(np.asarray(ok))
 
 
+def test_bracketed_root_probe_and_early_exit():
+    """probe_hi: where the bracket holds no root the value is hi exactly; where it does, the root
+    (vs brentq). early_exit stops the loop without changing any element's value."""
+    M = jnp.linspace(0.1, 6.0, 23)
+    e = 0.6
+    hi = jnp.where(jnp.arange(M.size) % 3 == 0, 0.5 * M, 2 * np.pi)  # a third with the root above hi
+    resid = lambda E: _kepler(M, e)(E)[:2]  # noqa: E731
+    runs = [bracketed_root(resid, 0.25 * hi, jnp.zeros_like(M), hi, n_iter=40, xtol=1e-13, probe_hi=True,
+                           early_exit=early) for early in (False, True)]
+    np.testing.assert_array_equal(np.asarray(runs[0].value), np.asarray(runs[1].value))
+    np.testing.assert_array_equal(np.asarray(runs[0].converged), np.asarray(runs[1].converged))
+    x, none = np.asarray(runs[0].value), np.asarray(M) > np.asarray(hi) - e * np.sin(np.asarray(hi))
+    assert none.sum() >= 7 and np.all(np.asarray(runs[0].converged))
+    np.testing.assert_array_equal(x[none], np.asarray(hi)[none])
+    ref = np.array([brentq(lambda E: E - e * np.sin(E) - m, 0.0, h, xtol=1e-15) for m, h in
+                    zip(np.asarray(M)[~none], np.asarray(hi)[~none])])
+    np.testing.assert_allclose(x[~none], ref, rtol=0, atol=1e-14)
+    counted = []  # early exit: fewer trips than n_iter (the residual is evaluated once per trip)
+    count = lambda E: (jax.debug.callback(lambda: counted.append(1)), resid(E))[1]  # noqa: E731
+    bracketed_root(count, 0.25 * hi, jnp.zeros_like(M), hi, n_iter=40, xtol=1e-13, probe_hi=True, early_exit=True)
+    jax.effects_barrier()
+    assert 3 <= len(counted) < 20
+
+
 def test_bracketed_root_unrolled_equals_loop():
     M = jnp.linspace(0.1, 6.0, 17)
     resid = lambda E: _kepler(M, 0.5)(E)[:2]  # noqa: E731
