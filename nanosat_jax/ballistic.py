@@ -102,15 +102,32 @@ class CosSeries(BallisticModel):
         return {"model": "CosSeries", "beta": "eq. (6) on the cos-series", "coeffs": np.asarray(self.coeffs).tolist()}
 
 
+def _as_kinks(kinks):
+    from .closed_form.moments import check_kinks
+
+    return check_kinks(kinks, "ExactBallistic: kinks")
+
+
 class ExactBallistic(BallisticModel):
     """An exact β(α): ``fn`` maps α (rad, elementwise) to m²/kg; its averages are by quadrature.
 
     ``fn`` is a plain (non-array) leaf: `eqx.filter_jit` treats it as static (hashed by identity),
     and checkpoint stamps fingerprint its code and closure (`_io.fingerprint`), stable across runs.
     E.g. ``ExactBallistic(lambda alpha: aero.ballistic_coefficient(geo, alpha))``.
+
+    ``kinks``: the angles (rad, static, each in (0, π)) where β(α) has a kink (a jump in dβ/dα),
+    e.g. ``kinks=(math.pi / 2,)`` for a box (the end faces' |cos α|; `config` declares it). The
+    quadrature (`closed_form.moments.mean_value`) converges exponentially only for a β smooth
+    on the swing: an undeclared kink inside [α_min, α_max] costs accuracy, ~1e-5 relative in β̄
+    for a box swinging through 90°. A declared one splits the rule there (~1e-12 again) for the
+    swings that contain it; the others keep the unsplit rule, bitwise. A mesh's
+    `aero.ballistic_coefficient` has kinks wherever a panel turns edge-on to the flow or a shadow
+    begins: declare those you know (from the panel normals: α where n·e_V changes sign for every
+    roll angle), or leave them out and accept the error where a swing crosses one.
     """
 
     fn: Callable[[Array], Array]
+    kinks: tuple[float, ...] = eqx.field(static=True, default=(), converter=_as_kinks)
 
     def __check_init__(self):
         if not callable(self.fn):
@@ -120,17 +137,19 @@ class ExactBallistic(BallisticModel):
         return self.fn(alpha)
 
     def mean(self, osc):
-        return osc.mean_value(self.fn)
+        return osc.mean_value(self.fn, self.kinks)
 
     def swing_means(self, osc):
-        return osc.mean_swing_value(self.fn) / osc.mean_value(self.fn), osc.mean_swing_powers(1)[..., 1]
+        beta_y, beta = osc.mean_swing_value(self.fn, self.kinks), osc.mean_value(self.fn, self.kinks)
+        return beta_y / beta, osc.mean_swing_powers(1)[..., 1]
 
     def of_flow(self, e_V):
         return self.fn(jnp.arctan2(jnp.hypot(e_V[1], e_V[2]), e_V[0]))
 
     def describe(self) -> dict:
         name = f"{getattr(self.fn, '__module__', '')}.{getattr(self.fn, '__qualname__', type(self.fn).__qualname__)}"
-        return {"model": "ExactBallistic", "beta": "exact quadrature of fn", "fn": name}
+        out = {"model": "ExactBallistic", "beta": "exact quadrature of fn", "fn": name}
+        return {**out, "kinks": list(self.kinks)} if self.kinks else out
 
 
 def check_model(ballistic, where: str = "ballistic") -> BallisticModel | None:

@@ -235,9 +235,15 @@ def _date(section, key, value) -> None:
         raise ValueError(f"{_key(section, key)} must be an ISO date (\"2020-03-20T12:00:00\"), got {value!r}") from None
 
 
+BOX_KINKS = (np.pi / 2,)
+"""The kinks (rad) on (0, π) of a box's roll-averaged β(α) = (2/m)(a²|cos α| + (4/π) a L sin α)
+(`aero.box_mean_projected_area`): the end faces' |cos α| at 90°; the side faces' sin α is smooth there."""
+
+
 def satellite(config: dict):
     """The `Satellite` of the config, and its exact roll-averaged β(α) (α in rad → m²/kg) as a
-    `ballistic.ExactBallistic` (what ``[study] beta = "exact"`` averages)."""
+    `ballistic.ExactBallistic` (what ``[study] beta = "exact"`` averages); a box's declares its
+    kink at 90° (`BOX_KINKS`), a mesh's none."""
     from . import aero, presets
     from .ballistic import ExactBallistic
     from .satellite import Satellite
@@ -248,15 +254,19 @@ def satellite(config: dict):
 
         kwargs = dict(sat_cfg["mesh"])
         geo = mesh.from_file(kwargs.pop("file"), **kwargs)
+        # A mesh's kinks (panels edge-on to the flow, shadow onsets) are not known here: undeclared
+        # (an average over a swing through one is good to ~1e-5, see `ExactBallistic`).
         return Satellite.from_geometry(geo), ExactBallistic(lambda alpha: aero.ballistic_coefficient(geo, alpha))
     if "box" in sat_cfg:
         b = sat_cfg["box"]
         sat = Satellite.from_box(**b)
-        return sat, ExactBallistic(lambda alpha: aero.box_ballistic_coefficient(alpha, b["width"], b["length"], b["mass"]))
+        return sat, ExactBallistic(lambda alpha: aero.box_ballistic_coefficient(alpha, b["width"], b["length"], b["mass"]),
+                                   kinks=BOX_KINKS)
     name = sat_cfg.get("preset", "samsat_qb50_like")
     if name != "samsat_qb50_like":
         raise ValueError(f"unknown satellite preset {name!r}; known: 'samsat_qb50_like'")
-    return presets.samsat_qb50_like(), ExactBallistic(lambda alpha: aero.box_ballistic_coefficient(alpha, 0.1, 0.34, 2.0))
+    return presets.samsat_qb50_like(), ExactBallistic(lambda alpha: aero.box_ballistic_coefficient(alpha, 0.1, 0.34, 2.0),
+                                                      kinks=BOX_KINKS)
 
 
 def geometry(config: dict):

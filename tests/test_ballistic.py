@@ -31,18 +31,20 @@ def _constants(alpha_max, R, G, a):
     return R, G, a, 0.5 * (w_perp**2 + R**2) + a * np.cos(alpha_max)
 
 
-def _time_average(fn, R, G, a, E):
+def _time_average(fn, R, G, a, E, kinks=()):
     """(1/T)∫ fn(α(t)) dt over one period, independently of the library: with u = cos α,
     u̇² = f(u) = (1 − u²)(2(E − a u) − R²) − (G − R u)² = 2a (u − r1)(u − r2)(u − r3) (numpy
-    roots); u swings between r2 < r1, and u = m + h cos θ makes dt = dθ/√(−2a (u − r3))."""
+    roots); u swings between r2 < r1, and u = m + h cos θ makes dt = dθ/√(−2a (u − r3)).
+    ``kinks`` (angles of α, rad) inside the swing are break points of the quadrature."""
     cubic = [2 * a, -(2 * E - R**2) - R**2, -2 * a + 2 * G * R, 2 * E - R**2 - G**2]
     r = np.sort(np.roots(cubic).real)  # r3 < r2 < r1
     r3, r2, r1 = r
     m, h = 0.5 * (r1 + r2), 0.5 * (r1 - r2)
     u = lambda th: m + h * np.cos(th)  # noqa: E731
     w = lambda th: 1.0 / np.sqrt(-2 * a * (u(th) - r3))  # noqa: E731
+    points = [np.arccos((np.cos(k) - m) / h) for k in kinks if r2 < np.cos(k) < r1] or None
     num = quad(lambda th: fn(np.arccos(np.clip(u(th), -1.0, 1.0)), u(th), r2, r1) * w(th), 0, np.pi,
-               epsabs=0, epsrel=1e-13, limit=200)[0]
+               epsabs=0, epsrel=1e-13, limit=200, points=points)[0]
     return num / quad(w, 0, np.pi, epsabs=0, epsrel=1e-13, limit=200)[0]
 
 
@@ -172,3 +174,111 @@ def test_study_with_an_exact_model():
     assert series.provenance["inputs"]["beta"]["model"] == "CosSeries"
     np.testing.assert_array_equal(exact.samples["alpha_max"], series.samples["alpha_max"])
     np.testing.assert_allclose(exact.samples["beta_bar"], series.samples["beta_bar"], rtol=1e-10)
+
+
+# ----------------------------------------------------------------- kinks of an exact β(α)
+BOX = (0.1, 0.34, 2.0)  # width, length (m), mass (kg)
+# Swings through 90° (the box's kink): α_max 1.7 … 2.9 rad, α_min 0.01 … 0.64 rad, with and without roll.
+KINK_CASES = [(1.7, 1e-3, 1.2e-3, -3e-5), (2.0, 4e-3, -1e-3, -2e-5), (2.5, 0.0, 1e-4, -3e-5),
+              (2.9, 2e-3, 3e-4, -5e-5), (2.0, -2e-3, 5e-4, -4e-5)]
+
+
+def _box(alpha):
+    return aero.box_ballistic_coefficient(alpha, *BOX)
+
+
+def _box_np(alpha):
+    w, L, m = BOX
+    return 2.0 * (w**2 * np.abs(np.cos(alpha)) + (4.0 / np.pi) * w * L * np.abs(np.sin(alpha))) / m
+
+
+def test_box_has_one_kink_on_the_open_range():
+    """The box's β(α) is smooth on (0, π) but at 90° (what config declares): the jumps of its
+    second difference on a fine grid are all at the grid points next to π/2."""
+    from nanosat_jax import config
+
+    h = 1e-4
+    x = np.arange(h, np.pi - h / 2, h)
+    b = np.asarray(_box(x))
+    jump = np.abs(np.diff((b[2:] - 2 * b[1:-1] + b[:-2]) / h**2))
+    at = x[1:-2][jump > 1e-3]
+    assert at.size and np.all(np.abs(at - np.pi / 2) < 2 * h)
+    assert config.BOX_KINKS == (np.pi / 2,)
+    cfg = {"satellite": {"box": {"width": 0.1, "length": 0.34, "mass": 2.0, "cm_offset": 0.034}}}
+    assert config.satellite(cfg)[1].kinks == (np.pi / 2,)
+    assert config.satellite({"satellite": {"preset": "samsat_qb50_like"}})[1].kinks == (np.pi / 2,)
+
+
+@pytest.mark.parametrize("case", KINK_CASES)
+def test_box_average_split_at_its_kink(case):
+    """β̄ and μ = ⟨β y⟩/⟨β⟩ of the box with its kink declared against the time average split
+    there (≤ 1e-10 relative); undeclared, the unsplit rule is off by more than 1e-7 (~1e-5)."""
+    osc, consts = _oscillation(case), _constants(*case)
+    assert float(osc.alpha_min) < np.pi / 2 < float(osc.alpha_max)
+    beta = _time_average(lambda al, u, lo, hi: _box_np(al), *consts, kinks=(np.pi / 2,))
+    beta_y = _time_average(lambda al, u, lo, hi: _box_np(al) * (u - lo) / (hi - lo), *consts, kinks=(np.pi / 2,))
+    kinked, plain = ExactBallistic(_box, kinks=(np.pi / 2,)), ExactBallistic(_box)
+    assert float(kinked.mean(osc)) == pytest.approx(beta, rel=1e-10, abs=0)
+    assert float(kinked.swing_mean(osc)) == pytest.approx(beta_y / beta, rel=1e-10, abs=0)
+    assert abs(float(plain.mean(osc)) / beta - 1) > 1e-7
+
+
+def test_kinks_outside_the_swing_leave_the_rule_bitwise():
+    """A declared kink changes nothing (bitwise, eager and jitted) for swings that do not contain
+    it, for a smooth β and for the box, in a batch that mixes both kinds of swing; inside them the
+    split rule agrees with the unsplit one for a smooth β to rounding."""
+    al, R, G, a = (jnp.asarray(v) for v in zip(*(CASES + KINK_CASES + [(1.5, 1e-3, 1.1e-3, -3e-5)])))
+    osc = Oscillation.from_alpha_max(al, R, G, a)
+    inside = np.asarray((osc.alpha_min < np.pi / 2) & (osc.alpha_max > np.pi / 2))
+    assert inside.any() and not inside.all()
+    smooth = lambda x: 0.02 + 0.01 * jnp.sin(x) + 0.003 * jnp.exp(jnp.cos(x))  # noqa: E731
+    for fn in (smooth, _box):
+        plain, kinked = ExactBallistic(fn), ExactBallistic(fn, kinks=(np.pi / 2,))
+        for run in (lambda f, o: f(o), eqx.filter_jit(lambda f, o: f(o))):
+            for what in ("mean", "swing_mean"):
+                p = np.asarray(run(getattr(plain, what), osc))
+                k = np.asarray(run(getattr(kinked, what), osc))
+                np.testing.assert_array_equal(k[~inside], p[~inside])
+                if fn is smooth:
+                    np.testing.assert_allclose(k[inside], p[inside], rtol=1e-13, atol=0)
+    # No kink declared: the functions of `closed_form` are the unsplit rule itself.
+    np.testing.assert_array_equal(osc.mean_value(smooth), ExactBallistic(smooth).mean(osc))
+    np.testing.assert_array_equal(osc.mean_value(smooth, ()), osc.mean_value(smooth))
+
+
+def test_kinked_average_gradient_matches_central_differences():
+    """d(β̄, μ)/d(α_max, R, G, a) with the split rule against central differences (the kink's
+    position in the rule moves with the oscillation: the derivative includes it). One program
+    (compiling dominates): forward Jacobians and the perturbed values of three swings, batched."""
+    model = ExactBallistic(_box, kinks=(np.pi / 2,))
+
+    def both(q):
+        osc = Oscillation.from_alpha_max(*q)
+        return jnp.stack([model.mean(osc), model.swing_mean(osc)])
+
+    def one(p, steps):
+        shifted = jnp.concatenate([p + jnp.diag(steps), p - jnp.diag(steps)])
+        return jax.jacfwd(both)(p), jax.vmap(both)(shifted)
+
+    p = np.array(KINK_CASES[:3])
+    steps = 1e-6 * np.maximum(np.abs(p), 1e-3)
+    jac, vals = (np.asarray(v) for v in jax.jit(jax.vmap(one))(jnp.asarray(p), jnp.asarray(steps)))
+    assert np.all(np.isfinite(jac))
+    fd = np.swapaxes(vals[:, :4] - vals[:, 4:], 1, 2) / (2 * steps[:, None, :])  # (case, output, parameter)
+    np.testing.assert_allclose(jac, fd, rtol=1e-6, atol=0)
+
+
+def test_kinked_isotropic_average_and_bad_kinks():
+    """a ≥ 0 (tumbling): the isotropic average ½∫ β sin α dα of the box is (a² + 2aL)/m exactly
+    with the kink declared; bad kinks are a ValueError naming them."""
+    w, L, m = BOX
+    osc = Oscillation.from_alpha_max(1.0, 1e-3, 1e-3, 1e-5)
+    assert float(ExactBallistic(_box, kinks=(np.pi / 2,)).mean(osc)) == pytest.approx((w**2 + 2 * w * L) / m, rel=1e-14)
+    for bad in [(0.0,), (np.pi,), (-1.0,), (np.nan,), (np.inf,), ("a",), ((1.0, 2.0), (3.0,))]:
+        with pytest.raises(ValueError, match="ExactBallistic: kinks must be"):
+            ExactBallistic(_box, kinks=bad)
+    with pytest.raises(ValueError, match="^kinks must be"):
+        osc.mean_value(_box, (4.0,))
+    model = ExactBallistic(_box, kinks=[2.0, np.pi / 2, 2.0])
+    assert model.kinks == (np.pi / 2, 2.0) and model.describe()["kinks"] == [np.pi / 2, 2.0]
+    assert "kinks" not in ExactBallistic(_box).describe()

@@ -37,6 +37,7 @@ if TYPE_CHECKING:
 __all__ = [
     "MAX_POWER",
     "N_MAPPED",
+    "check_kinks",
     "cos_powers",
     "generate_tables",
     "mean_value",
@@ -151,6 +152,15 @@ def swing_powers(osc: "Oscillation", n: int) -> list[Array]:
     return [g[0]] + [jnp.where(small, gs[j - 1], g[j]) for j in range(1, n + 1)]
 
 
+def _end_scales(osc: "Oscillation"):
+    """(b0, b1): the distances of the integrand's singularities from θ = 0 and θ = π/2 (`_mapped_nodes`)."""
+    A = osc.amp
+    scale = lambda num, den: jnp.clip(jnp.arcsinh(safe_sqrt(safe_div(num, jnp.where(den > 0, den, 1.0)))), B_MIN, 1.0)  # noqa: E731
+    b0 = jnp.where(A > 0, scale(osc.v2, A), 1.0)
+    b1 = jnp.minimum(jnp.where(A > 0, scale(osc.w1, A), 1.0), jnp.where(osc.m > 0, scale(osc.m1, osc.m), 1.0))
+    return b0, b1
+
+
 def _mapped_nodes(osc: "Oscillation"):
     """Nodes of (1/K)∫₀^{π/2} g(α) dθ/√(1 − m sin²θ) for any fn of α: (1 − u, 1 + u, weights, cos²θ).
 
@@ -163,9 +173,7 @@ def _mapped_nodes(osc: "Oscillation"):
     """
     ex = lambda v: jnp.asarray(v)[..., None]  # noqa: E731
     A = osc.amp
-    scale = lambda num, den: jnp.clip(jnp.arcsinh(safe_sqrt(safe_div(num, jnp.where(den > 0, den, 1.0)))), B_MIN, 1.0)  # noqa: E731
-    b0 = jnp.where(A > 0, scale(osc.v2, A), 1.0)
-    b1 = jnp.minimum(jnp.where(A > 0, scale(osc.w1, A), 1.0), jnp.where(osc.m > 0, scale(osc.m1, osc.m), 1.0))
+    b0, b1 = _end_scales(osc)
 
     def half(b):
         mu = jnp.arcsinh((np.pi / 4) / ex(b))
@@ -182,23 +190,109 @@ def _mapped_nodes(osc: "Oscillation"):
     return one_minus, one_plus, wt / jnp.sum(wt, axis=-1, keepdims=True), cos2
 
 
-def mean_value(osc: "Oscillation", fn: Callable[[Array], Array]) -> Array:
+def check_kinks(kinks, where: str = "kinks") -> tuple[float, ...]:
+    """``kinks`` (angles in rad where fn(α) has a kink) as a sorted tuple of distinct floats.
+
+    ValueError naming ``where`` unless they are static (concrete) finite angles in (0, π): a kink at
+    0 or π is an end of every swing, never inside it.
+    """
+    try:
+        k = np.atleast_1d(np.asarray(kinks, dtype=np.float64))
+    except (TypeError, ValueError):  # a tracer, a string, a ragged list
+        raise ValueError(f"{where} must be static angles in (0, π) rad (Python floats), got {kinks!r}") from None
+    if k.ndim != 1:
+        raise ValueError(f"{where} must be a flat sequence of angles in (0, π) rad, got shape {k.shape}")
+    bad = ~np.isfinite(k) | (k <= 0.0) | (k >= np.pi)
+    if np.any(bad):
+        raise ValueError(f"{where} must be finite angles in (0, π) rad, got {k[bad].tolist()}")
+    return tuple(sorted({float(v) for v in k}))
+
+
+def _split_nodes(osc: "Oscillation", kinks: tuple[float, ...]):
+    """The nodes of `_mapped_nodes` with each sinh-mapped half split, in its variable t ∈ (0, 1),
+    at every kink it holds: (any kink inside the swing, 1 − u, 1 + u, weights, cos²θ).
+
+    cos α_k = x1 + A cos²θ_k, so θ_k = arctan2(√(x2 − cos α_k), √(cos α_k − x1)) (the differences
+    from the roots' exact ones, 1 ∓ cos α_k by half angles), φ_k = θ_k in the half at θ = 0 and
+    π/2 − θ_k in the other, t_k = asinh(φ_k/b)/μ clipped to [0, 1]: a kink outside a half gives an
+    empty piece. Each of the len(kinks) + 1 pieces of a half gets N_MAPPED Gauss–Legendre nodes
+    (a sub-interval's Bernstein ellipse through the ends' singularities is never smaller, so the
+    split keeps the exponential convergence and restores it for a β kinked inside the swing).
+    """
+    ex = lambda v: jnp.asarray(v)[..., None]  # noqa: E731
+    A = osc.amp
+    b0, b1 = _end_scales(osc)
+    ks = np.asarray(kinks, dtype=np.float64)
+    s_half, c_half = np.sin(0.5 * ks), np.cos(0.5 * ks)
+    # x2 − cos α_k = (1 − cos α_k) − (1 − x2), cos α_k − x1 = (1 + cos α_k) − (1 + x1); (..., n_k).
+    above = 2.0 * s_half * s_half - ex(osc.v2)
+    below = 2.0 * c_half * c_half - ex(osc.w1)
+    inside = jnp.any((above > 0) & (below > 0), axis=-1)
+    phi0 = 0.5 * half_angle(above, below)  # θ_k (0 where the kink is above x2: α_k < α_min)
+    phi1 = 0.5 * half_angle(below, above)  # π/2 − θ_k
+
+    def half(b, phik):
+        mu = jnp.arcsinh((np.pi / 4) / ex(b))
+        tk = jnp.sort(jnp.clip(jnp.arcsinh(phik / ex(b)) / mu, 0.0, 1.0), axis=-1)
+        edges = jnp.concatenate([jnp.zeros_like(tk[..., :1]), tk, jnp.ones_like(tk[..., :1])], -1)
+        lo, width = edges[..., :-1, None], (edges[..., 1:] - edges[..., :-1])[..., None]
+        t = (lo + width * _T).reshape(*lo.shape[:-2], -1)
+        tw = (width * _T_W).reshape(t.shape)
+        phi = ex(b) * jnp.sinh(mu * t)
+        sp, cp = sincos(phi)
+        return sp * sp, cp * cp, ex(b) * mu * jnp.cosh(mu * t) * tw
+
+    s0, c0, j0 = half(b0, phi0)  # θ = φ0
+    s1, c1, j1 = half(b1, phi1)  # θ = π/2 − φ1
+    sin2, cos2 = jnp.concatenate([s0, c1], -1), jnp.concatenate([c0, s1], -1)
+    one_minus = ex(osc.v2) + ex(A) * sin2
+    one_plus = ex(osc.w1) + ex(A) * cos2
+    wt = jnp.concatenate([j0, j1], -1) / jnp.sqrt(ex(osc.m1) + ex(osc.m) * cos2)
+    return inside, one_minus, one_plus, wt / jnp.sum(wt, axis=-1, keepdims=True), cos2
+
+
+def _isotropic(fn, kinks: tuple[float, ...]):
+    """½∫₀^π fn(α) sin α dα by 32-node Gauss–Legendre on each piece of [0, π] between the kinks."""
+    edges = np.concatenate([[0.0], np.asarray(kinks, dtype=np.float64), [np.pi]])
+    lo, width = edges[:-1, None], np.diff(edges)[:, None]
+    al = jnp.asarray((lo + 0.5 * width * (_GL_ISO_X + 1.0)).ravel())
+    w = jnp.asarray((0.25 * width * _GL_ISO_W).ravel())
+    return jnp.sum(w * jnp.sin(al) * fn(al))
+
+
+def mean_value(osc: "Oscillation", fn: Callable[[Array], Array], kinks: tuple[float, ...] = ()) -> Array:
     """Exact period average ⟨fn(α)⟩ of an elementwise function of α (rad), by quadrature.
 
     2 × N_MAPPED Gauss–Legendre nodes on sinh-mapped halves (`_mapped_nodes`). Against mpmath
     for fn analytic on [α_min, α_max]: ~1e-15 relative typically; ~1e-13 with α_min ~ 1e-7 rad;
     ~1e-9 with both α_min < 1e-6 rad and α_max within 1e-4 rad of π. A kink of fn inside the
     swing (e.g. |cos α| at 90° for a box) limits this, as any rule not split there, to algebraic
-    convergence (~1e-5..1e-8). a ≥ 0: the isotropic average ½∫₀^π fn(α) sin α dα.
+    convergence (~1e-5..1e-8): declare it in ``kinks`` (static angles in (0, π), rad) and, where
+    one lies strictly inside [α_min, α_max], each half is split there (`_split_nodes`, N_MAPPED
+    nodes a piece; accuracy as for analytic fn). Where none does, the result is the unsplit
+    rule's, bitwise (both are computed, then selected). a ≥ 0: the isotropic average
+    ½∫₀^π fn(α) sin α dα (split at every kink).
     """
+    kinks = check_kinks(kinks)
     om, op, wt, _ = _mapped_nodes(osc)
     avg = jnp.sum(wt * fn(half_angle(om, op)), axis=-1)
-    al_iso = jnp.pi * (_GL_ISO_X + 1.0) / 2.0
-    iso = jnp.sum((jnp.pi / 4) * _GL_ISO_W * jnp.sin(al_iso) * fn(al_iso))
+    if kinks:
+        inside, om_k, op_k, wt_k, _ = _split_nodes(osc, kinks)
+        avg = jnp.where(inside, jnp.sum(wt_k * fn(half_angle(om_k, op_k)), axis=-1), avg)
+        iso = _isotropic(fn, kinks)
+    else:
+        al_iso = jnp.pi * (_GL_ISO_X + 1.0) / 2.0
+        iso = jnp.sum((jnp.pi / 4) * _GL_ISO_W * jnp.sin(al_iso) * fn(al_iso))
     return jnp.where(osc.restoring, avg, iso)
 
 
-def mean_swing_value(osc: "Oscillation", fn: Callable[[Array], Array]) -> Array:
-    """⟨fn(α) y⟩ with y = (cos α − x1)/A ∈ [0, 1], by the quadrature of `mean_value`."""
+def mean_swing_value(osc: "Oscillation", fn: Callable[[Array], Array], kinks: tuple[float, ...] = ()) -> Array:
+    """⟨fn(α) y⟩ with y = (cos α − x1)/A ∈ [0, 1], by the quadrature of `mean_value` (split at
+    the ``kinks`` inside the swing as there; bitwise the unsplit rule where none is)."""
+    kinks = check_kinks(kinks)
     om, op, wt, y = _mapped_nodes(osc)
-    return jnp.sum(wt * fn(half_angle(om, op)) * y, axis=-1)
+    out = jnp.sum(wt * fn(half_angle(om, op)) * y, axis=-1)
+    if kinks:
+        inside, om_k, op_k, wt_k, y_k = _split_nodes(osc, kinks)
+        out = jnp.where(inside, jnp.sum(wt_k * fn(half_angle(om_k, op_k)) * y_k, axis=-1), out)
+    return out

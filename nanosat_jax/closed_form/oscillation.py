@@ -263,9 +263,9 @@ class Oscillation(eqx.Module):
         """⟨y^i⟩, i = 0…n, of the normalized swing y = (cos α − x1)/A = cn²(τ + K) ∈ [0, 1] (eq. 5)."""
         return jnp.stack(moments.swing_powers(self, n), axis=-1)
 
-    def mean_swing_value(self, fn: Callable[[Array], Array]) -> Float[Array, "..."]:
-        """⟨fn(α) y⟩ with y = (cos α − x1)/A ∈ [0, 1] (fn of α in rad)."""
-        return moments.mean_swing_value(self, fn)
+    def mean_swing_value(self, fn: Callable[[Array], Array], kinks: tuple[float, ...] = ()) -> Float[Array, "..."]:
+        """⟨fn(α) y⟩ with y = (cos α − x1)/A ∈ [0, 1] (fn of α in rad; ``kinks`` as in `mean_value`)."""
+        return moments.mean_swing_value(self, fn, kinks)
 
     def mean_ballistic_coefficient(self, coeffs: Float[ArrayLike, "n+1"]) -> Float[Array, "..."]:
         """β̄ = Σ a_σi N_i (eq. 6) for β(α) = Σ a_σi cos^i α (eq. 3); coeffs = (a_σ0, …, a_σn), m²/kg."""
@@ -275,9 +275,12 @@ class Oscillation(eqx.Module):
         N = moments.cos_powers(self, coeffs.shape[-1] - 1)
         return functools.reduce(lambda s, i: s + coeffs[..., i] * N[i], range(1, len(N)), coeffs[..., 0] * N[0])
 
-    def mean_value(self, fn: Callable[[Array], Array]) -> Float[Array, "..."]:
-        """Exact period average ⟨fn(α)⟩ of an elementwise function of α (rad), by quadrature."""
-        return moments.mean_value(self, fn)
+    def mean_value(self, fn: Callable[[Array], Array], kinks: tuple[float, ...] = ()) -> Float[Array, "..."]:
+        """Exact period average ⟨fn(α)⟩ of an elementwise function of α (rad), by quadrature.
+
+        ``kinks``: static angles (rad, in (0, π)) where fn has a kink; the rule is split at those
+        inside the swing (`moments.mean_value`)."""
+        return moments.mean_value(self, fn, kinks)
 
     def fit_error(self, fn: Callable[[Array], Array], coeffs: Float[ArrayLike, "n+1"]) -> Float[Array, "..."]:
         """Error of eq. (6) on the cos-power fit (eq. 3) of fn: β̄_series − ⟨fn(α)⟩ (same units as fn)."""
