@@ -30,6 +30,7 @@ __all__ = [
     "horner_desc",
     "implicit_step",
     "nan_if_any",
+    "quotient",
     "safe_div",
     "safe_sqrt",
 ]
@@ -45,6 +46,21 @@ def safe_div(num, den):
     """num/den where den ≠ 0, else 0 — with finite gradients on the untaken branch."""
     ok = den != 0
     return jnp.where(ok, num / jnp.where(ok, den, 1.0), 0.0)
+
+
+@jax.custom_jvp
+def quotient(num, den):
+    """num/den where den ≠ 0, else 0, whose derivative (dnum − q dden)/den never forms den²:
+    autodiff's −num/den² underflows to 0/0 = NaN for |den| < 1e-154 even where q is tame."""
+    return safe_div(num, den)
+
+
+@quotient.defjvp
+def _quotient_jvp(primals, tangents):
+    num, den = primals
+    dnum, dden = tangents
+    q = safe_div(num, den)
+    return q, safe_div(dnum - q * dden, den)
 
 
 def safe_sqrt(x):

@@ -9,7 +9,7 @@ import mpmath as mp
 import numpy as np
 from scipy.optimize import brentq
 
-from nanosat_jax._numerics import bracketed_root, bracketed_secant, implicit_step
+from nanosat_jax._numerics import bracketed_root, bracketed_secant, implicit_step, quotient
 from nanosat_jax.closed_form import _moment_tables, moments
 
 
@@ -127,3 +127,14 @@ def test_frozen_moment_tables_regenerate():
                 ref = mp.quad(lambda th: g(th) / mp.sqrt(1 - m * mp.sin(th) ** 2), [0, mp.pi / 2]) / mp.ellipk(m)
                 got = np.polyval(np.array(table[j - 1]), 4 * m - 1)
                 assert abs(got - float(ref)) < 3e-16, (j, m, centred)
+
+
+def test_quotient_derivative_where_the_square_of_the_denominator_underflows():
+    """d(x/y) = dx/y − x dy/y², exact in mpmath, at |y| from 1 down to 1e-300 (y² < 1e-308)."""
+    for y in (1.0, 1e-100, 1e-160, 1e-200, 1e-300):
+        x = 2.5 * y
+        dx, dy = jax.grad(quotient, argnums=(0, 1))(jnp.asarray(x), jnp.asarray(y))
+        mx, my = mp.mpf(x), mp.mpf(y)
+        assert float(quotient(x, y)) == float(mx / my)
+        np.testing.assert_allclose([float(dx), float(dy)], [float(1 / my), float(-mx / my**2)], rtol=1e-15)
+    assert float(jax.grad(quotient, argnums=1)(1.0, 0.0)) == 0.0  # 0 where the value is 0 by convention

@@ -37,7 +37,7 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, ArrayLike, Bool, Float
 
-from .._numerics import nan_if_any, safe_div, safe_sqrt
+from .._numerics import nan_if_any, quotient, safe_div, safe_sqrt
 from .._xla_cpu import half_angle, materialize, sincos
 from ..elliptic import _k_e_series, ellipj
 from . import action as _action
@@ -135,7 +135,7 @@ class Oscillation(eqx.Module):
         qa, qb, qc = 6.0 * a, -4.0 * E, 2.0 * (R * G - a)
         sq = safe_sqrt(qb * qb - 4.0 * qa * qc)
         q = -0.5 * (qb + jnp.where(qb >= 0, sq, -sq))
-        c = jnp.clip(jnp.maximum(safe_div(q, qa), safe_div(qc, q)), -1.0, 1.0)
+        c = jnp.clip(jnp.maximum(safe_div(q, qa), quotient(qc, q)), -1.0, 1.0)  # q may be ~1e-200
         fc = lambda c: 2.0 * (E - a * c) * (1.0 - c * c) - (R * R + G * G - 2.0 * R * G * c)
         feasible = _SG(fc(c)) > 0
         # Any interior point will do where there is motion: the roots carry their own (implicit)
