@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import math
 import numbers
+from collections.abc import Collection
 
 import jax
 import numpy as np
@@ -17,7 +18,7 @@ import numpy as np
 __all__ = ["check_count", "check_real", "check_choice", "check_float64", "require_x64", "is_concrete"]
 
 
-def is_concrete(x) -> bool:
+def is_concrete(x: object) -> bool:
     """True if ``x`` holds a value known now (not a tracer inside jit/grad/vmap)."""
     return not any(isinstance(leaf, jax.core.Tracer) for leaf in jax.tree.leaves(x))
 
@@ -26,7 +27,7 @@ def _fmt(value) -> str:
     return repr(value) if isinstance(value, (str, bool)) or value is None else f"{value!r}"
 
 
-def check_count(name: str, value, lo: int = 1, hi: int | None = None) -> int:
+def check_count(name: str, value: object, lo: int = 1, hi: int | None = None) -> int:
     """``value`` as an int in [lo, hi], else ValueError. bool and float are refused (``n = true``
     or ``n = 1e6`` is a mistake, not a count); numpy integers are accepted."""
     if isinstance(value, (bool, np.bool_)) or not isinstance(value, numbers.Integral):
@@ -40,7 +41,7 @@ def check_count(name: str, value, lo: int = 1, hi: int | None = None) -> int:
 
 def check_real(
     name: str,
-    value,
+    value: object,
     lo: float = -math.inf,
     hi: float = math.inf,
     lo_open: bool = False,
@@ -64,7 +65,7 @@ def check_real(
     return v
 
 
-def check_choice(name: str, value, choices) -> str:
+def check_choice(name: str, value: object, choices: Collection[str]) -> str:
     """``value`` if it is one of ``choices``, else ValueError listing them."""
     if not isinstance(value, str) or value not in choices:
         raise ValueError(f"{name} must be one of {', '.join(repr(c) for c in choices)}, got {_fmt(value)}")
@@ -84,7 +85,7 @@ def require_x64(where: str) -> None:
         )
 
 
-def check_float64(name: str, tree) -> None:
+def check_float64(name: str, tree: object) -> None:
     """ValueError if a floating-point leaf of ``tree`` is not float64.
 
     An array made before ``import nanosat_jax`` (or with x64 off) is float32: its values were

@@ -24,6 +24,7 @@ import re
 import tempfile
 import warnings
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -284,7 +285,7 @@ class CheckpointStore:
         atomic_write_bytes(self.block_path(block, size), npz_bytes({**arrays, **meta}))
 
 
-def fingerprint(obj):
+def fingerprint(obj: object) -> Any:
     """A JSON-able description of ``obj`` that changes whenever its numbers could: for the
     checkpoint stamp. Arrays by dtype, shape and SHA-256 of their bytes; objects with
     ``describe()`` by it; other equinox modules by their leaves and static structure; functions

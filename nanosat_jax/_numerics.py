@@ -15,6 +15,7 @@ whose derivative costs several evaluations (a whole descent path under forward-m
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from typing import Callable, NamedTuple
 
 import jax
@@ -42,14 +43,14 @@ _SG = jax.lax.stop_gradient
 _ULPS = 8 * float(jnp.finfo(jnp.float64).eps)  # the slack of the bracket test, relative
 
 
-def safe_div(num, den):
+def safe_div(num: ArrayLike, den: ArrayLike) -> Array:
     """num/den where den ≠ 0, else 0 — with finite gradients on the untaken branch."""
     ok = den != 0
     return jnp.where(ok, num / jnp.where(ok, den, 1.0), 0.0)
 
 
 @jax.custom_jvp
-def quotient(num, den):
+def quotient(num: ArrayLike, den: ArrayLike) -> Array:
     """num/den where den ≠ 0, else 0, whose derivative (dnum − q dden)/den never forms den²:
     autodiff's −num/den² underflows to 0/0 = NaN for |den| < 1e-154 even where q is tame."""
     return safe_div(num, den)
@@ -63,18 +64,18 @@ def _quotient_jvp(primals, tangents):
     return q, safe_div(dnum - q * dden, den)
 
 
-def safe_sqrt(x):
+def safe_sqrt(x: ArrayLike) -> Array:
     """√max(x, 0) with a zero (not infinite) gradient at 0."""
     ok = x > 0
     return jnp.where(ok, jnp.sqrt(jnp.where(ok, x, 1.0)), 0.0)
 
 
-def nan_if_any(a, *xs):
+def nan_if_any(a: ArrayLike, *xs: ArrayLike) -> Array:
     """``a``, or NaN where any of ``xs`` is NaN (or where their sum is, as for inf − inf)."""
     return jnp.where(jnp.isnan(sum(xs)), jnp.nan, a)
 
 
-def horner_desc(c, t):
+def horner_desc(c: Sequence[float] | ArrayLike, t: ArrayLike) -> Array:
     """c[0] t^(n−1) + … + c[n−1] (coefficients highest power first)."""
     p = jnp.full_like(t, c[0])
     for ck in c[1:]:

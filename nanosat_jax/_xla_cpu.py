@@ -23,6 +23,7 @@ import os
 import jax
 import jax.numpy as jnp
 import numpy as np
+from jaxtyping import Array, ArrayLike
 
 from ._numerics import horner_desc, safe_div, safe_sqrt
 
@@ -84,7 +85,7 @@ def _sincos_jvp(primals, tangents):
     return (s, c), (c * dx, -s * dx)
 
 
-def sincos(x):
+def sincos(x: ArrayLike) -> tuple[Array, Array]:
     """(sin x, cos x), x in rad: ~1 ulp for |x| < 1e8, finite for every finite x; derivatives exact."""
     if not ENABLED:
         x = jnp.asarray(x, jnp.float64)
@@ -92,7 +93,7 @@ def sincos(x):
     return _sincos_poly(x)
 
 
-def half_angle(om, op):
+def half_angle(om: ArrayLike, op: ArrayLike) -> Array:
     """2 arctan2(√om, √op) for om, op ≥ 0 (α from 1 − cos α and 1 + cos α), rad, in [0, π]."""
     s, c = safe_sqrt(om), safe_sqrt(op)
     if not ENABLED:

@@ -67,6 +67,8 @@ shadow edges): the fit's error is measured on the nodes, 4× as many lattice dir
 them and along those edge-on circles, and reported (``fit_error``, ``fit_rms``).
 """
 
+from typing import Callable
+
 import equinox as eqx
 import jax
 import jax.numpy as jnp
@@ -84,7 +86,8 @@ ATOMIC_MASS = 1.66053906660e-27
 
 
 def box_projected_area(
-    alpha: Float[ArrayLike, "..."], phi: Float[ArrayLike, "..."], width, length
+    alpha: Float[ArrayLike, "..."], phi: Float[ArrayLike, "..."],
+    width: Float[ArrayLike, ""], length: Float[ArrayLike, ""]
 ) -> Float[Array, "..."]:
     """Projected area S_p(α, φ) = a²|cos α| + a L sin α (|cos φ| + |sin φ|), m²."""
     alpha, phi = jnp.asarray(alpha), jnp.asarray(phi)
@@ -93,7 +96,9 @@ def box_projected_area(
     )
 
 
-def box_mean_projected_area(alpha: Float[ArrayLike, "..."], width, length) -> Float[Array, "..."]:
+def box_mean_projected_area(
+    alpha: Float[ArrayLike, "..."], width: Float[ArrayLike, ""], length: Float[ArrayLike, ""]
+) -> Float[Array, "..."]:
     """Roll-averaged projected area ⟨S_p⟩_φ = a²|cos α| + (4/π) a L sin α, m²."""
     alpha = jnp.asarray(alpha)
     return width**2 * jnp.abs(jnp.cos(alpha)) + (4.0 / jnp.pi) * width * length * jnp.abs(
@@ -101,12 +106,16 @@ def box_mean_projected_area(alpha: Float[ArrayLike, "..."], width, length) -> Fl
     )
 
 
-def box_ballistic_coefficient(alpha: Float[ArrayLike, "..."], width, length, mass) -> Float[Array, "..."]:
+def box_ballistic_coefficient(
+    alpha: Float[ArrayLike, "..."], width: Float[ArrayLike, ""], length: Float[ArrayLike, ""], mass: Float[ArrayLike, ""]
+) -> Float[Array, "..."]:
     """Roll-averaged ballistic coefficient β(α) = C_xa S / m = 2⟨S_p⟩/m, m²/kg (eq. 3's left side)."""
     return 2.0 * box_mean_projected_area(alpha, width, length) / mass
 
 
-def box_restoring_moment(alpha: Float[ArrayLike, "..."], width, length, cm_offset) -> Float[Array, "..."]:
+def box_restoring_moment(
+    alpha: Float[ArrayLike, "..."], width: Float[ArrayLike, ""], length: Float[ArrayLike, ""], cm_offset: Float[ArrayLike, ""]
+) -> Float[Array, "..."]:
     """Roll-averaged moment coefficient m(α) = −(2Δ/l)(⟨S_p⟩/S) sin α, with S = a², l = L.
 
     ``cm_offset`` Δ (m) is how far the centre of mass lies ahead of the geometric centre (towards
@@ -121,7 +130,9 @@ def box_restoring_moment(alpha: Float[ArrayLike, "..."], width, length, cm_offse
     )
 
 
-def fit_cos_series(beta_fn, degree: int, num: int = 721) -> tuple[Float[Array, " n"], Float[Array, ""]]:
+def fit_cos_series(
+    beta_fn: Callable[[Array], ArrayLike], degree: int, num: int = 721
+) -> tuple[Float[Array, " n"], Float[Array, ""]]:
     """Least-squares fit β(α) ≈ Σ_{i≤degree} a_σi cos^i α on a uniform grid of α ∈ [0, π] (eq. 3).
 
     Returns ``(coeffs, max_abs_error)`` with coeffs = (a_σ0, …, a_σn) in the units of β. The fit
@@ -245,7 +256,7 @@ class FlowModel(eqx.Module):
 # --- Loads ------------------------------------------------------------------------------------
 
 
-def flow_direction(alpha, phi) -> Float[Array, "... 3"]:
+def flow_direction(alpha: Float[ArrayLike, "..."], phi: Float[ArrayLike, "..."]) -> Float[Array, "... 3"]:
     """e_V = (cos α, −sin α sin φ, sin α cos φ) in body axes."""
     alpha, phi = jnp.asarray(alpha), jnp.asarray(phi)
     return jnp.stack(
@@ -502,7 +513,9 @@ def centre_of_pressure(geometry: Geometry, flow: FlowModel = FlowModel()) -> Flo
     return geometry.cm[0] - _slope_limit(pitch / sin) / _slope_limit(pitch_cm / sin)
 
 
-def fit_sin(m_fn, num: int = 181, alpha_max: float = np.pi) -> tuple[Float[Array, ""], Float[Array, ""]]:
+def fit_sin(
+    m_fn: Callable[[Array], ArrayLike], num: int = 181, alpha_max: float = np.pi
+) -> tuple[Float[Array, ""], Float[Array, ""]]:
     """Least-squares m(α) ≈ m0 sin α on ``num`` uniform α ∈ [0, alpha_max] (rad), as in the
     article; returns ``(m0, max_abs_error)``."""
     alpha = jnp.linspace(0.0, alpha_max, num)
@@ -741,7 +754,12 @@ def _weighted_lstsq(A, b, w):
 
 
 def fit_moment_field(
-    moment_fn, degree: int = 12, ref_area=1.0, ref_length=1.0, oversampling: int = 2, checks=None
+    moment_fn: Callable[[Array, Array], ArrayLike],
+    degree: int = 12,
+    ref_area: Float[ArrayLike, ""] = 1.0,
+    ref_length: Float[ArrayLike, ""] = 1.0,
+    oversampling: int = 2,
+    checks: tuple[Float[ArrayLike, "..."], Float[ArrayLike, "..."]] | None = None,
 ) -> MomentField:
     """Fit a `MomentField` of ``degree`` to ``moment_fn(α, φ)`` → c_M, shape (n, 3).
 
@@ -869,7 +887,9 @@ def edge_on_directions(normals: np.ndarray, per_circle: int = 90) -> tuple[np.nd
     return np.arctan2(np.hypot(e[:, 1], e[:, 2]), e[:, 0]), np.arctan2(-e[:, 1], e[:, 2])
 
 
-def axisymmetric_moment_field(m0, ref_area=1.0, ref_length=1.0, degree: int = 1) -> MomentField:
+def axisymmetric_moment_field(
+    m0: Float[ArrayLike, ""], ref_area: Float[ArrayLike, ""] = 1.0, ref_length: Float[ArrayLike, ""] = 1.0, degree: int = 1
+) -> MomentField:
     """The `MomentField` of m(α) = m0 sin α relative to q S l (S = ``ref_area`` m², l =
     ``ref_length`` m): c_M = m0 (e_V × e_x), U = m0 e_x, exact to rounding at any degree."""
     fn = lambda a, f: m0 * jnp.cross(flow_direction(a, f), jnp.array([1.0, 0.0, 0.0]))  # noqa: E731

@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import abc
 from math import comb
-from typing import Callable
+from typing import TYPE_CHECKING, Callable
 
 import equinox as eqx
 import jax.numpy as jnp
@@ -19,6 +19,9 @@ import numpy as np
 from jaxtyping import Array, ArrayLike, Float
 
 from . import _checks
+
+if TYPE_CHECKING:
+    from .satellite import Satellite
 
 __all__ = ["BallisticModel", "CosSeries", "ExactBallistic", "ballistic_model", "check_model"]
 
@@ -152,7 +155,7 @@ class ExactBallistic(BallisticModel):
         return {**out, "kinks": list(self.kinks)} if self.kinks else out
 
 
-def check_model(ballistic, where: str = "ballistic") -> BallisticModel | None:
+def check_model(ballistic: object, where: str = "ballistic") -> BallisticModel | None:
     """``ballistic`` if it is a `BallisticModel` or None; else a ValueError naming ``where``
     (the package's one exception type for bad input, `_checks`)."""
     if ballistic is None or isinstance(ballistic, BallisticModel):
@@ -167,7 +170,7 @@ def check_model(ballistic, where: str = "ballistic") -> BallisticModel | None:
                     f"got {type(ballistic).__name__}{hint}")
 
 
-def ballistic_model(satellite, ballistic: BallisticModel | None = None, where: str = "ballistic") -> BallisticModel:
+def ballistic_model(satellite: Satellite, ballistic: BallisticModel | None = None, where: str = "ballistic") -> BallisticModel:
     """``ballistic``, or for None the satellite's eq. (3) series ``CosSeries(satellite.ballistic_coeffs)``."""
     ballistic = check_model(ballistic, where)
     return CosSeries(satellite.ballistic_coeffs) if ballistic is None else ballistic

@@ -24,6 +24,7 @@ compilation; ``--no-cache`` (or ``NANOSAT_JAX_CACHE=""``) turns it off.
 import argparse
 import json
 import sys
+from collections.abc import Sequence
 
 import numpy as np
 
@@ -60,7 +61,7 @@ def _check_demo_args(args):
                        unit="km (in the USSA76 range, below --altitude-km)")
 
 
-def demo(args) -> int:
+def demo(args: argparse.Namespace) -> int:
     """The mission end to end on the embedded defaults (`nanosat_jax.demo`)."""
     _check_demo_args(args)
     out = _output(args, ["demo.png", "samples.npz", "summary.json"])
@@ -178,7 +179,7 @@ def _say_validity(res) -> None:
         print(f"warning: {v['warning']}", file=sys.stderr)
 
 
-def validity_command(args) -> int:
+def validity_command(args: argparse.Namespace) -> int:
     """The closed form against the full model over (H, σ): table, figure and the |a|/n² threshold."""
     import matplotlib
 
@@ -207,7 +208,7 @@ def validity_command(args) -> int:
     return 0
 
 
-def separation(args) -> int:
+def separation(args: argparse.Namespace) -> int:
     """α_max and β̄ at separation (closed form, no integration)."""
     import matplotlib
 
@@ -257,7 +258,7 @@ def _descent(args, config, sat, atm, ballistic, key, sampler, ckpt):
     ))  # fmt: skip
 
 
-def descent(args) -> int:
+def descent(args: argparse.Namespace) -> int:
     """α_max, β̄ and time along the averaged descent, and the orbital lifetime."""
     import matplotlib
 
@@ -282,7 +283,7 @@ def descent(args) -> int:
     return 0
 
 
-def figures_command(args) -> int:
+def figures_command(args: argparse.Namespace) -> int:
     """The article's figures 1–3 plus the lifetime distribution, one descent study per σ."""
     import matplotlib
 
@@ -328,7 +329,7 @@ def _one_line(e: BaseException) -> str:
     return lines[0] if lines else type(e).__name__
 
 
-def main(argv=None) -> int:
+def main(argv: Sequence[str] | None = None) -> int:
     common = argparse.ArgumentParser(add_help=False)
     common.add_argument("--force", action="store_true", help="overwrite results (and files nanosat_jax did not write) and discard another study's checkpoints")
     common.add_argument("--quiet", action="store_true", help="no progress bars")

@@ -48,6 +48,7 @@ import numpy as np
 from jaxtyping import Array, ArrayLike, Float, PRNGKeyArray
 
 from . import _checks, aero, descent, geometry, multifidelity, probability
+from .atmosphere import Atmosphere
 from .closed_form import Oscillation
 from .full_model import FullModel
 from .orbit import circular_velocity, dynamic_pressure, gravity
@@ -215,7 +216,7 @@ class Requirement(eqx.Module):
 
 
 # ---------------------------------------------------------------------------- quantities
-def probability_of(design: CubeSatDesign, req: Requirement, draws: RateNoise | None, path: str = "mc", rates=None):
+def probability_of(design: CubeSatDesign, req: Requirement, draws: RateNoise | None, path: str = "mc", rates: AbstractRates | None = None) -> Float[Array, ""]:
     """P(α_max ≤ α*) at the requirement's H* (H if none): ``path="mc"`` conditional MC on
     ``draws`` (through the descent where H* < H), ``"planar"`` the analytic planar Rayleigh law
     (α0 = the sampler's fixed α0, ωx ignored). At H* < H the planar law is taken at the
@@ -248,7 +249,7 @@ def restoring_magnitude(design: CubeSatDesign, req: Requirement) -> Float[Array,
     return -design.satellite().restoring_coefficient(req.H, req.atmosphere)
 
 
-def expected_beta_of(design: CubeSatDesign, req: Requirement, draws: RateNoise, rates=None) -> Float[Array, ""]:
+def expected_beta_of(design: CubeSatDesign, req: Requirement, draws: RateNoise, rates: AbstractRates | None = None) -> Float[Array, ""]:
     """E[β̄] (m²/kg) at the requirement's H* (H if none), pathwise Monte Carlo on ``draws``
     (through the descent with ``req.coupling`` where H* < H: `probability.expected_beta`)."""
     rates = req.rates if rates is None else rates
@@ -256,13 +257,14 @@ def expected_beta_of(design: CubeSatDesign, req: Requirement, draws: RateNoise, 
                                      coupling=req.coupling)[0]
 
 
-def probability_constraint(p, p_star) -> Float[Array, ""]:
+def probability_constraint(p: Float[ArrayLike, ""], p_star: Float[ArrayLike, ""]) -> Float[Array, ""]:
     """g = ln L(p*) − ln L(P) ≤ 0 with L(P) = ln(1/(1 − P)) (well scaled across decades of P)."""
     L = lambda q: jnp.log(jnp.maximum(-jnp.log1p(-jnp.clip(q, 0.0, 1.0 - 1e-16)), 1e-300))  # noqa: E731
     return L(p_star) - L(p)
 
 
-def planar_lifetime(sat: Satellite, draws: RateNoise, rates, atmosphere, H0: float, H_end: float, n_heights: int = 24):
+def planar_lifetime(sat: Satellite, draws: RateNoise, rates: AbstractRates, atmosphere: Atmosphere, H0: float, H_end: float,
+                    n_heights: int = 24) -> Float[Array, ""]:
     """Mean orbital lifetime from H0 to H_end (m), s, in the planar adiabatic approximation.
 
     Each draw's α_max at H0 is exact (closed form); below, α_max(H) follows the planar invariant
@@ -354,7 +356,7 @@ def full_model_probability(
     n: int,
     model: FullModel = FullModel(),
     bandwidth: float = multifidelity.DEFAULT_BANDWIDTH,
-    rates=None,
+    rates: AbstractRates | None = None,
 ) -> tuple[Float[Array, ""], Float[Array, ""]]:
     """P(α_max ≤ α*) under the full model, multi-fidelity and differentiable: (P̂_h, its SE).
 

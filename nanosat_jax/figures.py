@@ -4,9 +4,16 @@ Each function takes plain arrays (SI units; β̄ in m²/kg, heights in m, times 
 `matplotlib.figure.Figure`; nothing is shown or saved here.
 """
 
+from collections.abc import Sequence
+from typing import TYPE_CHECKING
+
 import numpy as np
+from jaxtyping import ArrayLike, Float
 
 from . import statistics
+
+if TYPE_CHECKING:
+    from matplotlib.figure import Figure
 
 
 def _axes(ncols=2, width=11.0):
@@ -26,7 +33,7 @@ def _cdf_and_density(ax_cdf, ax_pdf, samples, label):
         ax_pdf.plot(grid, statistics.kde_density(samples, grid), label=label)
 
 
-def beta_by_sigma(beta_bar: dict, altitude_km: float = 380.0):
+def beta_by_sigma(beta_bar: dict, altitude_km: float = 380.0) -> "Figure":
     """Figure 1: distribution (CDF) and density of β̄ for several rate σ (dict label → samples)."""
     fig, (a1, a2) = _axes()
     for label, samples in beta_bar.items():
@@ -38,7 +45,9 @@ def beta_by_sigma(beta_bar: dict, altitude_km: float = 380.0):
     return fig
 
 
-def beta_by_height(heights, beta_bar, report_heights):
+def beta_by_height(
+    heights: Float[ArrayLike, " h"], beta_bar: Float[ArrayLike, "n h"], report_heights: Sequence[float]
+) -> "Figure":
     """Figure 2: distribution of β̄ at several heights of the descent (beta_bar: (n, len(heights)))."""
     fig, (a1, a2) = _axes()
     heights = np.asarray(heights)
@@ -52,7 +61,7 @@ def beta_by_height(heights, beta_bar, report_heights):
     return fig
 
 
-def mean_beta_vs_height(heights, mean_beta: dict):
+def mean_beta_vs_height(heights: Float[ArrayLike, " h"], mean_beta: dict) -> "Figure":
     """Figure 3: E[β̄] against height for several σ (dict label → mean over samples per height)."""
     fig, ax = _axes(1, 6.0)
     for label, values in mean_beta.items():
@@ -64,7 +73,7 @@ def mean_beta_vs_height(heights, mean_beta: dict):
     return fig
 
 
-def lifetime(lifetimes: dict, H_end_km: float):
+def lifetime(lifetimes: dict, H_end_km: float) -> "Figure":
     """Distribution of the time (days) to descend to H_end (dict label → samples in s)."""
     fig, (a1, a2) = _axes()
     for label, samples in lifetimes.items():
@@ -76,7 +85,9 @@ def lifetime(lifetimes: dict, H_end_km: float):
     return fig
 
 
-def alpha_max_distribution(alpha_max: dict, planar=None):
+def alpha_max_distribution(
+    alpha_max: dict, planar: tuple[Float[ArrayLike, " k"], Float[ArrayLike, " k"]] | None = None
+) -> "Figure":
     """CDF and density of α_max (deg) per label; ``planar`` = (α grid deg, CDF) to overlay."""
     fig, (a1, a2) = _axes()
     for label, samples in alpha_max.items():
@@ -90,7 +101,7 @@ def alpha_max_distribution(alpha_max: dict, planar=None):
     return fig
 
 
-def validity_map(table: list[dict], tolerance_deg: float = 1.0, min_ratio: float | None = None):
+def validity_map(table: list[dict], tolerance_deg: float = 1.0, min_ratio: float | None = None) -> "Figure":
     """The closed form against the full model: Δmean, Δp90 of α_max (deg) and the KS distance
     against |a|/n², one line per rate σ (`validity.ValidityMap.table`)."""
     fig, (ax_delta, ax_ks) = _axes(2)

@@ -35,7 +35,7 @@ Frames and ψ0 are the sampler's (`sampling`): rates relative to the orbital fra
 from __future__ import annotations
 
 import math
-from typing import Callable
+from typing import TYPE_CHECKING, Callable
 
 import diffrax
 import equinox as eqx
@@ -49,6 +49,11 @@ from .ballistic import BallisticModel, ballistic_model
 from .closed_form import Oscillation
 from .orbit import orbital_rate
 from .rigid_body import RigidBodyModel, jacobi_integral, moment_scale_of, osculating_state
+
+if TYPE_CHECKING:
+    from .atmosphere import Atmosphere
+    from .sampling import SeparationStates
+    from .satellite import Satellite
 
 __all__ = [
     "FullModel",
@@ -198,7 +203,7 @@ class Trajectory(eqx.Module):
     steps: Array
 
 
-def rate_bound(model: RigidBodyModel, y0) -> Array:
+def rate_bound(model: RigidBodyModel, y0: tuple[Float[ArrayLike, "... 3"], Float[ArrayLike, "... 3"], Float[ArrayLike, "... 3"]]) -> Array:
     """An upper estimate of the body's rate relative to the orbital frame over the motion, rad/s.
 
     From the Jacobi integral: the relative kinetic energy can grow by at most the depth of the
@@ -407,14 +412,14 @@ def _by_step_count(one, n_steps, xs, lanes: int):
 
 
 def run(
-    satellite,
-    states,
-    H,
-    atmosphere,
+    satellite: Satellite,
+    states: SeparationStates,
+    H: Float[ArrayLike, ""],
+    atmosphere: Atmosphere,
     ballistic: BallisticModel | None = None,
     model: FullModel = FullModel(),
     lanes: int = LANES,
-):
+) -> tuple[Trajectory, RigidBodyModel, tuple[Float[Array, "n 3"], Float[Array, "n 3"], Float[Array, "n 3"]]]:
     """Integrate every separation state over the horizon: (`Trajectory` batch, `RigidBodyModel`, y0).
 
     ``atmosphere`` may give each sample its own density (a(H) of shape (n,)). ``lanes``: the
@@ -435,7 +440,7 @@ def run(
     return _by_step_count(one, n_steps, (y0, a, t1), lanes), model_of(a), y0
 
 
-def handover(rb: RigidBodyModel, final) -> Oscillation:
+def handover(rb: RigidBodyModel, final: tuple[Float[ArrayLike, "... 3"], Float[ArrayLike, "... 3"], Float[ArrayLike, "... 3"]]) -> Oscillation:
     """The article's oscillation osculating the full-model state ``final`` (rates relative to the
     orbital frame, a of ``rb``): the hand-over to the closed form and the averaged descent."""
     alpha, alpha_dot, omega_perp, R = osculating_state(rb, final)
@@ -443,7 +448,12 @@ def handover(rb: RigidBodyModel, final) -> Oscillation:
 
 
 def separation_outputs(
-    satellite, states, H, atmosphere, ballistic: BallisticModel | None = None, model: FullModel = FullModel()
+    satellite: Satellite,
+    states: SeparationStates,
+    H: Float[ArrayLike, ""],
+    atmosphere: Atmosphere,
+    ballistic: BallisticModel | None = None,
+    model: FullModel = FullModel(),
 ) -> dict:
     """Per-sample α_max, α_min (rad), β̄ (m²/kg) over the horizon, and the hand-over to the closed form.
 

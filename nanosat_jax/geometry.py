@@ -144,7 +144,7 @@ class Geometry(eqx.Module):
     ref_length: Float[Array, ""] = eqx.field(converter=_f64)
 
 
-def box_panels(length, width, height=None, centre_x=0.0) -> Panels:
+def box_panels(length: ArrayLike, width: ArrayLike, height: ArrayLike | None = None, centre_x: ArrayLike = 0.0) -> Panels:
     """The six outward faces of a box length × width × height (x, y, z), one convex component.
 
     Face order: +x (front), −x (rear), +y, −y, +z, −z. ``height`` defaults to ``width``.
@@ -177,7 +177,15 @@ def _plate(centre, u_dir, v_dir, u_len, v_len) -> Panels:
     )
 
 
-def feather_panels(count: int, length, width, cant, hinge_x, hinge_radius, roll=0.0) -> Panels:
+def feather_panels(
+    count: int,
+    length: ArrayLike,
+    width: ArrayLike,
+    cant: ArrayLike,
+    hinge_x: ArrayLike,
+    hinge_radius: ArrayLike,
+    roll: ArrayLike = 0.0,
+) -> Panels:
     """``count`` flat feathers (shuttlecock stabilizer), each a two-sided plate.
 
     Feather i is hinged at x = ``hinge_x`` at distance ``hinge_radius`` from the axis, roll angle
@@ -215,7 +223,14 @@ def _combine(parts) -> tuple[Array, Array, Array]:
     return mass, cm, inertia
 
 
-def box(length, width, mass, cm_offset=0.0, height=None, inertia=None) -> Geometry:
+def box(
+    length: ArrayLike,
+    width: ArrayLike,
+    mass: ArrayLike,
+    cm_offset: ArrayLike = 0.0,
+    height: ArrayLike | None = None,
+    inertia: ArrayLike | None = None,
+) -> Geometry:
     """A homogeneous box length × width × height (m, height defaults to width) of ``mass`` (kg),
     centred at the origin, with the centre of mass ``cm_offset`` (m) ahead of the centre.
 

@@ -22,9 +22,11 @@ import jax.numpy as jnp
 from jaxtyping import Array, ArrayLike, Float
 
 from . import _checks
+from .atmosphere import Atmosphere
 from .motion import angular_acceleration, motion_constants, initial_rates
 from .orbit import circular_velocity, dynamic_pressure, gravity
 from .rigid_body import RigidBodyModel, angle_of_attack
+from .satellite import Satellite
 
 
 class SaveFinal(eqx.Module):
@@ -159,7 +161,7 @@ def simulate_angle_of_attack(
     alpha0: Float[ArrayLike, "..."],
     alpha_dot0: Float[ArrayLike, "..."],
     t1: float,
-    save=SaveFinal(),
+    save: SaveFinal | SaveSeries | SaveExtremes = SaveFinal(),
     rtol: float = 1e-10,
     atol: float = 1e-12,
     dt: float | None = None,
@@ -204,14 +206,14 @@ def _aoa_batch(R, G, a, alpha0, alpha_dot0, t1, save, rtol, atol, dt, max_steps)
 
 
 def simulate_separation(
-    satellite,
+    satellite: Satellite,
     omega: Float[ArrayLike, "... 3"],
     alpha0: Float[ArrayLike, "..."],
     phi0: Float[ArrayLike, "..."],
     H: float,
     t1: float,
-    atmosphere=None,
-    save=SaveExtremes(),
+    atmosphere: Atmosphere | None = None,
+    save: SaveFinal | SaveSeries | SaveExtremes = SaveExtremes(),
     **solver_options,
 ):
     """Integrate eq. (1) from separation states: rates ω (rad/s, (..., 3)), α0, φ0 (rad) at H (m).
@@ -231,7 +233,7 @@ def simulate_rigid_body(
     e_V0: Float[ArrayLike, "... 3"],
     e_R0: Float[ArrayLike, "... 3"],
     t1: float,
-    save=SaveFinal(),
+    save: SaveFinal | SaveSeries | SaveExtremes = SaveFinal(),
     rtol: float = 1e-10,
     atol: float = 1e-12,
     dt: float | None = None,
@@ -267,15 +269,15 @@ def _descent_vector_field(t, y, args):
 
 
 def simulate_descent(
-    satellite,
-    atmosphere,
+    satellite: Satellite,
+    atmosphere: Atmosphere,
     R: Float[ArrayLike, "..."],
     G: Float[ArrayLike, "..."],
     alpha0: Float[ArrayLike, "..."],
     alpha_dot0: Float[ArrayLike, "..."],
     H0: Float[ArrayLike, "..."],
     t1: float,
-    save=SaveFinal(),
+    save: SaveFinal | SaveSeries | SaveExtremes = SaveFinal(),
     rtol: float = 1e-10,
     atol: float = 1e-12,
     dt: float | None = None,

@@ -22,27 +22,34 @@ import math
 import os
 import sys
 from pathlib import Path
-from typing import Callable
+from collections.abc import Sequence
+from typing import TYPE_CHECKING, Callable
 
 import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
-from jaxtyping import Array, Float, PRNGKeyArray
+from jaxtyping import Array, ArrayLike, Float, PRNGKeyArray
 from tqdm.auto import tqdm
 
 from . import _checks, _io, descent, full_model, provenance, statistics, validity
-from .atmosphere import USSA76
+from .atmosphere import USSA76, Atmosphere
 from .ballistic import BallisticModel, CosSeries, ballistic_model, check_model
 from .closed_form import Oscillation
 from .orbit import circular_velocity, dynamic_pressure, gravity
-from .sampling import SeparationStates
+from .sampling import SeparationSampler, SeparationStates
+
+if TYPE_CHECKING:
+    from .satellite import Satellite
+    from .space_weather import DrawnStates, SolarActivity, WithActivity
 
 BLOCK = 65_536
 """Samples per PRNG block (the unit of chunking, checkpointing and sharding)."""
 
 
-def sample_block(sampler, key: PRNGKeyArray, block: int, n: int) -> SeparationStates:
+def sample_block(
+    sampler: SeparationSampler | WithActivity, key: PRNGKeyArray, block: int, n: int
+) -> SeparationStates | DrawnStates:
     """Block number ``block`` of the sample stream, truncated to ``n`` ≤ BLOCK samples."""
     _checks.check_count("block", block, 0)
     _checks.check_count("n", n, 1, BLOCK)
@@ -50,7 +57,9 @@ def sample_block(sampler, key: PRNGKeyArray, block: int, n: int) -> SeparationSt
     return jax.tree.map(lambda x: x[:n], states)
 
 
-def oscillation_at_separation(satellite, states: SeparationStates, H, atmosphere) -> Oscillation:
+def oscillation_at_separation(
+    satellite: Satellite, states: SeparationStates, H: Float[ArrayLike, ""], atmosphere: Atmosphere
+) -> Oscillation:
     """The closed-form oscillation of every sample at altitude H (m), built without forming E.
 
     The flow direction is fixed in the closed form, so it takes the rates relative to the orbital
@@ -59,7 +68,13 @@ def oscillation_at_separation(satellite, states: SeparationStates, H, atmosphere
     return states.oscillation(satellite, H, atmosphere)
 
 
-def separation_outputs(satellite, states: SeparationStates, H, atmosphere, ballistic: BallisticModel | None = None) -> dict:
+def separation_outputs(
+    satellite: Satellite,
+    states: SeparationStates,
+    H: Float[ArrayLike, ""],
+    atmosphere: Atmosphere,
+    ballistic: BallisticModel | None = None,
+) -> dict:
     """Per-sample α_max (rad), α_min (rad), β̄ (m²/kg), period (s), R, G (rad/s), stabilized.
 
     β̄ is ``ballistic.mean`` (`ballistic.BallisticModel`; None: eq. (6) on the satellite's series)."""
@@ -84,10 +99,10 @@ def _log_mean(x, y):
 
 
 def descent_outputs(
-    satellite,
+    satellite: Satellite,
     states: SeparationStates,
     heights: Float[Array, " h"],
-    atmosphere,
+    atmosphere: Atmosphere,
     ballistic: BallisticModel | None = None,
     substeps: int = 1,
     coupling: str = "drag",
@@ -213,7 +228,7 @@ def _memory_bytes() -> int | None:
 def run_chunks(
     fn: Callable[..., dict],
     args: tuple,
-    sampler,
+    sampler: SeparationSampler | WithActivity,
     key: PRNGKeyArray,
     n: int,
     progress: bool = True,
@@ -451,7 +466,7 @@ BETA_BINS = 20_000
 """Bins of the streamed β̄ histogram, on the range of β(α) over α ∈ [0, π] (`beta_grid`)."""
 
 
-def beta_grid(satellite, ballistic: BallisticModel | None = None) -> statistics.HistogramGrid:
+def beta_grid(satellite: Satellite, ballistic: BallisticModel | None = None) -> statistics.HistogramGrid:
     """Histogram grid of the streamed β̄ percentiles (m²/kg): `BETA_BINS` bins on the range of
     β(α), α ∈ [0, π] (by 20 001 points, widened by 1 % of the span), which holds every average of
     β over a motion. ``ballistic``: the β model (None: the satellite's eq. (3) series)."""
@@ -499,17 +514,17 @@ def _with_unit(summary: dict, unit: str) -> dict:
 
 
 def separation_study(
-    satellite,
-    sampler,
+    satellite: Satellite,
+    sampler: SeparationSampler,
     key: PRNGKeyArray,
     n: int = 10_000,
     *,
     H: float = 380e3,
-    atmosphere=None,
+    atmosphere: Atmosphere | None = None,
     ballistic: BallisticModel | None = None,
     progress: bool = True,
-    checkpoint_dir=None,
-    alpha_limits_deg=(30.0, 60.0, 90.0, 150.0),
+    checkpoint_dir: str | Path | None = None,
+    alpha_limits_deg: Sequence[float] = (30.0, 60.0, 90.0, 150.0),
     worker: tuple[int, int] | None = None,
     max_samples: int | None = MAX_SAMPLES,
     model: "str | full_model.FullModel" = "closed_form",
@@ -592,24 +607,24 @@ def separation_study(
 
 
 def descent_study(
-    satellite,
-    sampler,
+    satellite: Satellite,
+    sampler: SeparationSampler,
     key: PRNGKeyArray,
     n: int = 10_000,
     *,
     H0: float = 380e3,
     H_end: float = 150e3,
     dH: float = 2e3,
-    report_heights=(380e3, 330e3, 280e3, 230e3),
-    atmosphere=None,
+    report_heights: Sequence[float] = (380e3, 330e3, 280e3, 230e3),
+    atmosphere: Atmosphere | None = None,
     ballistic: BallisticModel | None = None,
     progress: bool = True,
-    checkpoint_dir=None,
+    checkpoint_dir: str | Path | None = None,
     substeps: int = 1,
     coupling: str = "drag",
     worker: tuple[int, int] | None = None,
     max_samples: int | None = MAX_SAMPLES,
-    solar_activity=None,
+    solar_activity: SolarActivity | None = None,
     model: "str | full_model.FullModel" = "closed_form",
     orbits: float = 10.0,
     keep: tuple[str, ...] | None = None,

@@ -19,7 +19,8 @@ is rewritten the same way.
 import jax.numpy as jnp
 from jaxtyping import Array, ArrayLike, Float
 
-from .atmosphere import USSA76
+from .atmosphere import USSA76, Atmosphere
+from .satellite import Satellite
 
 
 def _safe_sin(alpha):
@@ -41,14 +42,14 @@ def _centrifugal(alpha, R, G):
 
 
 def angular_acceleration(
-    alpha: Float[ArrayLike, "..."], R, G, a
+    alpha: Float[ArrayLike, "..."], R: Float[ArrayLike, "..."], G: Float[ArrayLike, "..."], a: Float[ArrayLike, "..."]
 ) -> Float[Array, "..."]:
     """α̈ of eq. (1), rad/s², for angle of attack α (rad), R, G (rad/s) and a (s⁻²)."""
     alpha = jnp.asarray(alpha)
     return a * jnp.sin(alpha) - _centrifugal(alpha, R, G)
 
 
-def effective_potential(alpha: Float[ArrayLike, "..."], R, G, a) -> Float[Array, "..."]:
+def effective_potential(alpha: Float[ArrayLike, "..."], R: Float[ArrayLike, "..."], G: Float[ArrayLike, "..."], a: Float[ArrayLike, "..."]) -> Float[Array, "..."]:
     """(R² + G² − 2RG cos α)/(2 sin²α) + a cos α of eq. (4), s⁻², non-singular at G = R, α = 0.
 
     Uses (R² + G² − 2RG cos α)/sin²α = R² + ((G − R cos α)/sin α)² and
@@ -65,7 +66,9 @@ def effective_potential(alpha: Float[ArrayLike, "..."], R, G, a) -> Float[Array,
     return 0.5 * (R**2 + w**2) + a * c
 
 
-def energy(alpha: Float[ArrayLike, "..."], alpha_dot: Float[ArrayLike, "..."], R, G, a) -> Float[Array, "..."]:
+def energy(
+    alpha: Float[ArrayLike, "..."], alpha_dot: Float[ArrayLike, "..."], R: Float[ArrayLike, "..."], G: Float[ArrayLike, "..."], a: Float[ArrayLike, "..."]
+) -> Float[Array, "..."]:
     """Energy integral E of eq. (4), s⁻²: α̇²/2 + (R² + G² − 2RG cos α)/(2 sin²α) + a cos α."""
     return 0.5 * jnp.asarray(alpha_dot) ** 2 + effective_potential(alpha, R, G, a)
 
@@ -95,9 +98,9 @@ def motion_constants(
     omega: Float[ArrayLike, "... 3"],
     alpha0: Float[ArrayLike, "..."],
     phi0: Float[ArrayLike, "..."],
-    satellite,
+    satellite: Satellite,
     H: Float[ArrayLike, "..."],
-    atmosphere=None,
+    atmosphere: Atmosphere | None = None,
 ) -> tuple[Float[Array, "..."], Float[Array, "..."], Float[Array, "..."], Float[Array, "..."]]:
     """Constants (R, G, a, E) of the reduced motion from the state at separation.
 

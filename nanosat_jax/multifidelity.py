@@ -70,7 +70,7 @@ from __future__ import annotations
 import dataclasses
 import math
 import time
-from typing import Sequence
+from typing import TYPE_CHECKING, Sequence
 
 import equinox as eqx
 import jax
@@ -82,7 +82,11 @@ from . import _checks, full_model, monte_carlo, probability
 from .ballistic import BallisticModel
 from .full_model import FullModel
 from .probability import RateNoise
-from .sampling import SeparationStates
+from .sampling import AbstractRates, SeparationSampler, SeparationStates
+
+if TYPE_CHECKING:
+    from .atmosphere import Atmosphere
+    from .satellite import Satellite
 
 __all__ = [
     "DEFAULT_BANDWIDTH",
@@ -290,13 +294,13 @@ def quantile(full: Float[ArrayLike, " n"], closed: Float[ArrayLike, " N"], perce
 
 # ------------------------------------------------------------------ smoothed (gradients)
 def smoothed_probability(
-    satellite,
+    satellite: Satellite,
     draws: RateNoise,
     psi0: Float[ArrayLike, " N"],
-    rates,
-    alpha_star,
-    H,
-    atmosphere,
+    rates: AbstractRates,
+    alpha_star: Float[ArrayLike, ""],
+    H: Float[ArrayLike, ""],
+    atmosphere: Atmosphere,
     *,
     n: int,
     model: FullModel = FullModel(),
@@ -372,7 +376,7 @@ def _timed(fn, batches) -> tuple[list, dict]:
                   "samples_evaluated": size * len(times), "s_per_sample": warm / size}
 
 
-def evaluate_full(satellite, states: SeparationStates, H, atmosphere, model: FullModel = FullModel(),
+def evaluate_full(satellite: Satellite, states: SeparationStates, H: Float[ArrayLike, ""], atmosphere: Atmosphere, model: FullModel = FullModel(),
                   ballistic: BallisticModel | None = None, chunk: int = 256) -> tuple[dict[str, np.ndarray], dict]:
     """The full model on ``states`` in chunks of ``chunk`` samples (the last padded): per-sample
     ``alpha_max``, ``alpha_min`` (rad), ``beta_bar`` (m²/kg), ``steps``, and the timing
@@ -387,7 +391,15 @@ def evaluate_full(satellite, states: SeparationStates, H, atmosphere, model: Ful
     return {k: np.concatenate([np.asarray(o[k]) for o in outs])[:n] for k in outs[0]}, timing
 
 
-def evaluate_closed(satellite, sampler, key: PRNGKeyArray, N: int, H, atmosphere, ballistic: BallisticModel | None = None):
+def evaluate_closed(
+    satellite: Satellite,
+    sampler: SeparationSampler,
+    key: PRNGKeyArray,
+    N: int,
+    H: Float[ArrayLike, ""],
+    atmosphere: Atmosphere,
+    ballistic: BallisticModel | None = None,
+) -> tuple[dict[str, np.ndarray], dict, list[SeparationStates]]:
     """The closed form on the first N draws of the studies' block stream (`monte_carlo.sample_block`).
 
     Returns (outputs {alpha_max (rad), beta_bar (m²/kg)} of shape (N,), timing as `evaluate_full`,
@@ -446,14 +458,14 @@ class SeparationEstimates:
 
 
 def separation_estimates(
-    satellite,
-    sampler,
+    satellite: Satellite,
+    sampler: SeparationSampler,
     key: PRNGKeyArray,
     *,
     N: int,
     n: int,
     H: float,
-    atmosphere,
+    atmosphere: Atmosphere,
     model: FullModel = FullModel(),
     alpha_star: float | Sequence[float] = (),
     percentiles: Sequence[float] = (50.0, 90.0),

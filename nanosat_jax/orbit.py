@@ -3,6 +3,7 @@
 import jax.numpy as jnp
 from jaxtyping import ArrayLike, Array, Float
 
+from .atmosphere import Atmosphere
 from .constants import MU_EARTH, R_EARTH
 
 
@@ -21,6 +22,6 @@ def orbital_rate(H: Float[ArrayLike, "..."]) -> Float[Array, "..."]:
     return jnp.sqrt(MU_EARTH / (R_EARTH + jnp.asarray(H)) ** 3)
 
 
-def dynamic_pressure(H: Float[ArrayLike, "..."], atmosphere) -> Float[Array, "..."]:
+def dynamic_pressure(H: Float[ArrayLike, "..."], atmosphere: Atmosphere) -> Float[Array, "..."]:
     """Dynamic pressure q = rho(H) V(H)² / 2, Pa, on a circular orbit at altitude H in m."""
     return 0.5 * atmosphere.density(H) * circular_velocity(H) ** 2

@@ -1,5 +1,7 @@
 """Ready-made satellites. Their numbers are documented assumptions, not flight data."""
 
+from jaxtyping import ArrayLike
+
 from . import geometry
 from .geometry import Geometry
 from .satellite import Satellite
@@ -24,7 +26,9 @@ def samsat_qb50_geometry() -> Geometry:
     return geometry.box(length=0.34, width=0.1, mass=2.0, cm_offset=0.034)
 
 
-def shuttlecock_3u_geometry(feather_length=0.2, feather_cant=0.35, cm_x=None) -> Geometry:
+def shuttlecock_3u_geometry(
+    feather_length: ArrayLike = 0.2, feather_cant: ArrayLike = 0.35, cm_x: ArrayLike | None = None
+) -> Geometry:
     """A 3U CubeSat with a four-feather shuttlecock stabilizer (assumed, not flight, numbers).
 
     Body 0.1 × 0.1 × 0.3405 m, 2.6 kg homogeneous; four feathers 0.1 m wide, ``feather_length``

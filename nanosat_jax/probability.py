@@ -98,7 +98,7 @@ from ._numerics import bisect, bracketed_secant, safe_div as _safe_div, safe_sqr
 from .closed_form import Oscillation
 from .atmosphere import Atmosphere
 from .rate_noise import RateNoise
-from .sampling import AbstractRates, SeparationSampler
+from .sampling import AbstractRates, ConditionalCDF, SeparationSampler
 from .satellite import Satellite
 
 Scalar = Float[ArrayLike, ""]
@@ -136,7 +136,7 @@ def conditional_probability(
     psi: Float[ArrayLike, "..."],
     R: Float[ArrayLike, "..."],
     a: Float[ArrayLike, "..."],
-    cdf,
+    cdf: ConditionalCDF,
 ) -> Float[Array, "..."]:
     """P(α_max ≤ α* | ψ, R, α0) for a transverse-rate magnitude with conditional CDF ``cdf``.
 

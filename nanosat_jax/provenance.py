@@ -6,6 +6,7 @@ import platform
 import subprocess
 import sys
 import tomllib
+from collections.abc import Sequence
 from pathlib import Path
 
 import jax
@@ -23,7 +24,7 @@ is jax/XLA; pymsis and scipy enter only through tables whose values the stamp ha
 _PACKAGE_DIR = Path(__file__).resolve().parent
 
 
-def versions(packages=PACKAGES) -> dict:
+def versions(packages: Sequence[str] = PACKAGES) -> dict:
     """{distribution: version or None} for ``packages``."""
     out = {}
     for name in packages:

@@ -31,6 +31,7 @@ from jaxtyping import Array, ArrayLike, Float
 
 from .aero import MomentField
 from .orbit import orbital_rate
+from .satellite import Satellite
 
 __all__ = [
     "RigidBodyModel",
@@ -138,7 +139,10 @@ class RigidBodyModel(eqx.Module):
 
 
 def initial_state(
-    omega: Float[ArrayLike, "3"], alpha0, phi0, psi0=0.0
+    omega: Float[ArrayLike, "3"],
+    alpha0: Float[ArrayLike, ""],
+    phi0: Float[ArrayLike, ""],
+    psi0: Float[ArrayLike, ""] = 0.0,
 ) -> tuple[Float[Array, "3"], Float[Array, "3"], Float[Array, "3"]]:
     """State (ω, e_V, e_R) from body rates ω (rad/s), α0, φ0 and the zenith azimuth ψ0 (rad).
 
@@ -155,12 +159,16 @@ def initial_state(
     return jnp.asarray(omega, dtype=jnp.float64), e_V, e_R
 
 
-def absolute_rates(omega_rel: Float[ArrayLike, "... 3"], e_V, e_R, n) -> Float[Array, "... 3"]:
+def absolute_rates(
+    omega_rel: Float[ArrayLike, "... 3"], e_V: Float[ArrayLike, "... 3"], e_R: Float[ArrayLike, "... 3"], n: Float[ArrayLike, "..."]
+) -> Float[Array, "... 3"]:
     """ω = ω_rel + n e_N (rad/s, body axes), e_N = e_R × e_V, from rates relative to the orbital frame."""
     return jnp.asarray(omega_rel) + jnp.asarray(n)[..., None] * jnp.cross(e_R, e_V)
 
 
-def relative_rates(omega: Float[ArrayLike, "... 3"], e_V, e_R, n) -> Float[Array, "... 3"]:
+def relative_rates(
+    omega: Float[ArrayLike, "... 3"], e_V: Float[ArrayLike, "... 3"], e_R: Float[ArrayLike, "... 3"], n: Float[ArrayLike, "..."]
+) -> Float[Array, "... 3"]:
     """ω_rel = ω − n e_N (rad/s, body axes): the inverse of `absolute_rates`."""
     return jnp.asarray(omega) - jnp.asarray(n)[..., None] * jnp.cross(e_R, e_V)
 
@@ -171,7 +179,7 @@ def angle_of_attack(e_V: Float[ArrayLike, "... 3"]) -> Float[Array, "..."]:
     return jnp.arctan2(jnp.hypot(e_V[..., 1], e_V[..., 2]), e_V[..., 0])
 
 
-def invariants(model: RigidBodyModel, y) -> tuple[Array, Array, Array]:
+def invariants(model: RigidBodyModel, y: tuple[Float[ArrayLike, "... 3"], Float[ArrayLike, "... 3"], Float[ArrayLike, "... 3"]]) -> tuple[Array, Array, Array]:
     """(R, G, E) of the reduced motion on a state with absolute rates (conserved when n = 0, δ = 0)."""
     omega, e_V, _ = y
     R = model.inertia_ratio * omega[..., 0]
@@ -180,7 +188,7 @@ def invariants(model: RigidBodyModel, y) -> tuple[Array, Array, Array]:
     return R, G, E
 
 
-def osculating_state(model: RigidBodyModel, y) -> tuple[Array, Array, Array, Array]:
+def osculating_state(model: RigidBodyModel, y: tuple[Float[ArrayLike, "... 3"], Float[ArrayLike, "... 3"], Float[ArrayLike, "... 3"]]) -> tuple[Array, Array, Array, Array]:
     """(α, α̇, ω⊥, R) of the article's model seen from the orbital frame, rad and rad/s.
 
     The flow is fixed in the orbital frame, so the reduced motion is that of the rates relative to
@@ -198,12 +206,12 @@ def osculating_state(model: RigidBodyModel, y) -> tuple[Array, Array, Array, Arr
     return alpha, alpha_dot, omega_perp, model.inertia_ratio * w[..., 0]
 
 
-def moment_scale_of(moment: MomentField, satellite) -> Array:
+def moment_scale_of(moment: MomentField, satellite: Satellite) -> Array:
     """k = S_g l_g / (m0 S l): the `RigidBodyModel.moment_scale` of a field on ``satellite``."""
     return moment.ref_area * moment.ref_length / (satellite.m0 * satellite.S * satellite.l)
 
 
-def jacobi_integral(model: RigidBodyModel, y) -> Array:
+def jacobi_integral(model: RigidBodyModel, y: tuple[Float[ArrayLike, "... 3"], Float[ArrayLike, "... 3"], Float[ArrayLike, "... 3"]]) -> Array:
     """C = ½ ω·Jω − n e_N·Jω + a U(e_V) + (3/2) n² e_R·J e_R, s⁻² (per Jn).
 
     U = e_Vx for the m0 sin α moment, U = k U_fit(e_V) for a panel `aero.MomentField` (its

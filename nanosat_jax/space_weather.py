@@ -225,7 +225,7 @@ class SpaceWeather:
         return {"file": self.path, "first_day": str(self.dates[0]), "last_day": str(self.dates[-1])}
 
 
-def indices(sw: SpaceWeather | str | Path, date) -> tuple[float, float, float]:
+def indices(sw: SpaceWeather | str | Path, date: str | datetime.datetime | np.datetime64) -> tuple[float, float, float]:
     """(F10.7, F10.7a, Ap) of ``date`` (UTC day) from a `SpaceWeather` or the path of its file.
 
     F10.7 is ``F10.7_OBS`` of the previous day, F10.7a ``F10.7_OBS_CENTER81`` and Ap ``AP_AVG``

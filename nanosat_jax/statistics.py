@@ -10,6 +10,7 @@ within half a bin of the exact (numpy "linear") percentile.
 
 import dataclasses
 import math
+from collections.abc import Sequence
 
 import numpy as np
 from jaxtyping import ArrayLike
@@ -25,7 +26,7 @@ def ecdf(samples: ArrayLike) -> tuple[np.ndarray, np.ndarray]:
     return x, np.arange(1, x.size + 1) / x.size
 
 
-def histogram_density(samples: ArrayLike, bins: int | np.ndarray = 50, range=None) -> tuple[np.ndarray, np.ndarray]:
+def histogram_density(samples: ArrayLike, bins: int | np.ndarray = 50, range: tuple[float, float] | None = None) -> tuple[np.ndarray, np.ndarray]:
     """Histogram estimate of the density: (bin centres, density) integrating to 1."""
     x = np.asarray(samples, dtype=np.float64).ravel()
     density, edges = np.histogram(x[np.isfinite(x)], bins=bins, range=range, density=True)
@@ -55,7 +56,7 @@ def kde_density(samples: ArrayLike, grid: ArrayLike, bandwidth: float | None = N
     return out / (x.size * bandwidth * np.sqrt(2 * np.pi))
 
 
-def summarize(samples: ArrayLike, percentiles=PERCENTILES) -> dict:
+def summarize(samples: ArrayLike, percentiles: Sequence[float] = PERCENTILES) -> dict:
     """Mean, std, skewness, excess kurtosis, min/max and percentiles of the finite samples.
 
     ``count`` counts all samples, ``finite`` the ones the statistics use (e.g. β̄ is NaN-free by

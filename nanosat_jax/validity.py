@@ -23,17 +23,22 @@ from __future__ import annotations
 
 import dataclasses
 import json
+from collections.abc import Sequence
 from pathlib import Path
-from typing import Callable
+from typing import TYPE_CHECKING, Callable
 
 import jax
 import jax.numpy as jnp
 import numpy as np
+from jaxtyping import ArrayLike, Float, PRNGKeyArray
 from tqdm.auto import tqdm
 
 from . import full_model, provenance
-from .atmosphere import USSA76
+from .atmosphere import USSA76, Atmosphere
 from .orbit import orbital_rate
+
+if TYPE_CHECKING:
+    from .satellite import Satellite
 
 __all__ = [
     "MIN_RATIO",
@@ -54,13 +59,15 @@ MIN_RATIO = 30.0
 module docstring)."""
 
 
-def ratio(satellite, H, atmosphere) -> float:
+def ratio(satellite: Satellite, H: Float[ArrayLike, ""], atmosphere: Atmosphere) -> float:
     """|a|/n² at altitude H (m): aerodynamic stiffness over the orbital rate squared."""
     a = satellite.restoring_coefficient(jnp.asarray(H, jnp.float64), atmosphere)
     return float(jnp.abs(a) / orbital_rate(H) ** 2)
 
 
-def closed_form_warning(satellite, H, atmosphere, min_ratio: float = MIN_RATIO) -> str | None:
+def closed_form_warning(
+    satellite: Satellite, H: Float[ArrayLike, ""], atmosphere: Atmosphere, min_ratio: float = MIN_RATIO
+) -> str | None:
     """A warning for a closed-form result at altitude H (m) where |a|/n² < ``min_ratio``, else None."""
     r = ratio(satellite, H, atmosphere)
     if r >= min_ratio:
@@ -72,7 +79,7 @@ def closed_form_warning(satellite, H, atmosphere, min_ratio: float = MIN_RATIO) 
     )
 
 
-def ks_distance(x, y) -> float:
+def ks_distance(x: ArrayLike, y: ArrayLike) -> float:
     """Two-sample Kolmogorov–Smirnov distance sup |F_x − F_y| of the empirical CDFs."""
     x, y = np.sort(np.asarray(x, float)), np.sort(np.asarray(y, float))
     grid = np.concatenate([x, y])
@@ -110,13 +117,13 @@ class ValidityMap:
 
 
 def validity_map(
-    satellite,
-    key,
-    heights=(400e3, 380e3, 350e3, 320e3, 290e3, 275e3, 265e3, 250e3),
-    sigmas_deg_s=(0.05, 0.1, 0.2),
+    satellite: Satellite,
+    key: PRNGKeyArray,
+    heights: Sequence[float] = (400e3, 380e3, 350e3, 320e3, 290e3, 275e3, 265e3, 250e3),
+    sigmas_deg_s: Sequence[float] = (0.05, 0.1, 0.2),
     n: int = 300,
     *,
-    atmosphere=None,
+    atmosphere: Atmosphere | None = None,
     model: full_model.FullModel = full_model.FullModel(),
     sampler: Callable[[float], object] | None = None,
     progress: bool = True,

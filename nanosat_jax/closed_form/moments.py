@@ -20,6 +20,7 @@ frozen values against it.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from math import comb
 from typing import TYPE_CHECKING, Callable
 
@@ -190,7 +191,7 @@ def _mapped_nodes(osc: "Oscillation"):
     return one_minus, one_plus, wt / jnp.sum(wt, axis=-1, keepdims=True), cos2
 
 
-def check_kinks(kinks, where: str = "kinks") -> tuple[float, ...]:
+def check_kinks(kinks: float | Sequence[float], where: str = "kinks") -> tuple[float, ...]:
     """``kinks`` (angles in rad where fn(α) has a kink) as a sorted tuple of distinct floats.
 
     ValueError naming ``where`` unless they are static (concrete) finite angles in (0, π): a kink at

@@ -14,8 +14,11 @@ step is taken with a stopped derivative, so autodiff never goes through the iter
 
 from __future__ import annotations
 
+from collections.abc import Sequence
+
 import jax
 import jax.numpy as jnp
+from jaxtyping import Array, ArrayLike, Bool, Float
 
 from .._numerics import NONE, bracketed_root, implicit_step, safe_div, safe_sqrt
 from .._xla_cpu import materialize
@@ -101,7 +104,21 @@ def _select(cond, a, b):
     return [jnp.where(cond, ai, bi) for ai, bi in zip(a, b)]
 
 
-def libration_roots(R, G, a, Ep, Em, cdn, onemc, onepc, feasible, rmg=None, rpg=None, cv1=None, cw1=None):
+def libration_roots(
+    R: Float[ArrayLike, "..."],
+    G: Float[ArrayLike, "..."],
+    a: Float[ArrayLike, "..."],
+    Ep: Float[ArrayLike, "..."],
+    Em: Float[ArrayLike, "..."],
+    cdn: Sequence[Float[ArrayLike, "..."]],
+    onemc: Float[ArrayLike, "..."],
+    onepc: Float[ArrayLike, "..."],
+    feasible: Bool[ArrayLike, "..."],
+    rmg: Float[ArrayLike, "..."] | None = None,
+    rpg: Float[ArrayLike, "..."] | None = None,
+    cv1: Float[ArrayLike, "..."] | None = None,
+    cw1: Float[ArrayLike, "..."] | None = None,
+) -> tuple[Float[Array, "..."], Float[Array, "..."], Float[Array, "..."], Float[Array, "..."]]:
     """(A, v2, w1, w0) of the libration around an interior point c, from the cubic expanded there.
 
     ``cdn``: coefficients of f(c + d) in d (constant first); ``Ep`` = E − a, ``Em`` = E + a,
@@ -168,7 +185,9 @@ def libration_roots(R, G, a, Ep, Em, cdn, onemc, onepc, feasible, rmg=None, rpg=
     return materialize(amp, v2, w1, w0)
 
 
-def roots_from_alpha_max(sh, ch, R, G, a):
+def roots_from_alpha_max(
+    sh: Float[ArrayLike, "..."], ch: Float[ArrayLike, "..."], R: Float[ArrayLike, "..."], G: Float[ArrayLike, "..."], a: Float[ArrayLike, "..."]
+) -> tuple[Float[Array, "..."], Float[Array, "..."], Float[Array, "..."], Float[Array, "..."]]:
     """(A, v2, w1, d10) of the libration with α_max given by sh, ch = sin, cos(α_max/2), R, G, a fixed.
 
     E = a x1 + (R² + G² − 2RG x1)/(2 sin²α_max); f(u)/(u − x1) is an exact quadratic in
