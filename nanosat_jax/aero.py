@@ -50,7 +50,8 @@ algebraically (error ~1e-5 relative at the defaults).
 **Fits and tables** (`summarize`): eq. (3) β(α) ≈ Σ a_σi cosⁱα by `fit_cos_series`, m(α) ≈
 m0 sin α by `fit_sin`, both with their max errors; the small-α slope `restoring_slope`; the
 small-α centre of pressure and static margin. `ballistic_coefficient(geometry, α)` is the exact
-φ-averaged β(α) at any α, for the averaging core's quadrature. Everything is pure JAX: `jax.grad`
+φ-averaged β(α) at any α, for the averaging core's quadrature; `roll_tables` gives the φ-averaged
+C_xa, m and ∂m/∂x_cm that all of them are built on. Everything is pure JAX: `jax.grad`
 reaches the builder parameters of `geometry` (panel sizes, cant, centre-of-mass position).
 
 **The moment as a field** (`MomentField`, `panel_moment_field`): the full body-axes moment
@@ -393,7 +394,7 @@ _ALPHA_BLOCK = 256
 
 
 def _unshadowed_roll_tables(geometry: Geometry, alpha: Float[Array, " n"], flow: FlowModel):
-    """`_roll_tables` without shadowing, summed in closed form on the (α, φ, panel) grid.
+    """`roll_tables` without shadowing, summed in closed form on the (α, φ, panel) grid.
 
     With j = (0, −sin φ, cos φ) and b = n·j, a panel's c = n·e_V = n_x cos α + b sin α. The
     traction −p n − τ(e_V − c n) = (τc − p) n − τ e_V, so with r the panel centre relative to the
@@ -429,28 +430,41 @@ def _unshadowed_roll_tables(geometry: Geometry, alpha: Float[Array, " n"], flow:
     )
 
 
-def _roll_tables(geometry: Geometry, alpha: Float[Array, " n"], flow: FlowModel):
-    """φ-averages of C_xa, m and ∂m/∂x_cm (1/m) at the angles ``alpha`` (1-D).
+def roll_tables(
+    geometry: Geometry, alpha: Float[ArrayLike, "..."], flow: FlowModel = FlowModel()
+) -> tuple[Float[Array, "..."], Float[Array, "..."], Float[Array, "..."]]:
+    """φ-averages of C_xa, m and ∂m/∂x_cm at the angles ``alpha`` (rad, any shape).
 
-    Without shadowing in closed form (`_unshadowed_roll_tables`, ``_ALPHA_BLOCK`` angles at a
-    time). With shadowing evaluated α by α (``lax.map`` with rematerialisation), so
-    reverse-mode gradients over large α grids keep a small memory footprint. Moving the centre
-    of mass by dx along the axis adds −dx x × F to the moment, hence ∂m/∂x_cm = (C_z cos φ −
-    C_y sin φ)/l.
+    Returns ``(drag, pitch, pitch_cm)``: the drag coefficient C_xa(α) and the restoring-moment
+    coefficient m(α) of `roll_averaged`, and ∂m/∂x_cm (1/m), the change of m per metre of
+    centre-of-mass shift forward along the body x axis. m is affine in that shift, so the
+    centre of mass at cm + (d, 0, 0) gives m + d ∂m/∂x_cm exactly: with the small-α values this
+    places the centre of pressure (`centre_of_pressure`) or ballast for a wanted margin. Moving
+    the centre of mass by dx along the axis adds −dx x × F to the moment, hence ∂m/∂x_cm =
+    (C_z cos φ − C_y sin φ)/l, averaged over φ by ``flow.roll``.
+
+    Without shadowing the sums are in closed form, in blocks of angles. With shadowing the
+    angles are evaluated one by one (``lax.map`` with rematerialisation), so reverse-mode
+    gradients over large α grids keep a small memory footprint.
     """
+    # Unshadowed: `_unshadowed_roll_tables`, `_ALPHA_BLOCK` angles at a time.
+    alpha = jnp.asarray(alpha, float)
+    shape, alpha = alpha.shape, alpha.ravel()
     if flow.shadowing is None or not _occluder_mask(geometry.panels).any():
         one = lambda a: jnp.stack(_unshadowed_roll_tables(geometry, a[None], flow))[:, 0]  # noqa: E731
-        return tuple(jax.lax.map(one, alpha, batch_size=_ALPHA_BLOCK).T)
-    phi, weight = flow.roll.rule()
-    phi = jnp.asarray(phi)
+        tables = tuple(jax.lax.map(one, alpha, batch_size=_ALPHA_BLOCK).T)
+    else:
+        phi, weight = flow.roll.rule()
+        phi = jnp.asarray(phi)
 
-    @jax.checkpoint
-    def one(a):
-        out = jax.vmap(lambda f: _direction_loads(geometry, flow, a, f))(phi)
-        slope = (out.force[:, 2] * jnp.cos(phi) - out.force[:, 1] * jnp.sin(phi)) / geometry.ref_length
-        return out.drag @ weight, out.pitch @ weight, slope @ weight
+        @jax.checkpoint
+        def one(a):
+            out = jax.vmap(lambda f: _direction_loads(geometry, flow, a, f))(phi)
+            slope = (out.force[:, 2] * jnp.cos(phi) - out.force[:, 1] * jnp.sin(phi)) / geometry.ref_length
+            return out.drag @ weight, out.pitch @ weight, slope @ weight
 
-    return jax.lax.map(one, alpha)
+        tables = jax.lax.map(one, alpha)
+    return tuple(t.reshape(shape) for t in tables)
 
 
 @eqx.filter_jit
@@ -458,9 +472,8 @@ def roll_averaged(
     geometry: Geometry, alpha: Float[ArrayLike, "..."], flow: FlowModel = FlowModel()
 ) -> tuple[Float[Array, "..."], Float[Array, "..."]]:
     """φ-averaged drag coefficient C_xa(α) and restoring-moment coefficient m(α), any α shape."""
-    alpha = jnp.asarray(alpha, float)
-    drag, pitch, _ = _roll_tables(geometry, alpha.ravel(), flow)
-    return drag.reshape(alpha.shape), pitch.reshape(alpha.shape)
+    drag, pitch, _ = roll_tables(geometry, alpha, flow)
+    return drag, pitch
 
 
 def ballistic_coefficient(
@@ -507,7 +520,7 @@ def restoring_slope(geometry: Geometry, flow: FlowModel = FlowModel()) -> Float[
 def centre_of_pressure(geometry: Geometry, flow: FlowModel = FlowModel()) -> Float[Array, ""]:
     """Axial position x_cp (m, body axes) of the small-α centre of pressure: m0 = 0 with the
     centre of mass at (x_cp, 0, 0). The static stability margin is (x_cm − x_cp) / l > 0."""
-    _, pitch, pitch_cm = _roll_tables(geometry, jnp.asarray(_SLOPE_STEPS), flow)
+    _, pitch, pitch_cm = roll_tables(geometry, jnp.asarray(_SLOPE_STEPS), flow)
     sin = np.sin(_SLOPE_STEPS)
     # m0 is affine in the axial centre-of-mass position: its root is the centre of pressure.
     return geometry.cm[0] - _slope_limit(pitch / sin) / _slope_limit(pitch_cm / sin)
@@ -552,7 +565,7 @@ def summarize(geometry: Geometry, degree: int = 6, flow: FlowModel = FlowModel()
     """Eq. (3) series of the φ-averaged β(α) (degree ``degree``, ``num`` α points on [0, π]), the
     m0 sin α fit and small-α slope, centre of pressure and margin; all differentiable."""
     grid = jnp.linspace(0.0, jnp.pi, num)
-    drag, pitch, pitch_cm = _roll_tables(geometry, jnp.concatenate([grid, _SLOPE_STEPS]), flow)
+    drag, pitch, pitch_cm = roll_tables(geometry, jnp.concatenate([grid, _SLOPE_STEPS]), flow)
     beta = drag[:num] * geometry.ref_area / geometry.mass
     # One table serves both fits (they use the same uniform grid).
     coeffs, beta_err = fit_cos_series(lambda a: beta, degree, num)

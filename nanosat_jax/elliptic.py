@@ -40,6 +40,7 @@ __all__ = [
     "ellipk",
     "ellipe",
     "ellip_e_minus_m1k",
+    "k_e_series",
     "ellippi",
     "ellippi_article",
     "ellipj",
@@ -274,15 +275,18 @@ _KE_PE = (
 )
 
 
-def _k_e_series(m1):
+def k_e_series(m1: Float[ArrayLike, "..."]) -> tuple[Float[Array, "..."], Float[Array, "..."]]:
     """R_F(0, m1, 1) and R_D(0, m1, 1) (K and 3(K − E)/m, DLMF 19.25.1) by polynomials, 0 ≤ m1 ≤ 1.
 
-    m ≤ ½: the series (1), (2) above in y = m. m > ½: y = m1, K = (3) − ln(m1) (1)/π,
-    E = (4) − m1 ln(m1) (2)/(3π) and R_D = 3(K − E)/m (no cancellation for m ≥ ½). About 80
-    multiply-adds, one logarithm and one division, with no loop: the same values as the Carlson
-    duplication ``_k_e_carlson`` to ~2e-15 relative (against mpmath: ≤ 3e-16 for R_F, ≤ 1.2e-15
-    for R_D; tests), and a quarter of the time of an AGM on XLA:CPU, whose 13 loop trips move
-    all its state through memory.
+    The fast form of ``(elliprf(0, m1, 1), elliprd(0, m1, 1))`` for the complementary parameter
+    m1 = 1 − m (dimensionless; K = R_F, E = R_F − (m/3) R_D). With the four polynomials (1)–(4)
+    in y ∈ [0, ½] (interpolants of 40-digit mpmath values; their definition and coefficients are
+    in the module source): m ≤ ½: (1), (2) in y = m. m > ½: y = m1, K = (3) − ln(m1) (1)/π,
+    E = (4) − m1 ln(m1) (2)/(3π) (DLMF 19.12.1–2) and R_D = 3(K − E)/m (no cancellation for
+    m ≥ ½). About 80 multiply-adds, one logarithm and one division, with no loop: the same
+    values as the Carlson duplication (`elliprf`, `elliprd`) to ~2e-15 relative (against mpmath:
+    ≤ 3e-16 for R_F, ≤ 1.2e-15 for R_D; tests), and a quarter of the time of an AGM on XLA:CPU,
+    whose 13 loop trips move all its state through memory.
     m1 = 0 gives inf for both. Derivatives are those of the polynomials (~4e-15 relative).
     """
     m1 = jnp.asarray(m1, jnp.float64)
@@ -299,6 +303,9 @@ def _k_e_series(m1):
     rf = jnp.where(large, jnp.where(ok, k_l, jnp.inf), kc)
     rd = jnp.where(large, jnp.where(ok, rd_l, jnp.inf), dc)
     return rf, rd
+
+
+_k_e_series = k_e_series  # the old private name, still imported by descent.py and closed_form/oscillation.py
 
 
 def _along_unit_line(dm, dm1):

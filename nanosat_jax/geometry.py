@@ -163,8 +163,21 @@ def box_panels(length: ArrayLike, width: ArrayLike, height: ArrayLike | None = N
     return Panels(centres, normals, axis_u, axis_v, size_u, size_v, (0,) * 6)
 
 
-def _plate(centre, u_dir, v_dir, u_len, v_len) -> Panels:
-    """A thin plate as two back-to-back panels (normals ±u_dir × v_dir), one component."""
+def plate_panels(
+    centre: Float[ArrayLike, " 3"],
+    u_dir: Float[ArrayLike, " 3"],
+    v_dir: Float[ArrayLike, " 3"],
+    u_len: Float[ArrayLike, ""],
+    v_len: Float[ArrayLike, ""],
+) -> Panels:
+    """A thin flat plate u_len × v_len (m) centred at ``centre`` (m, body axes), as two back-to-back
+    panels, one convex component.
+
+    ``u_dir`` and ``v_dir`` are orthogonal unit edge directions; the two panels face ±u_dir × v_dir
+    and share the centre, so the plate is wetted from either side. Add it to other panels with
+    ``+`` (e.g. ``box_panels(L, W) + plate_panels(...)``); `feather_panels` builds its feathers so.
+    """
+    centre, u_dir, v_dir, u_len, v_len = (_f64(v) for v in (centre, u_dir, v_dir, u_len, v_len))
     n = jnp.cross(u_dir, v_dir)
     return Panels(
         jnp.stack([centre, centre]),
@@ -201,7 +214,7 @@ def feather_panels(
         tangential = jnp.stack([jnp.zeros_like(psi), -jnp.cos(psi), -jnp.sin(psi)])
         along = jnp.array([-1.0, 0.0, 0.0]) * jnp.cos(cant) + radial * jnp.sin(cant)
         hinge = jnp.array([1.0, 0.0, 0.0]) * hinge_x + radial * hinge_radius
-        plate = _plate(hinge + 0.5 * length * along, along, tangential, length, width)
+        plate = plate_panels(hinge + 0.5 * length * along, along, tangential, length, width)
         out = plate if out is None else out + plate
     return out
 

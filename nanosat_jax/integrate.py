@@ -260,7 +260,19 @@ def _rigid_batch(model, omega0, e_V0, e_R0, t1, save, rtol, atol, dt, max_steps)
     return _vmap_flat(one, shape, (omega0, e_V0, e_R0, *params))
 
 
-def _descent_vector_field(t, y, args):
+def descent_vector_field(
+    t: Float[ArrayLike, ""],
+    y: tuple[Float[ArrayLike, "..."], Float[ArrayLike, "..."], Float[ArrayLike, "..."]],
+    args: tuple[Float[ArrayLike, "..."], Float[ArrayLike, "..."], Satellite, Atmosphere],
+) -> tuple[Float[ArrayLike, "..."], Float[Array, "..."], Float[Array, "..."]]:
+    """Right-hand side of eqs. (1) + (2), the vector field that `simulate_descent` integrates.
+
+    ``y = (α, α̇, H)`` (rad, rad/s, m), ``args = (R, G, satellite, atmosphere)`` (R, G in rad/s,
+    constant); ``t`` (s) is unused (autonomous). Returns ``(α̇, α̈, Ḣ)`` (rad/s, rad/s², m/s) with
+    α̈ = a(H) sin α − (G − R cos α)(R − G cos α)/sin³α and Ḣ = −2 β(α) q(H) V(H) / g(H). The
+    signature is diffrax's, so ``diffrax.ODETerm(descent_vector_field)`` integrates the descent
+    with a solver, events or saving of one's own.
+    """
     alpha, alpha_dot, H = y
     R, G, satellite, atmosphere = args
     a = satellite.restoring_coefficient(H, atmosphere)
@@ -297,6 +309,6 @@ def _descent_batch(satellite, atmosphere, R, G, alpha0, alpha_dot0, H0, t1, save
     shape = _batch_shape(R, G, alpha0, alpha_dot0, H0)
 
     def one(R, G, alpha0, alpha_dot0, H0):
-        return _solve(_descent_vector_field, (alpha0, alpha_dot0, H0), t1, (R, G, satellite, atmosphere), _signed_angle, save, rtol, atol, dt, max_steps)
+        return _solve(descent_vector_field, (alpha0, alpha_dot0, H0), t1, (R, G, satellite, atmosphere), _signed_angle, save, rtol, atol, dt, max_steps)
 
     return _vmap_flat(one, shape, (R, G, alpha0, alpha_dot0, H0))

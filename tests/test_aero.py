@@ -120,14 +120,19 @@ def test_unshadowed_roll_tables_match_averaged_direction_loads():
         phi, weight = flow.roll.rule()
         out = aero.coefficients(geo, alpha[:, None], phi[None, :], flow)
         slope = (out.force[..., 2] * np.cos(phi) - out.force[..., 1] * np.sin(phi)) / geo.ref_length
-        tables = aero._roll_tables(geo, jnp.asarray(alpha), flow)
+        tables = aero.roll_tables(geo, jnp.asarray(alpha), flow)
         for table, direct in zip(tables, (out.drag @ weight, out.pitch @ weight, slope @ weight)):
             np.testing.assert_allclose(table, direct, rtol=1e-13, atol=1e-15)
+    # Any shape of α; m is affine in the axial centre of mass, with slope the third table.
+    drag, pitch, pitch_cm = aero.roll_tables(geo, alpha.reshape(2, 3), flow)
+    assert drag.shape == pitch.shape == pitch_cm.shape == (2, 3)
+    moved = eqx.tree_at(lambda g: g.cm, geo, geo.cm + jnp.array([0.01, 0.0, 0.0]))
+    np.testing.assert_allclose(aero.roll_averaged(moved, alpha.reshape(2, 3), flow)[1], pitch + 0.01 * pitch_cm, rtol=1e-12, atol=1e-15)
 
 
 def _box_with_plate(plate_width):
     """The box plus a square-ish plate (normal ±x) 0.05 m behind it, centred on the axis."""
-    panels = geometry.box_panels(LENGTH, WIDTH) + geometry._plate(
+    panels = geometry.box_panels(LENGTH, WIDTH) + geometry.plate_panels(
         jnp.array([-LENGTH / 2 - 0.05, 0.0, 0.0]), jnp.array([0.0, 1.0, 0.0]), jnp.array([0.0, 0.0, 1.0]),
         jnp.asarray(plate_width), jnp.asarray(WIDTH),
     )  # fmt: skip
@@ -181,7 +186,7 @@ def flat_plate_two_sided(theta, s, tr_over_t):
 
 
 def _plate_geometry():
-    panels = geometry._plate(jnp.zeros(3), jnp.array([0.0, 1.0, 0.0]), jnp.array([0.0, 0.0, 1.0]), jnp.asarray(0.2), jnp.asarray(0.1))
+    panels = geometry.plate_panels(jnp.zeros(3), jnp.array([0.0, 1.0, 0.0]), jnp.array([0.0, 0.0, 1.0]), jnp.asarray(0.2), jnp.asarray(0.1))
     return geometry.Geometry(panels, 1.0, jnp.zeros(3), jnp.eye(3), 0.02, 0.2)
 
 

@@ -195,16 +195,25 @@ def test_compilation_cache_is_written_by_default_and_not_with_no_cache(tmp_path)
     assert not off.exists() or not any(off.iterdir())
 
 
-def test_panel_moment_from_the_command_line(tmp_path, capsys):
-    """``--aero panels`` asks for the full model, and builds the panel moment of the config's geometry."""
-    import argparse
+class _Captured(Exception):
+    """Stops a study at its start, carrying the arguments the command line passed it."""
 
-    from nanosat_jax import aero, config, geometry
+
+def test_panel_moment_from_the_command_line(tmp_path, capsys, monkeypatch):
+    """``--aero panels`` asks for the full model, and builds the panel moment of the config's geometry."""
+    from nanosat_jax import aero, geometry, monte_carlo
 
     assert cli.main(["separation", "--aero", "panels", "--out", str(tmp_path / "a"), "--quiet"]) == 2
     assert "--aero panels needs --model full" in _error_line(capsys)
-    args = argparse.Namespace(model="full", aero="panels", aero_degree=4, orbits=1.0)
-    model = cli._model(args, config.load(None))
+
+    def study(*args, **kwargs):
+        raise _Captured(kwargs)
+
+    monkeypatch.setattr(monte_carlo, "separation_study", study)
+    argv = ["separation", "--model", "full", "--aero", "panels", "--orbits", "1", "--quiet"]
+    with pytest.raises(_Captured) as captured:
+        cli.main([*argv, "--aero-degree", "4", "--out", str(tmp_path / "b"), "--debug"])
+    model = captured.value.args[0]["model"]
     assert model.aerodynamics == "panels" and model.step == 0.1 and model.orbits == 1.0
     # The field is the preset box's: its fit reproduces the panel model's moment within the
     # reported fit error at directions off the fit nodes.
@@ -214,6 +223,5 @@ def test_panel_moment_from_the_command_line(tmp_path, capsys):
     direct = np.asarray(aero.coefficients(geo, alpha, phi, aero.FlowModel()).moment)
     fitted = np.asarray(model.moment(aero.flow_direction(alpha, phi)))
     assert np.max(np.abs(fitted - direct)) <= float(model.moment.fit_error) * 1.01
-    args.aero_degree = 1
-    with pytest.raises(ValueError, match="--aero-degree"):
-        cli._model(args, config.load(None))
+    assert cli.main([*argv, "--aero-degree", "1", "--out", str(tmp_path / "c")]) == 2
+    assert "--aero-degree" in _error_line(capsys)

@@ -185,7 +185,7 @@ def test_descent_rate_is_circular_orbit_energy_decay():
     sat = samsat_qb50_like()
     atm = USSA76()
     y = (jnp.asarray(0.2), jnp.asarray(0.0), jnp.asarray(350e3))
-    _, _, H_dot = integrate._descent_vector_field(0.0, y, (0.0, 0.0, sat, atm))
+    _, _, H_dot = integrate.descent_vector_field(0.0, y, (0.0, 0.0, sat, atm))
     r = R_EARTH + 350e3
     expected = -float(sat.ballistic_coefficient(0.2)) * float(atm.density(350e3)) * np.sqrt(MU_EARTH * r)
     np.testing.assert_allclose(H_dot, expected, rtol=1e-13)

@@ -166,12 +166,17 @@ def test_nrlmsis_from_file_matches_direct_pymsis(sw):
 
 
 @pytest.mark.parametrize("k", [2, 3, 5])
-def test_cardinal_weights_are_the_not_a_knot_spline(k):
-    nodes = np.sort(np.random.default_rng(k).uniform(0.0, 3.0, k))
+def test_table_weights_are_the_not_a_knot_spline(k):
+    """Along an axis of k nodes the table's weights interpolate any node values y by the
+    not-a-knot cubic spline in ln F10.7a (for 3 nodes the parabola, for 2 the straight line)."""
+    law = SolarActivity.lognormal(median_f107=140.0, sigma_log=0.25, ap=12.0)
+    template = NRLMSIS(100.0, 100.0, 0.0, date="2000-06-21T12:00")
+    table = DensityTable(law, template, h_min=300e3, h_max=320e3, nodes=(k, 1, 1))
+    nodes = np.log(table.node_values[0])
     y = np.random.default_rng(10 + k).normal(size=k)
-    x = np.linspace(nodes[0], nodes[-1], 41)
-    M = jnp.asarray(space_weather._slope_matrix(nodes))
-    got = space_weather._cardinal_weights(jnp.asarray(x), jnp.asarray(nodes), M) @ y
+    f107 = np.exp(np.linspace(nodes[0], nodes[-1], 41))
+    got = table.weights(f107, f107, np.full(41, 12.0)) @ y  # the other two axes: one node each
+    x = np.log(f107)
     expected = np.interp(x, nodes, y) if k == 2 else CubicSpline(nodes, y, bc_type="not-a-knot")(x)
     np.testing.assert_allclose(got, expected, rtol=0, atol=1e-12)
 
