@@ -134,7 +134,7 @@ def stage_costs(x, block, repeats=5):
     """ns per sample of the closed form's stages, each alone in blocks of ``block`` by ``lax.map``
     (wall clock, best of ``repeats``, and process CPU time, which load on the machine inflates
     less): the roots (the oscillation's root differences from the initial states), K and E
-    (``elliptic._k_e_series``), the m < ½ moment series, α_max from the roots, β̄ from all fields,
+    (``elliptic.k_e_series``), the m < ½ moment series, α_max from the roots, β̄ from all fields,
     and the whole. The parts overlap a little (each stage includes what it needs)."""
     from nanosat_jax import elliptic
 
@@ -149,7 +149,7 @@ def stage_costs(x, block, repeats=5):
         "all": (lambda *v: (lambda o: (o.alpha_max, o.mean_ballistic_coefficient(coeffs)))(O(*v)), xb),
         "roots": (lambda *v: (lambda o: (o.amp, o.v2, o.w1, o.w0))(O(*v)), xb),
         "alpha_max_from_state": (lambda *v: O(*v).alpha_max, xb),
-        "k_e_series": (elliptic._k_e_series, (o.m1,)),
+        "k_e_series": (elliptic.k_e_series, (o.m1,)),
         "moments_small_m": (lambda m: moments._small_m(m, len(COEFFS) - 1, moments.CENTRED), (o.m,)),
         "beta_bar_from_fields": (lambda *f: closed_form.Oscillation(*f).mean_ballistic_coefficient(coeffs),
                                  tuple(jax.tree.leaves(o))),

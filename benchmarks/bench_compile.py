@@ -25,7 +25,7 @@ import tempfile
 import time
 from pathlib import Path
 
-GOALS_S = {"separation_study": 10.0, "descent_study": 10.0, "probability(H*)": 20.0, "grad probability(H*)": 20.0,
+GOALS_S = {"separation_study": 10.0, "descent_study": 10.0, "stabilization_probability(H*)": 20.0, "grad stabilization_probability(H*)": 20.0,
            "expected_beta(H*)": 20.0, "quantile(H*)": 20.0}
 
 
@@ -54,9 +54,9 @@ def _entry_points():
         "separation_study": lambda: monte_carlo.separation_study(sat, smp, key, 1000, progress=False),
         "descent_study": lambda: monte_carlo.descent_study(sat, smp, key, 1000, H0=380e3, H_end=230e3,
                                                            report_heights=(380e3, 230e3), progress=False),
-        "probability(H*)": lambda: block(probability.probability(sat, draws, rates, 45 * deg, H, atm, H_star=H_star)),
-        "grad probability(H*)": lambda: block(jax.grad(  # d/dσ through the rate law's parameters
-            lambda r: probability.probability(sat, draws, r, 45 * deg, H, atm, H_star=H_star)[0])(rates)),
+        "stabilization_probability(H*)": lambda: block(probability.stabilization_probability(sat, draws, rates, 45 * deg, H, atm, H_star=H_star)),
+        "grad stabilization_probability(H*)": lambda: block(jax.grad(  # d/dσ through the rate law's parameters
+            lambda r: probability.stabilization_probability(sat, draws, r, 45 * deg, H, atm, H_star=H_star)[0])(rates)),
         "expected_beta(H*)": lambda: block(probability.expected_beta(sat, draws, rates, H, atm, H_star=H_star)),
         "quantile(H*)": lambda: block(probability.quantile(sat, draws, rates, 0.9, H, atm, H_star=H_star)),
         "design.probability_of(H*)": jit(lambda: design.probability_of(base, req, draws)),

@@ -55,13 +55,13 @@ def run(n, repeats):
     sat = design.satellite()
 
     cases = {
-        "probability": (lambda s, r: P.probability(s, draws, r, alpha_star, H, atm)[0], sat),
+        "probability": (lambda s, r: P.stabilization_probability(s, draws, r, alpha_star, H, atm)[0], sat),
         "expected_beta": (lambda s, r: P.expected_beta(s, draws, r, H, atm)[0], sat),
         "quantile_90": (lambda s, r: P.quantile(s, draws, r, 0.9, H, atm), sat),
         # The whole chain: design variables → geometry → aerodynamics → estimator.
-        "design_chain_probability": (lambda d, r: P.probability(d.satellite(), draws, r, alpha_star, H, atm)[0], design),
+        "design_chain_probability": (lambda d, r: P.stabilization_probability(d.satellite(), draws, r, alpha_star, H, atm)[0], design),
         # At H* = 250 km after the adiabatic descent (Newton on ω_t* through a 16-height path).
-        "probability_descent_250km": (lambda s, r: P.probability(s, draws, r, alpha_star, H, atm, H_star=250e3)[0], sat),
+        "probability_descent_250km": (lambda s, r: P.stabilization_probability(s, draws, r, alpha_star, H, atm, H_star=250e3)[0], sat),
     }
     results = {}
     for name, (f, x) in cases.items():

@@ -127,6 +127,7 @@ def bracketed_root(
     unroll: bool = False,
     probe_hi: bool = False,
     early_exit: bool = False,
+    report_xtol: float | None = None,
 ) -> Root:
     """A root of an increasing residual in [lo, hi] by safeguarded Newton/Halley and bisection.
 
@@ -161,6 +162,10 @@ def bracketed_root(
         early_exit: stop once every element has converged (needs ``xtol`` > 0; a `while_loop`
             of at most ``n_iter`` trips): the cost follows the slowest element, not ``n_iter``.
             The value is the same as with all trips (a converged element stays).
+        report_xtol: the step tolerance of the returned ``converged`` flag (default ``xtol``);
+            it only reports, nothing stops on it. With ``xtol`` = 0 (no freezing: the value is
+            every trip's) a converged Newton iterate still moves by rounding, so a flag needs a
+            tolerance of its own.
 
     Returns:
         `Root` (value, converged): the value carries no gradient.
@@ -170,9 +175,10 @@ def bracketed_root(
     x0 = x
     slack = _ULPS * jnp.maximum(jnp.abs(lo), jnp.abs(hi))  # a few ulps of the bracket's scale
     freeze = xtol > 0  # with xtol = 0 a converged step is exactly zero and leaves x as it is anyway
+    flag_tol = xtol if report_xtol is None else report_xtol
 
     def body(i, state):
-        x, lo, hi, done = state
+        x, lo, hi, done, flag = state
         if probe_hi:
             x = jnp.where(i == 0, hi, x)
         out = residual(x)
@@ -189,17 +195,22 @@ def bracketed_root(
             ok = dp > 0
         inside = (xn >= lo - slack) & (xn <= hi + slack) & ok
         x_new = jnp.where(inside, jnp.clip(xn, lo, hi), 0.5 * (lo + hi))
-        converged = (inside & (jnp.abs(xn - x) <= xtol)) | (hi - lo <= xtol)
+        step = jnp.abs(xn - x)
+        converged = (inside & (step <= xtol)) | (hi - lo <= xtol)
+        flag = (inside & (step <= flag_tol)) | (hi - lo <= flag_tol)
         if probe_hi:
             # After the probe: x0 where the bracket still holds a root, else hi (lo = hi there).
             x_new = jnp.where(i == 0, jnp.where(below, hi, x0), x_new)
             converged = converged & (i > 0) | (below & (i == 0))
+            flag = flag & (i > 0) | (below & (i == 0))
         if freeze:
             x_new = jnp.where(done, x, x_new)
+            flag = flag | done
             converged = converged | done
-        return x_new, lo, hi, converged
+        return x_new, lo, hi, converged, flag
 
-    state = (x, lo, hi, jnp.zeros(x.shape, bool))
+    zeros = jnp.zeros(x.shape, bool)
+    state = (x, lo, hi, zeros, zeros)
     if early_exit:
         if not freeze or unroll:
             raise ValueError("bracketed_root: early_exit needs xtol > 0 and unroll=False")
@@ -210,7 +221,7 @@ def bracketed_root(
             state = body(i, state)
     else:
         state = jax.lax.fori_loop(0, n_iter, body, state)
-    return Root(state[0], state[3])
+    return Root(state[0], state[4])
 
 
 def bracketed_secant(

@@ -79,6 +79,44 @@ from jaxtyping import Array, ArrayLike, Float
 
 from .geometry import Geometry, Panels
 
+__all__ = [
+    "AeroSummary",
+    "ATOMIC_MASS",
+    "axisymmetric_moment_field",
+    "ballistic_coefficient",
+    "BOLTZMANN",
+    "box_ballistic_coefficient",
+    "box_mean_projected_area",
+    "box_projected_area",
+    "box_restoring_moment",
+    "centre_of_pressure",
+    "check_directions",
+    "Coefficients",
+    "coefficients",
+    "DEFAULT_GAS_TEMPERATURE",
+    "DEFAULT_MOLECULAR_MASS",
+    "DEFAULT_WALL_TEMPERATURE",
+    "Diffuse",
+    "edge_on_directions",
+    "fit_cos_series",
+    "fit_moment_field",
+    "fit_sin",
+    "flow_direction",
+    "FlowModel",
+    "Inelastic",
+    "lit_fraction",
+    "MomentField",
+    "panel_moment_field",
+    "restoring_moment",
+    "restoring_slope",
+    "roll_averaged",
+    "roll_tables",
+    "RollQuadrature",
+    "Shadowing",
+    "sphere_nodes",
+    "summarize",
+]
+
 BOLTZMANN = 1.380649e-23
 """Boltzmann constant, J/K (exact, SI 2019)."""
 

@@ -24,6 +24,15 @@ from jaxtyping import Array, ArrayLike, Float
 
 from . import _checks
 
+__all__ = [
+    "AP_RANGE",
+    "Atmosphere",
+    "F107_RANGE",
+    "H_MAX_MSIS",
+    "NRLMSIS",
+    "USSA76",
+]
+
 
 class Atmosphere(eqx.Module):
     """Common interface: density rho(H) in kg/m³ for altitude H in m, within [h_min, h_max]."""

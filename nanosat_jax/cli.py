@@ -28,6 +28,18 @@ from collections.abc import Sequence
 
 import numpy as np
 
+__all__ = [
+    "demo",
+    "DEMO_UNITS",
+    "descent",
+    "EXIT_INTERNAL_ERROR",
+    "EXIT_USER_ERROR",
+    "figures_command",
+    "main",
+    "separation",
+    "validity_command",
+]
+
 EXIT_USER_ERROR = 2
 EXIT_INTERNAL_ERROR = 1
 

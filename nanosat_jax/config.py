@@ -49,6 +49,21 @@ import numpy as np
 
 from . import _checks, atmosphere as _atmosphere
 
+__all__ = [
+    "AP_RANGE",
+    "atmosphere",
+    "BOX_KINKS",
+    "DEFAULTS",
+    "F107_RANGE_SFU",
+    "geometry",
+    "load",
+    "MAX_N",
+    "sampler",
+    "satellite",
+    "solar_activity",
+    "validate",
+]
+
 DEFAULTS = {
     "satellite": {"preset": "samsat_qb50_like"},
     "atmosphere": {"model": "USSA76"},

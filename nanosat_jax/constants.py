@@ -5,6 +5,13 @@
 circular-orbit energy decay ``da/dt = -beta rho sqrt(mu r)`` (see docs/physics.md).
 """
 
+__all__ = [
+    "G0",
+    "G0_STANDARD",
+    "MU_EARTH",
+    "R_EARTH",
+]
+
 MU_EARTH = 3.986004418e14
 """Gravitational parameter of the Earth, m³/s² (WGS-84 / EGM96)."""
 

@@ -105,7 +105,7 @@ def run(
 
     def p_of_margin(margin):
         sat = eqx.tree_at(lambda s: s.m0, satellite, -2.0 * margin)
-        return probability.probability(sat, draws, sampler.rates, alpha_star, H, atmosphere)
+        return probability.stabilization_probability(sat, draws, sampler.rates, alpha_star, H, atmosphere)
 
     margin = -0.5 * satellite.m0
     (p, p_se), dp = jax.jit(lambda m: (p_of_margin(m), jax.grad(lambda x: p_of_margin(x)[0])(m)))(margin)

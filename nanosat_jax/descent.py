@@ -41,10 +41,11 @@ from ._numerics import bracketed_root, nan_if_any, safe_div, safe_sqrt
 from ._xla_cpu import sincos
 from .ballistic import BallisticModel, check_model
 from .closed_form import Oscillation
-from .elliptic import _k_e_series
+from .elliptic import k_e_series
 
 __all__ = [
     "ALPHA_MAX_CEILING",
+    "CONVERGED_XTOL",
     "Coupling",
     "alpha_max_at_altitude",
     "alpha_max_eq8",
@@ -64,6 +65,9 @@ _M_NEAR = 0.5
 _SOLVE_XTOL = 1e-12
 """A path's constant-action solve has converged once its Newton step is within this (rad): the
 step after it is then at rounding level (quadratic convergence)."""
+CONVERGED_XTOL = 1e-9
+"""A constant-action solve reports convergence (``return_converged``) where its last Newton step
+is within this (rad): quadratic convergence leaves the root at rounding level then."""
 Coupling = Literal["drag", "article"]
 
 
@@ -192,7 +196,8 @@ def alpha_max_path(
     action0: Float[ArrayLike, "..."] | None = None,
     n_iter: int = 40,
     over_top: Bool[ArrayLike, "..."] | None = None,
-) -> Float[Array, "h ..."]:
+    return_converged: bool = False,
+) -> Float[Array, "h ..."] | tuple[Float[Array, "h ..."], Bool[Array, "h ..."]]:
     """α_max (rad) at each restoring coefficient a[k] (s⁻², < 0), starting from α_max0 at a[0].
 
     R, G (rad/s) are fixed; ``a`` runs along the leading axis (e.g. a(H) on a descending height
@@ -220,6 +225,10 @@ def alpha_max_path(
     librating: their path is the constant-action capture at every a[k] with J = action0 (no
     drift), π while J exceeds the action of every libration there. They join the bracketed
     solve's subsets, so the capture is the same compiled solve.
+
+    ``return_converged``: also return, per a[k], whether the sample's constant-action solve (if
+    it had one there) converged (last Newton step within `CONVERGED_XTOL` within ``n_iter``
+    trips); True where the RK4 step alone gave α_max.
     """
     if substeps < 1 or n_iter < 1:
         raise ValueError(f"need substeps >= 1 and n_iter >= 1, got {substeps}, {n_iter}")
@@ -242,8 +251,9 @@ def alpha_max_path(
         # eq. (8) on the interval's start; it stops once every sample of the subset has converged.
         guess = jnp.where(from_rk4, guess, alpha_max_eq8(jnp.minimum(start, hi_al), a0, a1, variant="series"))
         osc = Oscillation.from_alpha_max(start, R, G, a0)
-        return (jnp.clip(at_altitude(osc, a1, n_iter=n_iter, alpha_max_guess=guess, action=J1,
-                                     xtol=_SOLVE_XTOL).alpha_max, 0.0, hi_al),)
+        new, ok = at_altitude(osc, a1, n_iter=n_iter, alpha_max_guess=guess, action=J1, xtol=_SOLVE_XTOL,
+                              return_converged=True)
+        return jnp.clip(new.alpha_max, 0.0, hi_al), ok
 
     n_all = al0.size
     k_solve = max(1, min(n_all, max(64, n_all // 8)))
@@ -286,16 +296,19 @@ def alpha_max_path(
             # over this one interval (and always for a sample over the top: no drift).
             lost = (al_s <= 0.0) | (al_s >= hi_al) | top
             J = jnp.where(lost, J_start, J)
-            (fixed,) = _on_subsets(solve, near | lost, k_solve, (al_s,),
-                                   *jax.lax.stop_gradient((~lost, al_s, start, Rs, Gs, -jnp.exp(L0), a_s, J)))
+            fixed, ok = _on_subsets(solve, near | lost, k_solve, (al_s, jnp.ones(al_s.shape, bool)),
+                                    *jax.lax.stop_gradient((~lost, al_s, start, Rs, Gs, -jnp.exp(L0), a_s, J)))
             al = _on_action(al, fixed, R, G, a_end, J)
             # π for a sample still over the top (J above every libration's action at a_end).
             out = jnp.where(top & (fixed >= hi_al), jnp.pi, al)
-            return (al, J), out
-        return (al, J), al
+            return (al, J), (out, ok)
+        return (al, J), (al, jnp.ones(al.shape, bool))
 
-    _, path = jax.lax.scan(interval, (jnp.where(top, hi_al, al0), J0), (L[:-1], L[1:]))
-    return jnp.concatenate([jnp.where(top, jnp.pi, al0)[None], path])
+    _, (path, ok) = jax.lax.scan(interval, (jnp.where(top, hi_al, al0), J0), (L[:-1], L[1:]))
+    path = jnp.concatenate([jnp.where(top, jnp.pi, al0)[None], path])
+    if return_converged:
+        return path, jnp.concatenate([jnp.ones((1,) + al0.shape, bool), ok])
+    return path
 
 
 def track(
@@ -305,24 +318,28 @@ def track(
     *,
     ballistic: BallisticModel | None = None,
     substeps: int = 1,
-) -> Oscillation:
+    return_converged: bool = False,
+) -> Oscillation | tuple[Oscillation, Bool[Array, "h ..."]]:
     """The oscillations at each a[k] (leading axis) descending from ``osc0`` at a[0].
 
     Librating samples follow `alpha_max_path`; samples that reach 180° at the start (planar
     rotation over the top) are captured by the constant-J solve (``over_top`` of
     `alpha_max_path`; its cost follows their number). Unstable satellites (a ≥ 0) stay unstabilized. ``ballistic``: as in
     `alpha_max_path` (e.g. ``CosSeries(satellite.ballistic_coeffs)``; required for "drag").
+    ``return_converged``: also return the converged flags of `alpha_max_path`.
     """
     a = jnp.asarray(a, jnp.float64)
     if a.ndim == 1:  # one a per step, shared by every sample
         a = a.reshape(a.shape + (1,) * jnp.ndim(osc0.R))
     librating = osc0.stabilized
     al0 = jnp.where(librating, osc0.alpha_max, 0.5 * jnp.pi)  # keeps the unused paths finite
-    alpha = alpha_max_path(al0, osc0.R, osc0.G, a, coupling, ballistic=ballistic, substeps=substeps,
-                           action0=osc0.action(), over_top=osc0.restoring & ~librating)
+    alpha, converged = alpha_max_path(al0, osc0.R, osc0.G, a, coupling, ballistic=ballistic, substeps=substeps,
+                                      action0=osc0.action(), over_top=osc0.restoring & ~librating,
+                                      return_converged=True)
     osc = Oscillation.from_alpha_max(alpha, osc0.R, osc0.G, a)
     # A still-rotating sample's α_max is π exactly.
-    return eqx.tree_at(lambda o: o.stabilized, osc, osc.stabilized & (alpha < jnp.pi))
+    osc = eqx.tree_at(lambda o: o.stabilized, osc, osc.stabilized & (alpha < jnp.pi))
+    return (osc, converged) if return_converged else osc
 
 
 # ------------------------------------------------------------------ the constant-action solve
@@ -334,7 +351,8 @@ def at_altitude(
     alpha_max_guess: Float[ArrayLike, "..."] | None = None,
     action: Float[ArrayLike, "..."] | None = None,
     xtol: float = 0.0,
-) -> Oscillation:
+    return_converged: bool = False,
+) -> Oscillation | tuple[Oscillation, Bool[Array, "..."]]:
     """The oscillation after a changes slowly to ``a_new`` (s⁻²) with R, G and J fixed (adiabatic).
 
     Solves J(α_max; a_new, R, G) = J0 by bracketed Newton in α_max ∈ [0, π) with ``n_iter``
@@ -346,6 +364,8 @@ def at_altitude(
     J0 exceeds the action of every libration at a_new (tumbling over 180°), α_max = π and
     ``stabilized`` is False. The search, its ceiling test included, is the only action
     evaluation in the compiled value (one copy of J; the derivative adds one).
+    ``return_converged``: also return whether the search converged (its last Newton step within
+    `CONVERGED_XTOL`, or the tumbling test; True where there is nothing to solve, a_new ≥ 0).
     """
     J0 = osc.action() if action is None else jnp.asarray(action, jnp.float64)
     a_new = jnp.asarray(a_new, jnp.float64)
@@ -369,12 +389,14 @@ def at_altitude(
     # Trip 0 probes the ceiling: J0 above the action of every libration at a_new leaves the
     # root at the ceiling exactly (tumbling), with no evaluation of J beyond the search's own.
     root = bracketed_root(resid_and_slope, x0, jnp.zeros_like(x0), jnp.full_like(x0, hi_al), n_iter=n_iter + 2,
-                          xtol=xtol, rising_lo=lambda p: p <= 0, probe_hi=True, early_exit=xtol > 0)
+                          xtol=xtol, rising_lo=lambda p: p <= 0, probe_hi=True, early_exit=xtol > 0,
+                          report_xtol=max(xtol, CONVERGED_XTOL))
     tumbling = root.value >= hi_al
     x = _on_root(root.value, R, G, a_s, J0)
     new = Oscillation.from_alpha_max(x, R, G, a_s)
     stab = new.stabilized & ok & ~tumbling & osc.restoring
-    return eqx.tree_at(lambda o: (o.restoring, o.stabilized), new, (ok & osc.restoring, stab))
+    new = eqx.tree_at(lambda o: (o.restoring, o.stabilized), new, (ok & osc.restoring, stab))
+    return (new, root.converged | ~(ok & osc.restoring)) if return_converged else new
 
 
 @jax.custom_jvp
@@ -408,7 +430,7 @@ def planar_invariant(m: Float[ArrayLike, "..."], m1: Float[ArrayLike, "..."] | N
     """E(k) − k1² K(k) = m (R_F − R_D/3) at k² = m (args (0, m1, 1), m1 = 1 − m): the planar
     action over 4√|a|, without cancellation at small m. Pass m1 where it is known exactly."""
     m = jnp.asarray(m, jnp.float64)
-    rf, rd = _k_e_series(1.0 - m if m1 is None else m1)
+    rf, rd = k_e_series(1.0 - m if m1 is None else m1)
     return m * (rf - rd / 3.0)
 
 

@@ -231,7 +231,7 @@ def probability_of(design: CubeSatDesign, req: Requirement, draws: RateNoise | N
             a_star = sat.restoring_coefficient(req.H_star, req.atmosphere)
             alpha_star = descent.alpha_max_eq8(alpha_star, a_star, a, variant="exact")  # up the descent
         return probability.planar_probability(alpha_star, a, planar_sigma(rates), req.sampler.alpha0)
-    return probability.probability(sat, draws, rates, req.alpha_star, req.H, req.atmosphere, H_star=req.H_star,
+    return probability.stabilization_probability(sat, draws, rates, req.alpha_star, req.H, req.atmosphere, H_star=req.H_star,
                                    coupling=req.coupling)[0]
 
 

@@ -12,6 +12,15 @@ from jaxtyping import ArrayLike, Float
 
 from . import statistics
 
+__all__ = [
+    "alpha_max_distribution",
+    "beta_by_height",
+    "beta_by_sigma",
+    "lifetime",
+    "mean_beta_vs_height",
+    "validity_map",
+]
+
 if TYPE_CHECKING:
     from matplotlib.figure import Figure
 

@@ -23,6 +23,20 @@ from jaxtyping import Array, ArrayLike, Float
 
 from . import _checks
 
+__all__ = [
+    "box",
+    "box_panels",
+    "cubesat",
+    "cubesat_length",
+    "feather_panels",
+    "Geometry",
+    "Panels",
+    "plate_panels",
+    "SIX_U",
+    "UNIT_LENGTH",
+    "UNIT_WIDTH",
+]
+
 UNIT_LENGTH = 0.1135
 """Length of one CubeSat unit along the axis, m (CubeSat Design Specification: 1U is 113.5 mm;
 2U 227 mm, 3U 340.5 mm)."""

@@ -28,6 +28,18 @@ from .orbit import circular_velocity, dynamic_pressure, gravity
 from .rigid_body import RigidBodyModel, angle_of_attack
 from .satellite import Satellite
 
+__all__ = [
+    "descent_vector_field",
+    "Extremes",
+    "SaveExtremes",
+    "SaveFinal",
+    "SaveSeries",
+    "simulate_angle_of_attack",
+    "simulate_descent",
+    "simulate_rigid_body",
+    "simulate_separation",
+]
+
 
 class SaveFinal(eqx.Module):
     """Keep only the state at t1."""

@@ -21,6 +21,7 @@ import json
 import math
 import os
 import sys
+import warnings
 from pathlib import Path
 from collections.abc import Sequence
 from typing import TYPE_CHECKING, Callable
@@ -38,6 +39,27 @@ from .ballistic import BallisticModel, CosSeries, ballistic_model, check_model
 from .closed_form import Oscillation
 from .orbit import circular_velocity, dynamic_pressure, gravity
 from .sampling import SeparationSampler, SeparationStates
+
+__all__ = [
+    "ALPHA_GRID",
+    "BETA_BINS",
+    "beta_grid",
+    "BLOCK",
+    "descent_outputs",
+    "descent_study",
+    "MAX_SAMPLES",
+    "MIN_BATCH",
+    "MODELS",
+    "oscillation_at_separation",
+    "OUTPUT_NAMES",
+    "run_chunks",
+    "sample_block",
+    "SAMPLE_UNITS",
+    "separation_outputs",
+    "separation_study",
+    "StudyResult",
+    "TIME_GRID",
+]
 
 if TYPE_CHECKING:
     from .satellite import Satellite
@@ -110,7 +132,8 @@ def descent_outputs(
 ) -> dict:
     """α_max(H), β̄(H) and the time t(H) (s) to descend from heights[0] to each height (m).
 
-    ``heights`` must be decreasing, heights[0] the separation altitude. Shapes (n, h).
+    ``heights`` must be decreasing, heights[0] the separation altitude. Shapes (n, h);
+    ``converged`` (n,): every constant-action solve of the sample's path converged.
     α_max(H) follows the adiabatic drift equation of `descent` (RK4 in ln|a| with ``substeps``
     steps per grid interval, Newton-corrected on the action near separatrix crossings).
     ``coupling="drag"`` (default) accounts for the descent rate depending on the phase of the
@@ -137,13 +160,14 @@ def descent_outputs(
         osc0 = full_model.handover(rb, traj.final)
         extra = {"full_alpha_max": traj.alpha_max, "full_beta_bar": traj.beta_bar}
     a = satellite.restoring_coefficient(H, atmosphere)
-    osc = descent.track(osc0, a, coupling, ballistic=ballistic, substeps=substeps)
+    osc, converged = descent.track(osc0, a, coupling, ballistic=ballistic, substeps=substeps, return_converged=True)
     alpha_max, beta, stabilized = osc.alpha_max, ballistic.mean(osc), osc.stabilized
     rate = 2.0 * beta * (dynamic_pressure(H, atmosphere) * circular_velocity(H) / gravity(H))
     inv = 1.0 / rate
     dH = -jnp.diff(heights)[:, None]
     t = jnp.concatenate([jnp.zeros_like(inv[:1]), jnp.cumsum(dH * _log_mean(inv[:-1], inv[1:]), axis=0)])
-    return {"alpha_max": alpha_max.T, "beta_bar": beta.T, "time": t.T, "stabilized": stabilized.T, **extra}
+    return {"alpha_max": alpha_max.T, "beta_bar": beta.T, "time": t.T, "stabilized": stabilized.T,
+            "converged": jnp.all(converged, axis=0), **extra}
 
 
 # ------------------------------------------------------------------------ chunked driver
@@ -357,6 +381,7 @@ SAMPLE_UNITS = {
     "R": "rad/s",
     "G": "rad/s",
     "stabilized": "bool",
+    "converged": "bool",
     "time": "s",
     "heights": "m",
     "lifetime": "s",
@@ -364,9 +389,10 @@ SAMPLE_UNITS = {
 """Units of the sample arrays of the studies (saved as the ``units`` entry of samples.npz)."""
 
 
-OUTPUT_NAMES = ("alpha_max", "alpha_min", "beta_bar", "period", "R", "G", "stabilized", "time", "lifetime")
-"""Per-sample outputs of the closed-form studies (separation: all but time and lifetime; descent:
-alpha_max, beta_bar, time, stabilized, lifetime), for ``keep``."""
+OUTPUT_NAMES = ("alpha_max", "alpha_min", "beta_bar", "period", "R", "G", "stabilized", "time", "lifetime",
+                "converged")
+"""Per-sample outputs of the closed-form studies (separation: all but time, lifetime and
+converged; descent: alpha_max, beta_bar, time, stabilized, lifetime, converged), for ``keep``."""
 
 
 class _Samples(dict):
@@ -448,8 +474,6 @@ def _validity(satellite, H, atmosphere, full) -> dict:
     record = {"abs_a_over_n2": validity.ratio(satellite, H, atmosphere), "min_ratio_closed_form": validity.MIN_RATIO}
     message = None if full is not None else validity.closed_form_warning(satellite, H, atmosphere)
     if message is not None:
-        import warnings
-
         warnings.warn(message, stacklevel=3)
         record["warning"] = message
     return record
@@ -689,8 +713,10 @@ def descent_study(
                    statistics.StreamingSummary(TIME_GRID)) for i in set(index.values())}
     lifetime = statistics.StreamingSummary(TIME_GRID)
     beta_by_height = statistics.StreamingSummary(shape=heights.shape)
+    unconverged = [0]
 
     def stream(part):
+        unconverged[0] += int(np.count_nonzero(~part["converged"]))
         for i, (a, b, t) in streams.items():
             a.add(np.rad2deg(part["alpha_max"][:, i]))
             b.add(part["beta_bar"][:, i])
@@ -700,7 +726,7 @@ def descent_study(
         lifetime.add(part["lifetime"])
         return part
 
-    needed = None if keep is None else ("alpha_max", "beta_bar", "time", *keep)
+    needed = None if keep is None else ("alpha_max", "beta_bar", "time", "converged", *keep)
     samples = run_chunks(fn, args, run_sampler, key, n, progress, checkpoint_dir, worker=worker, max_samples=max_samples,
                          on_block=_Keep("descent_study", keep, stream), outputs=needed,
                          min_batch=_min_batch(full))
@@ -724,7 +750,14 @@ def descent_study(
                                     "method": "exact: block means merged (Chan et al. 1979)"},
         "lifetime_to_H_end": {**lifetime.summary(exact=life_exact), "unit": "s", "H_end_m": H_end},
         "validity": valid,
+        "solver": {"unconverged_samples": unconverged[0],
+                   "criterion": f"a constant-action solve's last Newton step above {descent.CONVERGED_XTOL:g} rad "
+                                "after its trips (descent.alpha_max_path)"},
     }
+    if unconverged[0]:
+        message = (f"descent_study: the constant-action solve did not converge for {unconverged[0]} of {n} samples "
+                   "(their α_max are the last iterates; samples['converged'] marks them)")
+        warnings.warn(message, stacklevel=2)
     prov = provenance.record(
         study="descent", n=n, key=np.asarray(jax.random.key_data(key)).tolist(), H0_m=H0, H_end_m=H_end, dH_m=dH,
         satellite=satellite.describe(), sampler=sampler.describe(), atmosphere=run_atmosphere.describe(),

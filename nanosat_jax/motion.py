@@ -22,6 +22,14 @@ from jaxtyping import Array, ArrayLike, Float
 from .atmosphere import USSA76, Atmosphere
 from .satellite import Satellite
 
+__all__ = [
+    "angular_acceleration",
+    "effective_potential",
+    "energy",
+    "initial_rates",
+    "motion_constants",
+]
+
 
 def _safe_sin(alpha):
     # Keeps the untaken branch of a jnp.where finite (and its gradient free of NaN).

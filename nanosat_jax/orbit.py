@@ -6,6 +6,13 @@ from jaxtyping import ArrayLike, Array, Float
 from .atmosphere import Atmosphere
 from .constants import MU_EARTH, R_EARTH
 
+__all__ = [
+    "circular_velocity",
+    "dynamic_pressure",
+    "gravity",
+    "orbital_rate",
+]
+
 
 def circular_velocity(H: Float[ArrayLike, "..."]) -> Float[Array, "..."]:
     """Circular orbital speed V = sqrt(mu / (R_E + H)), m/s, for altitude H in m."""

@@ -6,6 +6,13 @@ from . import geometry
 from .geometry import Geometry
 from .satellite import Satellite
 
+__all__ = [
+    "samsat_qb50_geometry",
+    "samsat_qb50_like",
+    "shuttlecock_3u",
+    "shuttlecock_3u_geometry",
+]
+
 
 def samsat_qb50_like() -> Satellite:
     """A SamSat-QB50-like CubeSat: a 2U that deploys to a 3U shape for aerodynamic stability.

@@ -28,7 +28,7 @@ parameters, and has exact gradients (no root iterations; the draws are reparamet
 implicit one, dq_p = −∂F̂/∂θ / ∂F̂/∂q (no differentiation through the bisection). Below the
 separation altitude both work on the descended draws (the last section).
 
-**Gradient cost.** `jax.value_and_grad` of `probability` costs ~2.5× the forward estimate (10⁴
+**Gradient cost.** `jax.value_and_grad` of `stabilization_probability` costs ~2.5× the forward estimate (10⁴
 and 10⁵ draws, CPU). On XLA:CPU the derivative pass is split into many fused loops, and each
 loop recomputes the per-draw transcendentals it reads; so the estimator keeps them out of it:
 θ enters only through cos θ = ωy/ω_t, sin θ = ωz/ω_t (no arctan2, cos, sin of θ), the draw-only
@@ -36,7 +36,7 @@ sin α0, sin(α0/2), cos φ0, sin φ0 are stored in `RateNoise`, the roots of Q 
 derivatives (`_quadratic_roots`: no backward pass through √ and the guarded divisions), and the
 second CDF of the α* ≈ 180° corner is evaluated only when some draw is there.
 
-**Below the separation altitude** (``probability(..., H_star=H*)``,
+**Below the separation altitude** (``stabilization_probability(..., H_star=H*)``,
 `descent_probability_samples`): the estimators above are evaluated at the altitude H where the
 rates are given (the separation altitude); α_max only decreases during the adiabatic descent (a
 grows), so that is the conservative reading of a requirement "α_max ≤ α* at H*". At H* < H the
@@ -86,11 +86,13 @@ m²/kg in E[β̄] and 3e-4 rad in the kernel 90th percentile for normal rates σ
 
 from __future__ import annotations
 
+from typing import NamedTuple
+
 import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
-from jaxtyping import Array, ArrayLike, Float, PRNGKeyArray
+from jaxtyping import Array, ArrayLike, Bool, Float, PRNGKeyArray
 
 from . import _checks, descent
 from .ballistic import ballistic_model
@@ -100,6 +102,28 @@ from .atmosphere import Atmosphere
 from .rate_noise import RateNoise
 from .sampling import AbstractRates, ConditionalCDF, SeparationSampler
 from .satellite import Satellite
+
+__all__ = [
+    "conditional_probability",
+    "DESCENT_HEIGHTS",
+    "descent_oscillations",
+    "descent_probability_samples",
+    "DESCENT_ROOT_TRIPS",
+    "descent_threshold",
+    "DescentThreshold",
+    "expected_beta",
+    "kernel_quantile",
+    "oscillations",
+    "plain_monte_carlo",
+    "planar_probability",
+    "planar_required_a",
+    "probability_samples",
+    "quantile",
+    "RateLaw",
+    "RateNoise",
+    "stabilization_probability",
+    "THRESHOLD_XTOL",
+]
 
 Scalar = Float[ArrayLike, ""]
 """A scalar: an angle (rad), a probability, an altitude (m)."""
@@ -267,14 +291,37 @@ def _restoring_path(satellite, H, H_star, atmosphere, n_heights):
     return satellite.restoring_coefficient(heights, atmosphere)
 
 
-def descent_threshold(satellite: Satellite, draws: RateNoise, rates: RateLaw, alpha_star: Scalar, H: Scalar, H_star: Scalar, atmosphere: Atmosphere, coupling: str = "drag",
-                      n_heights: int = DESCENT_HEIGHTS, n_iter: int = DESCENT_ROOT_TRIPS):
-    """Per draw the threshold ω_t* (rad/s) with α_max(H*; ω_t*) = α*, and the draw's data.
+THRESHOLD_XTOL = 1e-9
+"""The threshold search reports convergence where its final Newton step is within this relative
+to ω_t* (or to the rate scale 1e-3 √|a0| near ω_t* = 0)."""
 
-    Returns (ω_t*, residual α_max(H*; ω_t*) − α* (rad, stopped), regular, p_sep, cdf): ``regular``
-    marks the draws handled by the threshold (A2 > 0 at separation and a < 0), ``p_sep`` is the
-    separation-altitude conditional probability (used for the others), ``cdf`` the conditional
-    law of ω_t. See `descent_probability_samples`.
+
+class DescentThreshold(NamedTuple):
+    """Per draw, the threshold ω_t* of `descent_threshold` and the draw's data.
+
+    Attributes:
+        w_star: ω_t* (rad/s) with α_max(H*; ω_t*) = α*.
+        residual: α_max(H*; ω_t*) − α* (rad) at the last search iterate, on the corrected path
+            (no gradient).
+        regular: the draws the threshold handles (A2 > 0 at separation and a < 0).
+        p_sep: the separation-altitude conditional probability (used for the others).
+        cdf: the conditional law of ω_t.
+        converged: the search's final Newton step within `THRESHOLD_XTOL` (relative) or no
+            root above ω_t* = 0; True for the draws that are not ``regular`` (no search).
+    """
+
+    w_star: Float[Array, " n"]
+    residual: Float[Array, " n"]
+    regular: Bool[Array, " n"]
+    p_sep: Float[Array, " n"]
+    cdf: ConditionalCDF
+    converged: Bool[Array, " n"]
+
+
+def descent_threshold(satellite: Satellite, draws: RateNoise, rates: RateLaw, alpha_star: Scalar, H: Scalar, H_star: Scalar, atmosphere: Atmosphere, coupling: str = "drag",
+                      n_heights: int = DESCENT_HEIGHTS, n_iter: int = DESCENT_ROOT_TRIPS) -> DescentThreshold:
+    """Per draw the threshold ω_t* (rad/s) with α_max(H*; ω_t*) = α*, and the draw's data
+    (`DescentThreshold`). See `descent_probability_samples`.
     """
     ballistic = ballistic_model(satellite)
     wx, c, s, cdf = draws.transverse(rates)
@@ -308,8 +355,7 @@ def descent_threshold(satellite: Satellite, draws: RateNoise, rates: RateLaw, al
     x0 = _SG(guess)
     root = bracketed_secant(h_sg, x0, x0 + jnp.maximum(1e-2 * x0, scale), _SG(lo), jnp.full_like(lo, jnp.inf),
                             n_iter=n_iter, expand=lambda x: jnp.maximum(2.0 * x, x + scale))
-    x = root.value
-    x = _SG(x)
+    x = _SG(root.value)
     # Implicit-function step: ω* = x − h(x; θ)/∂h/∂ω_t, with the slope stopped, gives
     # dω*/dθ = −(∂h/∂θ)/(∂h/∂ω_t) exactly.
     # The slope comes from the plain path (the same away from separatrix crossings); forming
@@ -321,7 +367,11 @@ def descent_threshold(satellite: Satellite, draws: RateNoise, rates: RateLaw, al
     none = (x <= 0) & (_SG(hx) > 0)
     w_star = jnp.where(none | ~(dh > 0), x, w_star)
     regular = up & stable
-    return w_star, _SG(hx), regular, p_sep, cdf
+    # Converged: the final Newton step is small (ω_t* is then within ~its square), or no root above 0.
+    # (The secant's own last step says nothing once it has converged: through two iterates that agree
+    # to rounding it can jump anywhere in the bracket, while the best iterate is kept.)
+    step_ok = (dh > 0) & (jnp.abs(_SG(w_star) - x) <= THRESHOLD_XTOL * jnp.maximum(x, scale))
+    return DescentThreshold(w_star, _SG(hx), regular, p_sep, cdf, step_ok | none | ~regular)
 
 
 def descent_probability_samples(satellite: Satellite, draws: RateNoise, rates: RateLaw, alpha_star: Scalar, H: Scalar, H_star: Scalar, atmosphere: Atmosphere,
@@ -342,10 +392,8 @@ def descent_probability_samples(satellite: Satellite, draws: RateNoise, rates: R
     Draws in the corner A2 = s*² − g² ≤ 0 at separation (α* within α0 of 180°, where α_max is
     not monotone in ω_t) keep their separation-altitude probability: a lower bound there.
     """
-    w_star, _, regular, p_sep, cdf = descent_threshold(satellite, draws, rates, alpha_star, H, H_star, atmosphere,
-                                                       coupling, n_heights, n_iter)
-    p = cdf(jnp.maximum(w_star, 0.0))
-    return jnp.where(regular, p, p_sep)
+    th = descent_threshold(satellite, draws, rates, alpha_star, H, H_star, atmosphere, coupling, n_heights, n_iter)
+    return jnp.where(th.regular, th.cdf(jnp.maximum(th.w_star, 0.0)), th.p_sep)
 
 
 def _at_separation(H, H_star) -> bool:
@@ -372,7 +420,7 @@ def _f64(x):
     return jnp.asarray(x, jnp.float64)
 
 
-def probability(satellite: Satellite, draws: RateNoise, rates: RateLaw, alpha_star: Scalar, H: Scalar, atmosphere: Atmosphere, *,
+def stabilization_probability(satellite: Satellite, draws: RateNoise, rates: RateLaw, alpha_star: Scalar, H: Scalar, atmosphere: Atmosphere, *,
                 H_star: Scalar | None = None, coupling: str = "drag", n_heights: int = DESCENT_HEIGHTS,
                 n_iter: int = DESCENT_ROOT_TRIPS) -> tuple[Array, Array]:
     """Conditional-MC estimate of P(α_max ≤ α*) and its standard error.

@@ -16,6 +16,10 @@ from jaxtyping import Array, Float, PRNGKeyArray
 
 from .sampling import AbstractRates, SeparationSampler, SeparationStates
 
+__all__ = [
+    "RateNoise",
+]
+
 
 def _law(rates) -> AbstractRates:
     if not isinstance(rates, AbstractRates):

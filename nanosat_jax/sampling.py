@@ -36,6 +36,17 @@ from .motion import initial_rates
 from .orbit import orbital_rate
 from .rigid_body import absolute_rates, initial_state, relative_rates
 
+__all__ = [
+    "AbstractRates",
+    "ConditionalCDF",
+    "FRAMES",
+    "NormalRates",
+    "RayleighRates",
+    "SeparationSampler",
+    "SeparationStates",
+    "UniformRates",
+]
+
 
 def _positive(name, value):
     v = np.asarray(value) if not isinstance(value, jax.core.Tracer) else None

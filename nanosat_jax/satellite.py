@@ -9,6 +9,10 @@ from jaxtyping import Array, ArrayLike, Float
 from . import _checks, aero
 from .orbit import dynamic_pressure
 
+__all__ = [
+    "Satellite",
+]
+
 
 def _as_float(x):
     return jnp.asarray(x, dtype=jnp.float64)

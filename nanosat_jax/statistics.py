@@ -15,6 +15,16 @@ from collections.abc import Sequence
 import numpy as np
 from jaxtyping import ArrayLike
 
+__all__ = [
+    "ecdf",
+    "histogram_density",
+    "HistogramGrid",
+    "kde_density",
+    "PERCENTILES",
+    "StreamingSummary",
+    "summarize",
+]
+
 PERCENTILES = (1, 5, 10, 25, 50, 75, 90, 95, 99)
 """The percentiles (%) the summaries report."""
 

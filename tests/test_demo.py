@@ -25,7 +25,7 @@ def test_demo_small():
     sat, atm = presets.samsat_qb50_like(), USSA76()
     sampler = SeparationSampler(NormalRates.article(float(np.deg2rad(0.05))), alpha0=float(np.deg2rad(1.0)))
     draws = probability.RateNoise.draw(sampler, jax.random.fold_in(jax.random.PRNGKey(0), 1), n)
-    P = lambda margin: float(probability.probability(eqx.tree_at(lambda s: s.m0, sat, -2.0 * margin), draws,
+    P = lambda margin: float(probability.stabilization_probability(eqx.tree_at(lambda s: s.m0, sat, -2.0 * margin), draws,
                                                      sampler.rates, np.deg2rad(90.0), 380e3, atm)[0])
     r = summary["requirement"]
     h = 1e-4

@@ -23,16 +23,16 @@ A_PATH = -1e-5 * jnp.geomspace(1.0, 27.0, 41)  # |a| grows 27× (as from 380 to 
 @jax.jit
 def _article_paths(al0, R, G):
     osc0 = Oscillation.from_alpha_max(al0, R, G, A_PATH[0])
-    ode = descent.track(osc0, A_PATH, "article").alpha_max
+    ode, ode_ok = descent.track(osc0, A_PATH, "article", return_converged=True)
     J0 = osc0.action()
-    solve = jax.vmap(lambda ak: at_altitude(osc0, ak, n_iter=40, action=J0).alpha_max)(A_PATH)
-    return ode, solve
+    solve, solve_ok = jax.vmap(lambda ak: at_altitude(osc0, ak, n_iter=40, action=J0, return_converged=True))(A_PATH)
+    return ode.alpha_max, solve.alpha_max, ode_ok, solve_ok
 
 
 def test_planar_path_matches_exact_eq8_and_quarter_power_law():
     """R = G = 0: the exact planar invariant (eq. 8 solved exactly) at every amplitude."""
     al0 = jnp.asarray([1e-6, 1e-3, 0.3, 1.5, 2.5, 3.0])
-    ode, solve = _article_paths(al0, jnp.zeros(6), jnp.zeros(6))
+    ode, solve, *_ = _article_paths(al0, jnp.zeros(6), jnp.zeros(6))
     exact = alpha_max_eq8(al0[None, :], A_PATH[0], A_PATH[:, None], variant="exact")
     np.testing.assert_allclose(ode, exact, rtol=1e-8, atol=0)
     np.testing.assert_allclose(ode, solve, rtol=1e-8, atol=0)
@@ -48,7 +48,8 @@ def test_spatial_paths_match_the_action_solve_including_separatrix_crossings():
     smp = sampling.SeparationSampler(sampling.NormalRates.article(np.deg2rad(0.2)))
     states = monte_carlo.sample_block(smp, jax.random.PRNGKey(0), 0, 512)
     osc = monte_carlo.oscillation_at_separation(SAT, states, 380e3, ATM)
-    ode, solve = _article_paths(osc.alpha_max, osc.R, osc.G)
+    ode, solve, ode_ok, solve_ok = _article_paths(osc.alpha_max, osc.R, osc.G)
+    assert np.all(np.asarray(ode_ok)) and np.all(np.asarray(solve_ok))
     err = np.abs(np.asarray(ode - solve))
     # The crossings spend m > 0.99 within one interval of the grid; they are why max ≠ p99.
     m_start = np.asarray(Oscillation.from_alpha_max(solve, osc.R, osc.G, A_PATH[:, None]).m)
@@ -73,6 +74,19 @@ def test_spatial_paths_match_the_action_solve_including_separatrix_crossings():
         assert abs(J1 / J0 - 1) < 1e-8, (i, J0, J1)
 
 
+def test_unconverged_solves_are_flagged():
+    """With too few trips the constant-action solve reports non-convergence; where it reports
+    convergence its α_max is the 40-trip solution's."""
+    smp = sampling.SeparationSampler(sampling.NormalRates.article(np.deg2rad(0.2)))
+    osc = monte_carlo.oscillation_at_separation(SAT, monte_carlo.sample_block(smp, jax.random.PRNGKey(3), 0, 256),
+                                                380e3, ATM)
+    ref = jax.jit(lambda o: at_altitude(o, A_PATH[-1], n_iter=40).alpha_max)(osc)
+    few, ok = jax.jit(lambda o: at_altitude(o, A_PATH[-1], n_iter=2, return_converged=True))(osc)
+    ok, err = np.asarray(ok), np.abs(np.asarray(few.alpha_max - ref))
+    assert 0 < ok.sum() < ok.size
+    assert err[ok].max() < 1e-9 and np.median(err[~ok]) > 1e-9
+
+
 def _mp_action(alpha_max, R, G, a):
     """J = ∫_{x1}^{x2} √f(u)/(1 − u²) du (rad/s) by mpmath: f from eq. (4) with E set by α_max."""
     import mpmath as mp
@@ -92,14 +106,14 @@ def test_swings_starting_at_the_separatrix_follow_the_action():
     """Planar swings starting within 1e-2…1e-8 rad of 180°: dα_max/dL is unbounded there and an
     RK4 stage can overshoot to α_max = 0; those samples are solved on J instead (J = J0 here)."""
     al0 = jnp.pi - jnp.asarray([1e-2, 1e-3, 1e-4, 1e-5, 1e-7, 1e-8])
-    ode, solve = _article_paths(al0, jnp.zeros(6), jnp.zeros(6))
+    ode, solve, *_ = _article_paths(al0, jnp.zeros(6), jnp.zeros(6))
     np.testing.assert_allclose(ode, solve, rtol=1e-8, atol=0)
     assert np.all(np.diff(np.asarray(ode), axis=0) < 0)
     drag = _drag_path(al0, jnp.zeros(6), jnp.zeros(6), 1)
     assert np.all(np.isfinite(np.asarray(drag))) and np.all(np.diff(np.asarray(drag), axis=0) < 0)
     # More such swings than the solve's gathered subset (16 + n/64) holds: the whole batch is solved.
     al0 = jnp.pi - jnp.geomspace(1e-3, 1e-8, 40)
-    ode, solve = _article_paths(al0, jnp.zeros(40), jnp.zeros(40))
+    ode, solve, *_ = _article_paths(al0, jnp.zeros(40), jnp.zeros(40))
     np.testing.assert_allclose(ode, solve, rtol=1e-8, atol=0)
 
 
@@ -115,7 +129,7 @@ def test_drag_coupled_path_converges_and_differs_from_constant_J():
     R, G = jnp.asarray([0.0, 1e-3, -2e-3, 5e-4]), jnp.asarray([0.0, 1.2e-3, 1e-3, -5e-4])
     coarse, fine = _drag_path(al0, R, G, 1), _drag_path(al0, R, G, 4)
     np.testing.assert_allclose(coarse, fine, rtol=1e-6)
-    article, _ = _article_paths(al0, R, G)
+    article, *_ = _article_paths(al0, R, G)
     # Where β(α) grows over the whole swing (α ≤ 1.2 rad here), the period's da is gathered
     # mostly at large α (small cos α): dE = (⟨β cos α⟩/⟨β⟩) da loses less energy than the
     # article's ⟨cos α⟩ da (da < 0), so α_max stays larger than with J fixed.

@@ -25,12 +25,17 @@ DEG = np.pi / 180
 N = 50_000  # one block of `plain_monte_carlo`: every α_max evaluation shares one compilation
 
 
+@eqx.filter_jit
+def _alpha_max_of(satellite, states):
+    return states.oscillation(satellite, H, ATM).alpha_max
+
+
 def _amax(states):
     """Closed-form α_max of separation states (rad), in blocks of N (the compiled shape)."""
     out = []
     for i in range(0, states.alpha0.shape[0], N):
         block = jax.tree.map(lambda x: x[i : i + N], states)
-        out.append(np.asarray(P._indicator_block(SAT, block, jnp.asarray(np.pi), jnp.asarray(H), ATM)[2]))
+        out.append(np.asarray(_alpha_max_of(SAT, block)))
     return np.concatenate(out)
 
 
@@ -68,7 +73,7 @@ def test_conditional_law_is_exact_per_draw(rates, alpha0_range):
 def test_probability_matches_plain_monte_carlo(rates, alpha0_range, alpha_star):
     sampler = SeparationSampler(rates, alpha0=5 * DEG, alpha0_range=alpha0_range)
     draws = P.RateNoise.draw(sampler, jax.random.key(0), 20_000)
-    p, se = P.probability(SAT, draws, rates, alpha_star, H, ATM)
+    p, se = P.stabilization_probability(SAT, draws, rates, alpha_star, H, ATM)
     mc = P.plain_monte_carlo(SAT, sampler, jax.random.key(11), 2 * N, alpha_star, H, ATM)
     assert 0.02 < mc["p"] < 0.98
     assert abs(float(p) - mc["p"]) < 2 * np.hypot(float(se), mc["p_se"])
@@ -81,7 +86,7 @@ def test_planar_fast_path_is_the_planar_limit():
     rates = NormalRates(0.0, sigma, sigma)
     draws = P.RateNoise.draw(SeparationSampler(rates, alpha0=0.0), jax.random.key(1), 256)
     a = SAT.restoring_coefficient(H, ATM)
-    estimate = jax.jit(lambda alpha_star: P.probability(SAT, draws, rates, alpha_star, H, ATM))  # one compilation
+    estimate = jax.jit(lambda alpha_star: P.stabilization_probability(SAT, draws, rates, alpha_star, H, ATM))  # one compilation
     for alpha_star in (10 * DEG, 45 * DEG, 120 * DEG):
         p, se = estimate(alpha_star)
         np.testing.assert_allclose(float(p), float(P.planar_probability(alpha_star, a, sigma)), rtol=1e-12)
@@ -107,7 +112,7 @@ def test_gradients_match_finite_differences():
         sat = eqx.tree_at(lambda t: (t.m0, t.Jx), SAT, (x[0], x[1]))
         rates = NormalRates(2e-3 * x[2], 6e-3 * x[2], 6e-3 * x[2])
         return jnp.stack([
-            P.probability(sat, draws, rates, 40 * DEG, H, ATM)[0],
+            P.stabilization_probability(sat, draws, rates, 40 * DEG, H, ATM)[0],
             P.expected_beta(sat, draws, rates, H, ATM)[0] * 10,
             P.quantile(sat, draws, rates, 0.9, H, ATM),
         ])  # fmt: skip
@@ -130,7 +135,7 @@ def test_probability_gradient_matches_plain_mc_differences():
     small = P.RateNoise.draw(sampler, jax.random.key(5), 20_000)
     big = P.RateNoise.draw(sampler, jax.random.key(6), 4 * N)
     rates_at = lambda s: NormalRates(2e-3 * s, 6e-3 * s, 6e-3 * s)  # noqa: E731
-    est = jax.jit(lambda s: P.probability(SAT, small, rates_at(s), alpha_star, H, ATM)[0])
+    est = jax.jit(lambda s: P.stabilization_probability(SAT, small, rates_at(s), alpha_star, H, ATM)[0])
     g = float(jax.grad(est)(1.0))
     h = 0.05
     up = (_amax(big.states(rates_at(1 + h))) <= alpha_star).astype(float)

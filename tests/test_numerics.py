@@ -102,6 +102,26 @@ def test_bracketed_secant_against_brentq_from_a_lower_bound_only():
     assert not np.any(np.asarray(short.converged))
 
 
+def test_report_tolerance_flags_without_changing_the_value():
+    """``report_xtol`` only reports: the value is bitwise that of the search without it (xtol = 0:
+    nothing freezes), the flag says whether the last step was within it, and a flagged root
+    is brentq's to rounding; cut short, the search says so."""
+    M = jnp.linspace(0.05, 6.2, 31)
+    e = 0.9
+    ref = np.array([brentq(lambda E: E - e * np.sin(E) - m, 0.0, 2 * np.pi, xtol=1e-15) for m in np.asarray(M)])
+    resid = lambda E: (E - e * jnp.sin(E) - M, 1 - e * jnp.cos(E))  # noqa: E731
+    search = lambda n, tol: bracketed_root(resid, M, jnp.zeros_like(M), jnp.full_like(M, 2 * np.pi),  # noqa: E731
+                                           n_iter=n, report_xtol=tol)
+    for n in (3, 12):
+        plain, flagged = search(n, None), search(n, 1e-10)
+        np.testing.assert_array_equal(np.asarray(plain.value), np.asarray(flagged.value))
+    ok = np.asarray(search(12, 1e-10).converged)
+    assert ok.all() and np.all(np.abs(np.asarray(search(12, 1e-10).value) - ref) < 1e-14)
+    few = search(3, 1e-10)
+    assert 0 < np.sum(~np.asarray(few.converged))
+    assert np.all(np.abs(np.asarray(few.value) - ref)[np.asarray(few.converged)] < 1e-14)
+
+
 def test_implicit_derivative_against_finite_differences():
     M, e, h = 1.3, 0.6, 1e-6
     f = lambda M, e: _solve(jnp.asarray(M), jnp.asarray(e), 40, True)[0]  # noqa: E731

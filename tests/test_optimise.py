@@ -110,7 +110,7 @@ def test_sensitivity_table():
     def quantities(design, rates):
         sat = design.satellite()
         return {
-            "P": P.probability(sat, draws, rates, 30 * DEG, H, ATM)[0],
+            "P": P.stabilization_probability(sat, draws, rates, 30 * DEG, H, ATM)[0],
             "a": sat.restoring_coefficient(H, ATM),
         }
 
@@ -200,7 +200,7 @@ def test_optimiser_meets_the_requirement_under_the_full_model():
     def estimates(cm_x):  # one compilation for the start and the end
         d = BOX.replace(cm_x=cm_x)
         full = D.full_model_probability(d, FULL_REQ, draws, psi0, n=n, model=model)
-        return full, P.probability(d.satellite(), draws, FULL_SAMPLER.rates, FULL_REQ.alpha_star, H_FULL, ATM)
+        return full, P.stabilization_probability(d.satellite(), draws, FULL_SAMPLER.rates, FULL_REQ.alpha_star, H_FULL, ATM)
 
     (p0, _), _ = estimates(BOX.cm_x)
     assert float(p0) < FULL_REQ.p_star - 0.1  # the start misses the requirement

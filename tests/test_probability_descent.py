@@ -3,6 +3,8 @@ P(α_max(H*) ≤ α*) by conditional MC through the adiabatic descent, E[β̄](H
 percentiles at H* on the descended draws; their H* = H limits, their gradients against finite
 differences, the descent only helping, and a design requirement at H* confirmed by plain MC."""
 
+import functools
+
 import equinox as eqx
 import jax
 import jax.numpy as jnp
@@ -35,7 +37,7 @@ def _quantities(x, H_star):
 
 @jax.jit
 def _value_and_jacobian(x, H_star):
-    f = lambda x: P._mean_se(_quantities(x, H_star))[0]  # noqa: E731
+    f = lambda x: jnp.mean(_quantities(x, H_star))  # noqa: E731
     return f(x), jax.jacfwd(f)(x), _quantities(x, H_star)
 
 
@@ -47,6 +49,24 @@ N_MC = 20_000
 def plain_mc():
     """Independent plain Monte Carlo at H* (fresh samples, `descent.track` on a 2 km grid)."""
     return P.plain_monte_carlo(SAT, SAMPLER, jax.random.key(22), N_MC, ALPHA_STAR, H, ATM, block=N_MC, H_star=H_STAR)
+
+
+def test_threshold_search_reports_convergence():
+    """The default trips converge on every regular draw (final Newton step ≤ 1e-9 relative);
+    two trips leave ω_t* off by ~1e-4 and every regular draw flagged unconverged."""
+    draws = P.RateNoise.draw(SAMPLER, jax.random.key(5), 256)
+
+    @functools.partial(jax.jit, static_argnums=0)
+    def threshold(n_iter):
+        th = P.descent_threshold(SAT, draws, NormalRates(*SIGMA), ALPHA_STAR, H, H_STAR, ATM, n_iter=n_iter)
+        return th.w_star, th.regular, th.converged, th.residual
+
+    w, regular, ok, residual = map(np.asarray, threshold(P.DESCENT_ROOT_TRIPS))
+    assert regular.sum() > 100 and ok.all()
+    assert np.abs(residual[regular]).max() < 1e-12  # α_max(H*; ω_t*) − α*, rad
+    w2, _, ok2, _ = map(np.asarray, threshold(2))
+    assert not ok2[regular].any()
+    assert np.median(np.abs(w2 - w)[regular] / w[regular]) > 1e-6
 
 
 def test_descent_estimate_matches_plain_monte_carlo_and_separation_limit(plain_mc):
@@ -62,7 +82,7 @@ def test_descent_estimate_matches_plain_monte_carlo_and_separation_limit(plain_m
     np.testing.assert_allclose(samples_h, ref, rtol=0, atol=2e-6)
     assert np.mean(np.abs(np.asarray(samples_h - ref)) < 1e-9) > 0.99
     # The estimates are the means of those draws (which may differ by ~2e-6 × 1 % ≈ 2e-8).
-    np.testing.assert_allclose(float(P.probability(SAT, DRAWS, SAMPLER.rates, ALPHA_STAR, H, ATM)[0]),
+    np.testing.assert_allclose(float(P.stabilization_probability(SAT, DRAWS, SAMPLER.rates, ALPHA_STAR, H, ATM)[0]),
                                float(jnp.mean(ref)), rtol=1e-14)
     np.testing.assert_allclose(float(p_h), float(jnp.mean(samples_h)), rtol=1e-14)
     # The descent only lowers α_max: P(H*) ≥ P(H), draw by draw, and markedly here.
@@ -136,7 +156,7 @@ def test_beta_and_percentiles_at_h_star_equal_to_h_are_the_separation_ones():
     n = beta.shape[0]
     for p, q in zip(PS, np.asarray(v[1:])):
         q_sep = P.quantile(SAT, DRAWS, SAMPLER.rates, p, H, ATM)
-        F_sep = float(P.probability(SAT, DRAWS, SAMPLER.rates, q, H, ATM)[0])  # the smooth CDF at q
+        F_sep = float(P.stabilization_probability(SAT, DRAWS, SAMPLER.rates, q, H, ATM)[0])  # the smooth CDF at q
         assert abs(F_sep - p) < _rank_band(p, n, n), (p, q, float(q_sep), F_sep)
 
 

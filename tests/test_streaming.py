@@ -135,6 +135,7 @@ def test_descent_keep_nothing_streams_times_and_mean_beta_by_height(small_blocks
     full = monte_carlo.descent_study(SAT, SMP, key, n, **kw)
     streamed = monte_carlo.descent_study(SAT, SMP, key, n, keep=(), **kw)
     assert set(streamed.samples) == {"heights"}
+    assert full.samples["converged"].all() and streamed.summary["solver"]["unconverged_samples"] == 0
     np.testing.assert_allclose(streamed.summary["mean_beta_bar_vs_height"]["mean"], full.samples["beta_bar"].mean(axis=0), rtol=1e-12)
     life, s = full.samples["lifetime"], streamed.summary["lifetime_to_H_end"]
     np.testing.assert_allclose([s["mean"], s["std"]], [life.mean(), life.std(ddof=1)], rtol=1e-12)
