@@ -393,10 +393,49 @@ def test_domain_state_path_finite(al, ad, sad, wp, swp, R, sR, a):
 
 @settings(max_examples=60, deadline=None)
 @given(_mag, _sign, _mag, _sign, st.sampled_from([-1e-8, -1.0, -20.0, 0.5]), st.floats(-3.0, 3.0), _mag)
+# |E| ≲ 1e-154 where f′ has no real root (a·(RG − a) > 0): the candidate qc/q of the maximum of f,
+# not taken, had an infinite tangent, which jnp.maximum's JVP turned into 0·inf = NaN. The first:
+# R·G = a, where qc = 2(R·G − a) is 0 eagerly but the FMA residual −1.6e-24 under jit (jit only).
+@example(R=1e-5, sR=-1.0, G=1e-3, sG=1.0, a=-1e-8, e=1.6e-251, de=0.0)
+@example(R=0.1, sR=-1.0, G=30.0, sG=1.0, a=0.5, e=1.1317712080503784e-196, de=0.0)  # a ≥ 0 placeholder
+@example(R=30.0, sR=1.0, G=1.0, sG=-1.0, a=-20.0, e=2.752021290759566e-228, de=0.0)
+@example(R=0.1, sR=1.0, G=30.0, sG=-1.0, a=-1.0, e=-4.3417400141139023e-256, de=0.0)
+@example(R=1.0, sR=-1.0, G=0.1, sG=1.0, a=-1e-8, e=-5.168396491489139e-167, de=0.0)
 def test_domain_constants_path_finite(R, sR, G, sG, a, e, de):
     c = jnp.array([R * sR, G * sG, a, e * abs(a) + de])
     out, jac = _const_outputs(c), _const_grads(c)
     assert np.all(np.isfinite(out)) and np.all(np.isfinite(jac))
+
+
+def test_constants_path_jacobian_where_f_prime_has_no_real_root():
+    """R·G − a = −2⁻⁶⁷ exactly (every product and difference exact: the same with or without FMA,
+    eager or jitted) and E = 1.6e-259: f′(u) = 6a u² − 4E u + 2(RG − a) has no real root, the
+    constants admit no motion, and the placeholder sits at c = q/qa = E/(3a) (the other candidate
+    qc/q ~ −4e238 is not taken, and its tangent overflows). The Jacobian was NaN there (eager and
+    jit). At E ~ 1e-259 a finite difference cannot see c ~ 1e-251 next to α ≈ π/2, so the E column
+    is checked against central differences at E = 5e-15 (still no real root below E ≈ 1.2e-14: the
+    same branch, c linear in E, so the same derivative up to O(c) ~ 1e-7). Compared: α_max, α_min,
+    J, β̄ and cos α(t), functions of c alone; not the period (the third root of a placeholder is
+    two Newton steps from the sum formula, not a converged root, so its implicit derivative is not
+    that of the iterate) nor ⟨|sin α|⟩ = √(1 − c²) (quadratic in c: below the differences' rounding).
+    """
+    R, G = -(2.0**-17), 2.0**-10
+    a = -(2.0**-27) * (1.0 - 2.0**-40)
+    assert R * G - a == -(2.0**-67)
+    fn = lambda c: _all_outputs(Oscillation.from_constants(*c))  # noqa: E731
+    c = jnp.array([R, G, a, 1.6e-259])
+    jac = np.asarray(_const_grads(c))
+    assert np.all(np.isfinite(np.asarray(_const_outputs(c)))) and np.all(np.isfinite(jac))
+    assert np.all(np.isfinite(np.asarray(jax.jacfwd(fn)(c))))
+    cols = [0, 1, 3, 4, 6]
+    E1, h = 5e-15, 2e-15
+    c1 = c.at[3].set(E1)
+    fd = (np.asarray(_const_outputs(c1.at[3].add(h))) - np.asarray(_const_outputs(c1.at[3].add(-h)))) / (2 * h)
+    assert abs(fd[0]) > 1e7  # α_max ≈ π/2 − E/(3a): a derivative 1/(3|a|) ≈ 4.5e7 that the differences resolve
+    jac1 = np.asarray(_const_grads(c1))
+    assert np.all(np.isfinite(jac1))
+    np.testing.assert_allclose(jac1[cols, 3], fd[cols], rtol=1e-6, atol=1e-6)
+    np.testing.assert_allclose(jac[cols, 3], fd[cols], rtol=1e-6, atol=1e-6)
 
 
 def test_special_points():

@@ -135,7 +135,15 @@ class Oscillation(eqx.Module):
         qa, qb, qc = 6.0 * a, -4.0 * E, 2.0 * (R * G - a)
         sq = safe_sqrt(qb * qb - 4.0 * qa * qc)
         q = -0.5 * (qb + jnp.where(qb >= 0, sq, -sq))
-        c = jnp.clip(jnp.maximum(safe_div(q, qa), quotient(qc, q)), -1.0, 1.0)  # q may be ~1e-200
+        # The larger root, clipped into [−1, 1], by selects: lax.max/min (jnp.maximum, jnp.clip)
+        # differentiate as g·[x is the result], so an infinite tangent on the side not taken
+        # gives 0·inf = NaN. qc/q has one where f′ has no real root (a·qc > 0: sq = 0, q = 2E)
+        # and |E| ≲ 1e-154: its derivative (dqc − (qc/q) dq)/q overflows. For R·G = a, qc is 0
+        # eagerly but the rounding residual of R·G under jit (XLA contracts R·G − a into an
+        # FMA). Same values as the maximum and the clip, NaN included.
+        c_lo, c_hi = safe_div(q, qa), quotient(qc, q)  # q may be ~1e-200
+        c = jnp.where((c_hi > c_lo) | jnp.isnan(c_hi), c_hi, c_lo)
+        c = jax.lax.clamp(-1.0, c, 1.0)
         fc = lambda c: 2.0 * (E - a * c) * (1.0 - c * c) - (R * R + G * G - 2.0 * R * G * c)
         feasible = _SG(fc(c)) > 0
         # Any interior point will do where there is motion: the roots carry their own (implicit)
