@@ -305,7 +305,6 @@ def k_e_series(m1: Float[ArrayLike, "..."]) -> tuple[Float[Array, "..."], Float[
     return rf, rd
 
 
-_k_e_series = k_e_series  # the old private name, still imported by descent.py and closed_form/oscillation.py
 
 
 def _along_unit_line(dm, dm1):

@@ -39,7 +39,7 @@ from jaxtyping import Array, ArrayLike, Bool, Float
 
 from .._numerics import nan_if_any, quotient, safe_div, safe_sqrt
 from .._xla_cpu import half_angle, materialize, sincos
-from ..elliptic import _k_e_series, ellipj
+from ..elliptic import ellipj, k_e_series
 from . import action as _action
 from . import moments
 from .roots import libration_roots, roots_from_alpha_max
@@ -117,7 +117,7 @@ class Oscillation(eqx.Module):
         # False only for a real a ≥ 0 or a real 1 + x1 ≤ 0 (over the top): NaN is not tumbling.
         stabilized = a_ok & ~(w1 <= 0)
         x1, x2, m, m1, gamma = materialize(x1, x2, m, m1, gamma)
-        rf, rd = _k_e_series(m1)
+        rf, rd = k_e_series(m1)
         return cls(R, G, a, x1, x2, w0 - 1.0, amp, v2, w1, d10, w0, m, m1, eta, gamma, rf, rd, a_ok, stabilized)
 
     @classmethod
