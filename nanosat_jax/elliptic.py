@@ -305,8 +305,6 @@ def k_e_series(m1: Float[ArrayLike, "..."]) -> tuple[Float[Array, "..."], Float[
     return rf, rd
 
 
-
-
 def _along_unit_line(dm, dm1):
     """The change of m along m + m1 = 1 from the tangents of both.
 
