@@ -499,8 +499,8 @@ def test_separation_outputs_blockwise():
     x = (rng.uniform(0.0, 3.0, n), rng.normal(0, s, n), rng.normal(0, s, n), rng.normal(0, s, n),
          -rng.uniform(0.5e-5, 2e-5, n))
     coeffs = jnp.asarray([2.0, 0.3, -0.5, 0.1, 0.05])
-    o = Oscillation.from_initial_state(*x)
-    ref = (o.alpha_max, o.mean_ballistic_coefficient(coeffs))
+    composed = lambda *v: (lambda o: (o.alpha_max, o.mean_ballistic_coefficient(coeffs)))(Oscillation.from_initial_state(*v))  # noqa: E731
+    ref = jax.jit(composed)(*x)
     for block in (16, 1000):
         got = jax.jit(lambda *v: av.separation_outputs(*v, coeffs, block=block))(*x)
         for g, r in zip(got, ref):
@@ -512,8 +512,8 @@ def test_separation_outputs_blockwise():
     np.testing.assert_allclose(np.asarray(got[1]).ravel(), np.asarray(ref[1])[:48], rtol=1e-14)
     # Reverse mode through the in-place blocks, the last of which overlaps its predecessor: each
     # state's gradient is its own (none lost to the overwritten copy, none counted twice).
-    loss = lambda fn: jax.grad(lambda v: jnp.sum(jnp.stack(fn(*v))))(tuple(jnp.asarray(u) for u in x))
-    direct = loss(lambda *v: (lambda o: (o.alpha_max, o.mean_ballistic_coefficient(coeffs)))(Oscillation.from_initial_state(*v)))
+    loss = lambda fn: jax.jit(jax.grad(lambda v: jnp.sum(jnp.stack(fn(*v)))))(tuple(jnp.asarray(u) for u in x))  # noqa: E731
+    direct = loss(composed)
     blocked = loss(lambda *v: av.separation_outputs(*v, coeffs, block=16))
     for g, r in zip(blocked, direct):
         np.testing.assert_allclose(np.asarray(g), np.asarray(r), rtol=1e-12, atol=1e-300)
