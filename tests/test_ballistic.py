@@ -224,9 +224,9 @@ def test_box_average_split_at_its_kink(case):
 
 
 def test_kinks_outside_the_swing_leave_the_rule_bitwise():
-    """A declared kink changes nothing (bitwise, eager and jitted) for swings that do not contain
-    it, for a smooth β and for the box, in a batch that mixes both kinds of swing; inside them the
-    split rule agrees with the unsplit one for a smooth β to rounding."""
+    """A declared kink changes nothing (bitwise, compiled as the studies run it) for swings that do
+    not contain it, for a smooth β and for the box, in a batch that mixes both kinds of swing;
+    inside them the split rule agrees with the unsplit one for a smooth β to rounding."""
     al, R, G, a = (jnp.asarray(v) for v in zip(*(CASES + KINK_CASES + [(1.5, 1e-3, 1.1e-3, -3e-5)])))
     osc = Oscillation.from_alpha_max(al, R, G, a)
     inside = np.asarray((osc.alpha_min < np.pi / 2) & (osc.alpha_max > np.pi / 2))
@@ -234,16 +234,19 @@ def test_kinks_outside_the_swing_leave_the_rule_bitwise():
     smooth = lambda x: 0.02 + 0.01 * jnp.sin(x) + 0.003 * jnp.exp(jnp.cos(x))  # noqa: E731
     for fn in (smooth, _box):
         plain, kinked = ExactBallistic(fn), ExactBallistic(fn, kinks=(np.pi / 2,))
-        for run in (lambda f, o: f(o), eqx.filter_jit(lambda f, o: f(o))):
-            for what in ("mean", "swing_mean"):
-                p = np.asarray(run(getattr(plain, what), osc))
-                k = np.asarray(run(getattr(kinked, what), osc))
-                np.testing.assert_array_equal(k[~inside], p[~inside])
-                if fn is smooth:
-                    np.testing.assert_allclose(k[inside], p[inside], rtol=1e-13, atol=0)
+        # Each model compiled by itself (in one program XLA could share the unsplit rule's
+        # arithmetic between them, which would make the equality true by construction).
+        both = eqx.filter_jit(lambda m, o: (m.mean(o), m.swing_mean(o)))
+        for pv, kv in zip(both(plain, osc), both(kinked, osc)):
+            pv, kv = np.asarray(pv), np.asarray(kv)
+            np.testing.assert_array_equal(kv[~inside], pv[~inside])
+            if fn is smooth:
+                np.testing.assert_allclose(kv[inside], pv[inside], rtol=1e-13, atol=0)
     # No kink declared: the functions of `closed_form` are the unsplit rule itself.
-    np.testing.assert_array_equal(osc.mean_value(smooth), ExactBallistic(smooth).mean(osc))
-    np.testing.assert_array_equal(osc.mean_value(smooth, ()), osc.mean_value(smooth))
+    direct, model, empty = eqx.filter_jit(lambda o: (o.mean_value(smooth), ExactBallistic(smooth).mean(o),
+                                                     o.mean_value(smooth, ())))(osc)
+    np.testing.assert_array_equal(direct, model)
+    np.testing.assert_array_equal(empty, direct)
 
 
 def test_kinked_average_gradient_matches_central_differences():
