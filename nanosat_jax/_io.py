@@ -24,9 +24,12 @@ import re
 import tempfile
 import warnings
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
+
+if TYPE_CHECKING:
+    from matplotlib.figure import Figure
 
 __all__ = [
     "atomic_write_bytes",
@@ -163,13 +166,13 @@ class OutputFolder:
         self._write_manifest()
         return target
 
-    def write_json(self, name: str, obj) -> Path:
+    def write_json(self, name: str, obj: Any) -> Path:
         return self.write_bytes(name, json.dumps(obj, indent=2).encode("utf-8"))
 
     def savez(self, name: str, arrays: dict) -> Path:
         return self.write_bytes(name, npz_bytes(arrays))
 
-    def savefig(self, name: str, fig, dpi: int = 120) -> Path:
+    def savefig(self, name: str, fig: Figure, dpi: int = 120) -> Path:
         buf = io.BytesIO()
         fig.savefig(buf, format="png", dpi=dpi)
         return self.write_bytes(name, buf.getvalue())

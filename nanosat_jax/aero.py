@@ -228,11 +228,11 @@ class Diffuse(eqx.Module):
     @classmethod
     def from_conditions(
         cls,
-        speed=7.7e3,
-        gas_temperature=DEFAULT_GAS_TEMPERATURE,
-        molecular_mass=DEFAULT_MOLECULAR_MASS,
-        wall_temperature=DEFAULT_WALL_TEMPERATURE,
-        accommodation=1.0,
+        speed: Float[ArrayLike, ""] = 7.7e3,
+        gas_temperature: Float[ArrayLike, ""] = DEFAULT_GAS_TEMPERATURE,
+        molecular_mass: Float[ArrayLike, ""] = DEFAULT_MOLECULAR_MASS,
+        wall_temperature: Float[ArrayLike, ""] = DEFAULT_WALL_TEMPERATURE,
+        accommodation: Float[ArrayLike, ""] = 1.0,
     ) -> "Diffuse":
         """From the speed V (m/s), gas temperature (K), molecular mass (kg), wall temperature (K)
         and energy accommodation coefficient α_acc ∈ [0, 1]."""
@@ -243,7 +243,7 @@ class Diffuse(eqx.Module):
         return cls(s, ratio)
 
     @classmethod
-    def at_altitude(cls, H, **kwargs) -> "Diffuse":
+    def at_altitude(cls, H: Float[ArrayLike, ""], **kwargs: Float[ArrayLike, ""]) -> "Diffuse":
         """At the circular orbital speed of altitude H (m); other arguments as `from_conditions`."""
         from .orbit import circular_velocity
 
@@ -744,8 +744,11 @@ class MomentField(eqx.Module):
     axial_rms: Float[Array, ""] = eqx.field(converter=jnp.asarray)
     degree: int = eqx.field(static=True)
 
-    def components(self, x, y, z):
-        """c_M = (c_Mx, c_My, c_Mz) at the flow direction e_V = (x, y, z) (unit; any equal shapes)."""
+    def components(
+        self, x: Float[ArrayLike, "..."], y: Float[ArrayLike, "..."], z: Float[ArrayLike, "..."]
+    ) -> tuple[Float[Array, "..."], Float[Array, "..."], Float[Array, "..."]]:
+        """c_M = (c_Mx, c_My, c_Mz) (dimensionless) at the flow direction e_V = (x, y, z) in body
+        axes (unit; any shapes that broadcast together: the components have the broadcast shape)."""
         x, y, z = jnp.broadcast_arrays(*(jnp.asarray(v, jnp.float64) for v in (x, y, z)))
         shape = x.shape
         one = lambda x, y, z: _evaluate(self.moment, self.degree + 1, x, y, z)  # noqa: E731

@@ -15,6 +15,7 @@ studies refuse) — never a silent extrapolation.
 
 import abc
 import datetime
+from typing import TYPE_CHECKING
 
 import equinox as eqx
 import jax
@@ -23,6 +24,11 @@ import numpy as np
 from jaxtyping import Array, ArrayLike, Float
 
 from . import _checks
+
+if TYPE_CHECKING:
+    from pathlib import Path
+
+    from .space_weather import SpaceWeather
 
 __all__ = [
     "AP_RANGE",
@@ -369,7 +375,12 @@ class NRLMSIS(Atmosphere):
         self.slopes = jnp.asarray(_not_a_knot_slopes(knots, np.log(rho)))
 
     @classmethod
-    def from_space_weather(cls, space_weather, date, **kwargs) -> "NRLMSIS":
+    def from_space_weather(
+        cls,
+        space_weather: "SpaceWeather | str | Path",
+        date: str | datetime.datetime | np.datetime64,
+        **kwargs: float | None,
+    ) -> "NRLMSIS":
         """NRLMSIS at the indices of ``date`` (UTC day) in a space-weather file.
 
         ``space_weather``: a `space_weather.SpaceWeather` or the path of a CelesTrak-layout CSV.

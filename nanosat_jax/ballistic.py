@@ -21,9 +21,14 @@ from jaxtyping import Array, ArrayLike, Float
 from . import _checks
 
 if TYPE_CHECKING:
+    from .closed_form import Oscillation
     from .satellite import Satellite
 
 __all__ = ["BallisticModel", "CosSeries", "ExactBallistic", "ballistic_model", "check_model"]
+
+_FlowDirection = tuple[Float[ArrayLike, "..."], Float[ArrayLike, "..."], Float[ArrayLike, "..."]] | Float[ArrayLike, "3 ..."]
+"""A unit flow direction by components (e_Vx, e_Vy, e_Vz): three equal-shape values, or an array
+whose leading axis of length 3 holds them."""
 
 
 class BallisticModel(eqx.Module):
@@ -34,24 +39,25 @@ class BallisticModel(eqx.Module):
         """β(α), m²/kg, for the angle of attack α in rad (elementwise)."""
 
     @abc.abstractmethod
-    def mean(self, osc) -> Float[Array, "..."]:
+    def mean(self, osc: Oscillation) -> Float[Array, "..."]:
         """β̄ = ⟨β(α)⟩ over one period of the oscillation ``osc``, m²/kg."""
 
     @abc.abstractmethod
-    def swing_means(self, osc) -> tuple[Float[Array, "..."], Float[Array, "..."]]:
+    def swing_means(self, osc: Oscillation) -> tuple[Float[Array, "..."], Float[Array, "..."]]:
         """(⟨β y⟩/⟨β⟩, ⟨y⟩) over one period, y = (cos α − x1)/A ∈ [0, 1] (dimensionless).
 
         Both from one set of moments: `descent` needs the weighted and the plain swing mean."""
 
     @abc.abstractmethod
-    def of_flow(self, e_V) -> Float[Array, "..."]:
-        """β (m²/kg) for the body-frame flow direction e_V = (e_Vx, e_Vy, e_Vz), cos α = e_Vx."""
+    def of_flow(self, e_V: _FlowDirection) -> Float[Array, "..."]:
+        """β (m²/kg) for the body-frame flow direction e_V = (e_Vx, e_Vy, e_Vz) (unit; three
+        components of one shape, or an array of leading axis 3), cos α = e_Vx."""
 
     @abc.abstractmethod
     def describe(self) -> dict:
         """JSON-serialisable record of the model, for provenance."""
 
-    def swing_mean(self, osc) -> Float[Array, "..."]:
+    def swing_mean(self, osc: Oscillation) -> Float[Array, "..."]:
         """μ = ⟨β y⟩/⟨β⟩ ∈ [0, 1] over one period (the "drag" weight of `descent.mean_swing`)."""
         return self.swing_means(osc)[0]
 
@@ -77,13 +83,13 @@ class CosSeries(BallisticModel):
         if not np.all(np.isfinite(c)):
             raise ValueError(f"CosSeries: coeffs must be finite, got {c}")
 
-    def __call__(self, alpha):
+    def __call__(self, alpha: Float[ArrayLike, "..."]) -> Float[Array, "..."]:
         return jnp.polyval(self.coeffs[::-1], jnp.cos(jnp.asarray(alpha)))
 
-    def mean(self, osc):
+    def mean(self, osc: Oscillation) -> Float[Array, "..."]:
         return osc.mean_ballistic_coefficient(self.coeffs)
 
-    def swing_means(self, osc):
+    def swing_means(self, osc: Oscillation) -> tuple[Float[Array, "..."], Float[Array, "..."]]:
         c = self.coeffs
         n = c.shape[-1] - 1
         g = osc.mean_swing_powers(n + 1)
@@ -98,7 +104,7 @@ class CosSeries(BallisticModel):
         beta, beta_y = jnp.sum(b * g[..., :-1], axis=-1), jnp.sum(b * g[..., 1:], axis=-1)
         return beta_y / beta, g[..., 1]
 
-    def of_flow(self, e_V):
+    def of_flow(self, e_V: _FlowDirection) -> Float[Array, "..."]:
         return jnp.polyval(self.coeffs[::-1], e_V[0])
 
     def describe(self) -> dict:
@@ -136,17 +142,17 @@ class ExactBallistic(BallisticModel):
         if not callable(self.fn):
             raise ValueError(f"ExactBallistic: fn must be a function of α (rad) returning m²/kg, got {self.fn!r}")
 
-    def __call__(self, alpha):
+    def __call__(self, alpha: Float[ArrayLike, "..."]) -> Float[Array, "..."]:
         return self.fn(alpha)
 
-    def mean(self, osc):
+    def mean(self, osc: Oscillation) -> Float[Array, "..."]:
         return osc.mean_value(self.fn, self.kinks)
 
-    def swing_means(self, osc):
+    def swing_means(self, osc: Oscillation) -> tuple[Float[Array, "..."], Float[Array, "..."]]:
         beta_y, beta = osc.mean_swing_value(self.fn, self.kinks), osc.mean_value(self.fn, self.kinks)
         return beta_y / beta, osc.mean_swing_powers(1)[..., 1]
 
-    def of_flow(self, e_V):
+    def of_flow(self, e_V: _FlowDirection) -> Float[Array, "..."]:
         return self.fn(jnp.arctan2(jnp.hypot(e_V[1], e_V[2]), e_V[0]))
 
     def describe(self) -> dict:

@@ -187,16 +187,16 @@ class Requirement(eqx.Module):
     """P(α_max ≤ alpha_star at altitude H*) ≥ p_star for separations drawn by ``sampler`` at H.
 
     alpha_star in rad, H in m (the separation altitude, where the rates are given), ``atmosphere``
-    a density model. ``H_star`` (m, ≤ H): the altitude the requirement holds at, reached by the
-    adiabatic descent (``coupling`` "drag" or "article", see `descent`); None means H* = H,
-    which is conservative (the descent only lowers α_max).
+    a density model (an `atmosphere.Atmosphere`). ``H_star`` (m, ≤ H): the altitude the
+    requirement holds at, reached by the adiabatic descent (``coupling`` "drag" or "article", see
+    `descent`); None means H* = H, which is conservative (the descent only lowers α_max).
     """
 
     alpha_star: float = eqx.field(static=True, converter=float)
     p_star: float = eqx.field(static=True, converter=float)
     H: float = eqx.field(static=True, converter=float)
     sampler: SeparationSampler
-    atmosphere: eqx.Module
+    atmosphere: Atmosphere
     H_star: float | None = eqx.field(static=True, default=None)
     coupling: str = eqx.field(static=True, default="drag")
 
@@ -211,7 +211,8 @@ class Requirement(eqx.Module):
             raise ValueError(f"H_star must lie at or below the separation altitude H, got {self.H_star} > {self.H}")
 
     @property
-    def rates(self):
+    def rates(self) -> AbstractRates:
+        """The rate law of ``sampler`` (rates in rad/s)."""
         return self.sampler.rates
 
 

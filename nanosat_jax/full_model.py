@@ -52,6 +52,7 @@ from .rigid_body import RigidBodyModel, jacobi_integral, moment_scale_of, oscula
 
 if TYPE_CHECKING:
     from .atmosphere import Atmosphere
+    from .geometry import Geometry
     from .sampling import SeparationStates
     from .satellite import Satellite
 
@@ -135,7 +136,9 @@ class FullModel(eqx.Module):
         return cls(orbits=orbits, orbit_rotation=False, gravity_gradient=False, **kwargs)
 
     @classmethod
-    def with_panels(cls, geometry, flow=None, degree: int = 12, **kwargs) -> "FullModel":
+    def with_panels(
+        cls, geometry: Geometry, flow: aero.FlowModel | None = None, degree: int = 12, **kwargs
+    ) -> "FullModel":
         """The full model with the panel moment of ``geometry`` (`aero.panel_moment_field` of
         ``degree``, ``flow`` an `aero.FlowModel`, default inelastic with shadowing); the other
         options as the constructor's, ``step`` 0.1 rad unless given. Pair it with the satellite
@@ -149,7 +152,7 @@ class FullModel(eqx.Module):
         kwargs.setdefault("step", 0.1)
         return cls(aerodynamics="panels", moment=aero.panel_moment_field(geometry, flow, degree), **kwargs)
 
-    def rigid_body(self, satellite, H, atmosphere) -> RigidBodyModel:
+    def rigid_body(self, satellite: Satellite, H: Float[ArrayLike, ""], atmosphere: Atmosphere) -> RigidBodyModel:
         """The `RigidBodyModel` of ``satellite`` at altitude H (m) with these options."""
         return RigidBodyModel(
             a=satellite.restoring_coefficient(H, atmosphere),

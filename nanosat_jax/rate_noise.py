@@ -14,7 +14,7 @@ import jax
 import jax.numpy as jnp
 from jaxtyping import Array, Float, PRNGKeyArray
 
-from .sampling import AbstractRates, SeparationSampler, SeparationStates
+from .sampling import AbstractRates, ConditionalCDF, SeparationSampler, SeparationStates
 
 __all__ = [
     "RateNoise",
@@ -72,11 +72,13 @@ class RateNoise(eqx.Module):
         """The full separation states (for plain Monte Carlo with the same draws)."""
         return SeparationStates(self.omega(rates), self.alpha0, self.phi0)
 
-    def direction(self, rates: AbstractRates):
+    def direction(self, rates: AbstractRates) -> tuple[Float[Array, " n"], Float[Array, " n"], ConditionalCDF]:
         """(ωx (rad/s), θ (rad), conditional CDF r ↦ P(ω_t ≤ r | θ)) of these draws."""
         return _law(rates).conditional_direction(self.noise)
 
-    def transverse(self, rates: AbstractRates):
+    def transverse(
+        self, rates: AbstractRates
+    ) -> tuple[Float[Array, " n"], Float[Array, " n"], Float[Array, " n"], ConditionalCDF]:
         """(ωx (rad/s), cos θ, sin θ, conditional CDF r ↦ P(ω_t ≤ r | θ)) of these draws
         (`AbstractRates.conditional_transverse`: θ enters only through cos θ and sin θ)."""
         return _law(rates).conditional_transverse(self.noise)

@@ -30,6 +30,7 @@ import jax.numpy as jnp
 from jaxtyping import Array, ArrayLike, Float
 
 from .aero import MomentField
+from .atmosphere import Atmosphere
 from .orbit import orbital_rate
 from .satellite import Satellite
 
@@ -46,6 +47,12 @@ __all__ = [
 ]
 
 _E_X = (1.0, 0.0, 0.0)
+
+_Components = tuple[Float[ArrayLike, "..."], Float[ArrayLike, "..."], Float[ArrayLike, "..."]] | Float[ArrayLike, "3 ..."]
+"""A 3-vector given by components: three scalars (or equal-shape batches), or an array of leading axis 3."""
+
+_Derivatives = tuple[Float[Array, "..."], Float[Array, "..."], Float[Array, "..."]]
+"""Time derivatives of the three components of a 3-vector."""
 
 
 class RigidBodyModel(eqx.Module):
@@ -78,7 +85,13 @@ class RigidBodyModel(eqx.Module):
 
     @classmethod
     def from_satellite(
-        cls, satellite, H, atmosphere, orbit: bool = False, asymmetry=0.0, moment: MomentField | None = None
+        cls,
+        satellite: Satellite,
+        H: Float[ArrayLike, ""],
+        atmosphere: Atmosphere,
+        orbit: bool = False,
+        asymmetry: Float[ArrayLike, ""] = 0.0,
+        moment: MomentField | None = None,
     ) -> "RigidBodyModel":
         """The model of ``satellite`` at altitude H (m); ``orbit=True`` adds n(H) and gravity gradient;
         ``moment``: a panel `aero.MomentField` instead of m0 sin α (`moment_scale_of`)."""
@@ -98,8 +111,14 @@ class RigidBodyModel(eqx.Module):
         d = jnp.asarray(self.asymmetry, dtype=jnp.float64)
         return jnp.stack([jnp.asarray(self.inertia_ratio, dtype=jnp.float64) + 0.0 * d, 1.0 + d, 1.0 - d])
 
-    def components(self, omega, e_V, e_R):
+    def components(
+        self, omega: _Components, e_V: _Components, e_R: _Components
+    ) -> tuple[_Derivatives, _Derivatives, _Derivatives]:
         """d(ω, e_V, e_R)/dt written component by component (tuples of three scalars each).
+
+        ω: absolute rates, rad/s; e_V, e_R: unit vectors; all in body axes, each given as its three
+        components (scalars or batches of one shape, or an array of leading axis 3). Returns
+        (ω̇ in rad/s², ė_V in 1/s, ė_R in 1/s), each a tuple of three components.
 
         The scalar form vectorizes over a batch without the gathers of 3-vector cross products;
         `vector_field` is the same map on (3,) arrays.
@@ -132,8 +151,15 @@ class RigidBodyModel(eqx.Module):
         cross = lambda x, y, z: (py * z - pz * y, pz * x - px * z, px * y - py * x)
         return (tx / Jx, ty / Jy, tz / Jz), cross(vx, vy, vz), cross(rx, ry, rz)
 
-    def vector_field(self, t, y, args=None):
-        """d(ω, e_V, e_R)/dt for the state tuple y = (ω, e_V, e_R), each shape (3,)."""
+    def vector_field(
+        self,
+        t: Float[ArrayLike, ""],
+        y: tuple[Float[ArrayLike, "3"], Float[ArrayLike, "3"], Float[ArrayLike, "3"]],
+        args: object = None,
+    ) -> tuple[Float[Array, "3"], Float[Array, "3"], Float[Array, "3"]]:
+        """d(ω, e_V, e_R)/dt (rad/s², 1/s, 1/s) for the state tuple y = (ω, e_V, e_R), each shape
+        (3,): absolute rates in rad/s and unit vectors, body axes. ``t`` (s) and ``args`` are
+        unused (diffrax's signature; the field is autonomous)."""
         del t, args
         return tuple(jnp.stack(c) for c in self.components(*(tuple(v) for v in y)))
 

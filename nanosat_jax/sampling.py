@@ -31,10 +31,12 @@ from jaxtyping import Array, ArrayLike, Float, PRNGKeyArray
 
 from ._checks import is_concrete
 from ._xla_cpu import materialize
+from .atmosphere import Atmosphere
 from .closed_form import Oscillation
 from .motion import initial_rates
 from .orbit import orbital_rate
 from .rigid_body import absolute_rates, initial_state, relative_rates
+from .satellite import Satellite
 
 __all__ = [
     "AbstractRates",
@@ -155,7 +157,9 @@ class NormalRates(AbstractRates):
         """ω = σ e (rad/s)."""
         return e * jnp.stack([self.sigma_x, self.sigma_y, self.sigma_z])
 
-    def conditional_transverse(self, e: Float[Array, "n 3"]):
+    def conditional_transverse(
+        self, e: Float[Array, "n 3"]
+    ) -> tuple[Float[Array, " n"], Float[Array, " n"], Float[Array, " n"], ConditionalCDF]:
         """Given θ, ω_t is Rayleigh with σ_θ⁻² = cos²θ/σy² + sin²θ/σz² (any σy, σz): the 2-D normal
         density along the ray, ∝ r exp(−r²/(2σ_θ²)). In the standard draws e that scale is
         1/(2σ_θ²) = (e_y² + e_z²)/(2ω_t²)."""
@@ -164,7 +168,8 @@ class NormalRates(AbstractRates):
         k = jnp.where(ok, (0.5 * (e[:, 1] ** 2 + e[:, 2] ** 2)) * (inv_r * inv_r), jnp.inf)
         return w[:, 0], c, s, lambda r: -jnp.expm1(-k * (r * r))
 
-    def conditional_direction(self, e: Float[Array, "n 3"]):
+    def conditional_direction(self, e: Float[Array, "n 3"]) -> tuple[Float[Array, " n"], Float[Array, " n"], ConditionalCDF]:
+        """(ωx (rad/s), θ = arctan2(ωz, ωy) (rad, in (−π, π]), r ↦ P(ω_t ≤ r | θ)) of ``e``."""
         return _arctan2_direction(self, e)
 
     def transverse_sigma(self) -> Float[Array, ""]:
@@ -204,7 +209,9 @@ class UniformRates(AbstractRates):
         """ω = w e (rad/s)."""
         return e * jnp.stack([self.half_width_x, self.half_width_y, self.half_width_z])
 
-    def conditional_transverse(self, e: Float[Array, "n 3"]):
+    def conditional_transverse(
+        self, e: Float[Array, "n 3"]
+    ) -> tuple[Float[Array, " n"], Float[Array, " n"], Float[Array, " n"], ConditionalCDF]:
         """Uniform on a rectangle: given θ the radius has density ∝ r up to the edge r_max(θ), so
         P(ω_t ≤ r | θ) = min(r/r_max, 1)², with 1/r_max = max(|cos θ|/w_y, |sin θ|/w_z) =
         max(|e_y|, |e_z|)/ω_t."""
@@ -213,10 +220,11 @@ class UniformRates(AbstractRates):
         inv_rmax = jnp.where(ok, jnp.maximum(jnp.abs(e[:, 1]), jnp.abs(e[:, 2])) * inv_r, jnp.inf)
         return w[:, 0], c, s, lambda r: jnp.clip(r * inv_rmax, 0.0, 1.0) ** 2
 
-    def conditional_direction(self, e: Float[Array, "n 3"]):
+    def conditional_direction(self, e: Float[Array, "n 3"]) -> tuple[Float[Array, " n"], Float[Array, " n"], ConditionalCDF]:
+        """(ωx (rad/s), θ = arctan2(ωz, ωy) (rad, in (−π, π]), r ↦ P(ω_t ≤ r | θ)) of ``e``."""
         return _arctan2_direction(self, e)
 
-    def transverse_sigma(self):
+    def transverse_sigma(self) -> Float[Array, ""]:
         """No σ: the transverse magnitude of a uniform law is not Rayleigh (``TypeError``)."""
         raise _planar_only(self)
 
@@ -260,13 +268,15 @@ class RayleighRates(AbstractRates):
         th = 2 * jnp.pi * e[:, 2]
         return jnp.stack([self.sigma_x * e[:, 0], mag * jnp.cos(th), mag * jnp.sin(th)], axis=-1)
 
-    def conditional_transverse(self, e: Float[Array, "n 3"]):
+    def conditional_transverse(
+        self, e: Float[Array, "n 3"]
+    ) -> tuple[Float[Array, " n"], Float[Array, " n"], Float[Array, " n"], ConditionalCDF]:
         """θ = 2π e_2 is drawn directly, and given θ, ω_t ~ Rayleigh(σ_t)."""
         th = 2 * jnp.pi * e[:, 2]
         k = 0.5 / self.sigma_transverse**2
         return self.sigma_x * e[:, 0], jnp.cos(th), jnp.sin(th), lambda r: -jnp.expm1(-k * (r * r))
 
-    def conditional_direction(self, e: Float[Array, "n 3"]):
+    def conditional_direction(self, e: Float[Array, "n 3"]) -> tuple[Float[Array, " n"], Float[Array, " n"], ConditionalCDF]:
         """θ = 2π e_2 itself (in [0, 2π), not arctan2's (−π, π])."""
         wx, _, _, cdf = self.conditional_transverse(e)
         return wx, 2 * jnp.pi * e[:, 2], cdf
@@ -307,7 +317,9 @@ class SeparationStates(eqx.Module):
         if np.ndim(self.omega) < 1 or np.shape(self.omega)[-1] != 3:
             raise ValueError(f"SeparationStates.omega must have shape (..., 3), got {np.shape(self.omega)}")
 
-    def rigid_body_state(self, n: Float[ArrayLike, ""] = 0.0):
+    def rigid_body_state(
+        self, n: Float[ArrayLike, ""] = 0.0
+    ) -> tuple[Float[Array, "n 3"], Float[Array, "n 3"], Float[Array, "n 3"]]:
         """(ω, e_V, e_R) in body axes with absolute rates ω (rad/s), for an orbital rate n (rad/s)."""
         if self.psi0 is None:
             raise ValueError("SeparationStates.psi0 is None: the full model needs the zenith azimuth ψ0")
@@ -323,7 +335,14 @@ class SeparationStates(eqx.Module):
         omega, e_V, e_R = self.rigid_body_state()
         return relative_rates(omega, e_V, e_R, jnp.broadcast_to(n, self.alpha0.shape))
 
-    def oscillation(self, satellite, H: Float[ArrayLike, ""], atmosphere, *, a: Float[ArrayLike, "..."] | None = None) -> Oscillation:
+    def oscillation(
+        self,
+        satellite: Satellite,
+        H: Float[ArrayLike, ""],
+        atmosphere: Atmosphere,
+        *,
+        a: Float[ArrayLike, "..."] | None = None,
+    ) -> Oscillation:
         """The closed-form oscillation of every state at altitude H (m), built without forming E.
 
         The closed form fixes the flow direction, so it takes the rates relative to the orbital

@@ -7,6 +7,8 @@ import numpy as np
 from jaxtyping import Array, ArrayLike, Float
 
 from . import _checks, aero
+from .atmosphere import Atmosphere
+from .geometry import Geometry
 from .orbit import dynamic_pressure
 
 __all__ = [
@@ -88,7 +90,7 @@ class Satellite(eqx.Module):
         c = jnp.cos(jnp.asarray(alpha))
         return jnp.polyval(self.ballistic_coeffs[::-1], c)
 
-    def restoring_coefficient(self, H: Float[ArrayLike, "..."], atmosphere) -> Float[Array, "..."]:
+    def restoring_coefficient(self, H: Float[ArrayLike, "..."], atmosphere: Atmosphere) -> Float[Array, "..."]:
         """a(H) = m0 q(H) S l / Jn of eq. (1), s⁻² (negative when stable), at altitude H in m."""
         return self.m0 * dynamic_pressure(H, atmosphere) * self.S * self.l / self.Jn
 
@@ -152,9 +154,9 @@ class Satellite(eqx.Module):
     @classmethod
     def from_geometry(
         cls,
-        geometry,
+        geometry: Geometry,
         degree: int = 6,
-        flow=None,
+        flow: aero.FlowModel | None = None,
         m0: str = "slope",
         Jx: float | None = None,
         Jn: float | None = None,

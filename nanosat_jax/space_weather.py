@@ -190,7 +190,7 @@ class SpaceWeather:
             raise ValueError(f"space weather {self.path}: {column} of {self.dates[row]} is {what} (flagged, not used)")
         return float(value)
 
-    def indices(self, date) -> tuple[float, float, float]:
+    def indices(self, date: str | datetime.datetime | np.datetime64) -> tuple[float, float, float]:
         """(F10.7 of the previous day, F10.7a, Ap) in sfu, sfu, – for the UTC day of ``date``."""
         day = _day(date)
         first, last = self.dates[0] + 1, self.dates[-1]
@@ -202,7 +202,11 @@ class SpaceWeather:
         i = self._row(day)
         return self._checked("F10.7_OBS", i - 1), self._checked("F10.7_OBS_CENTER81", i), self._checked("AP_AVG", i)
 
-    def history(self, start=None, end=None) -> dict[str, np.ndarray]:
+    def history(
+        self,
+        start: str | datetime.datetime | np.datetime64 | None = None,
+        end: str | datetime.datetime | np.datetime64 | None = None,
+    ) -> dict[str, np.ndarray]:
         """Every day in [start, end] (default: the whole file) whose three indices are present, in
         range and not predicted (PRD/PRM): ``dates`` and the arrays ``f107``, ``f107a``, ``ap``."""
         f107 = np.concatenate([[np.nan], self.f107_obs[:-1]])
@@ -265,12 +269,18 @@ class SolarActivity(eqx.Module):
         """JSON-serialisable record of the law."""
 
     @staticmethod
-    def lognormal(median_f107: float, sigma_log: float, ap: float = 15.0, f107_range=None) -> LognormalActivity:
+    def lognormal(
+        median_f107: float, sigma_log: float, ap: float = 15.0, f107_range: tuple[float, float] | None = None
+    ) -> LognormalActivity:
         """F10.7 = F10.7a = median · exp(σ z), z standard normal truncated to ``f107_range``; Ap fixed."""
         return LognormalActivity(median_f107, sigma_log, ap, f107_range)
 
     @staticmethod
-    def from_history(sw: SpaceWeather | str | Path, start=None, end=None) -> HistoryActivity:
+    def from_history(
+        sw: SpaceWeather | str | Path,
+        start: str | datetime.datetime | np.datetime64 | None = None,
+        end: str | datetime.datetime | np.datetime64 | None = None,
+    ) -> HistoryActivity:
         """Days of a file (`SpaceWeather.history` in [start, end]) drawn uniformly with replacement.
 
         Each sample keeps its day's indices for its whole descent. A descent of weeks averages
@@ -301,7 +311,9 @@ class LognormalActivity(SolarActivity):
     ap: float = eqx.field(static=True)
     f107_range: tuple[float, float] = eqx.field(static=True)
 
-    def __init__(self, median_f107: float, sigma_log: float, ap: float = 15.0, f107_range=None):
+    def __init__(
+        self, median_f107: float, sigma_log: float, ap: float = 15.0, f107_range: tuple[float, float] | None = None
+    ):
         _check_range("LognormalActivity.median_f107", median_f107, *F107_RANGE, " sfu")
         _check_range("LognormalActivity.sigma_log", sigma_log, 0.0, 2.0)
         _check_range("LognormalActivity.ap", ap, *AP_RANGE)
@@ -316,7 +328,7 @@ class LognormalActivity(SolarActivity):
         self.median_f107, self.sigma_log = median_f107, sigma_log
         self.ap, self.f107_range = float(ap), (lo, hi)
 
-    def sample(self, key, n):
+    def sample(self, key: PRNGKeyArray, n: int) -> tuple[Float[Array, " n"], Float[Array, " n"], Float[Array, " n"]]:
         spread = self.sigma_log > 0
         sigma = jnp.where(spread, self.sigma_log, 1.0)
         log_median = jnp.log(self.median_f107)
@@ -328,10 +340,10 @@ class LognormalActivity(SolarActivity):
         f107 = jnp.clip(f107, *self.f107_range)
         return f107, f107, jnp.full((n,), self.ap)
 
-    def support(self):
+    def support(self) -> dict[str, tuple[float, float]]:
         return {"f107": self.f107_range, "f107a": self.f107_range, "ratio": (1.0, 1.0), "ap": (self.ap, self.ap)}
 
-    def describe(self):
+    def describe(self) -> dict:
         return {
             "law": "truncated lognormal F10.7 = F10.7a, fixed Ap",
             "median_f107_sfu": float(self.median_f107), "sigma_log": float(self.sigma_log),
@@ -355,16 +367,16 @@ class HistoryActivity(SolarActivity):
         _check_range("HistoryActivity.f107a", self.f107a, *F107_RANGE, " sfu")
         _check_range("HistoryActivity.ap", self.ap, *AP_RANGE)
 
-    def sample(self, key, n):
+    def sample(self, key: PRNGKeyArray, n: int) -> tuple[Float[Array, " n"], Float[Array, " n"], Float[Array, " n"]]:
         i = jax.random.randint(key, (n,), 0, self.f107.shape[0])
         return self.f107[i], self.f107a[i], self.ap[i]
 
-    def support(self):
+    def support(self) -> dict[str, tuple[float, float]]:
         f107, f107a, ap = (np.asarray(v) for v in (self.f107, self.f107a, self.ap))
         bounds = lambda v: (float(v.min()), float(v.max()))  # noqa: E731
         return {"f107": bounds(f107), "f107a": bounds(f107a), "ratio": bounds(f107 / f107a), "ap": bounds(ap)}
 
-    def describe(self):
+    def describe(self) -> dict:
         rows = np.stack([np.asarray(v) for v in (self.f107, self.f107a, self.ap)])
         out = {
             "law": "rows drawn uniformly with replacement", "source": self.source, "rows": int(self.f107.shape[0]),
@@ -494,8 +506,11 @@ class DensityTable(eqx.Module):
         second = jnp.log(f107 / f107a) if self.ratio_axis else jnp.log(f107)
         return jnp.broadcast_arrays(jnp.log(f107a), second, jnp.log(ap + _AP_SHIFT))
 
-    def weights(self, f107, f107a, ap) -> Float[Array, "... N"]:
-        """Interpolation weights over the N nodes for indices of any (common) shape."""
+    def weights(
+        self, f107: Float[ArrayLike, "..."], f107a: Float[ArrayLike, "..."], ap: Float[ArrayLike, "..."]
+    ) -> Float[Array, "... N"]:
+        """Interpolation weights over the N nodes for indices F10.7 (sfu), F10.7a (sfu) and Ap (–)
+        of any shapes that broadcast together (the weights have that shape, then N)."""
         coords = self._coordinates(*(jnp.asarray(v, jnp.float64) for v in (f107, f107a, ap)))
         w = [_cardinal_weights(c, ax, M) for c, ax, M in zip(coords, self.axes, self.slope_matrices)]
         full = w[0][..., :, None, None] * w[1][..., None, :, None] * w[2][..., None, None, :]
@@ -592,7 +607,8 @@ class DrawnStates(eqx.Module):
     ap: Float[Array, " n"]
 
     @property
-    def alpha0(self):
+    def alpha0(self) -> Float[Array, " n"]:
+        """The states' initial angles of attack α0 (n,), rad."""
         return self.states.alpha0
 
 

@@ -222,16 +222,19 @@ class StreamingSummary:
             self.outside += outside
 
     @property
-    def finite(self):
+    def finite(self) -> np.ndarray | float:
+        """Number of finite samples added so far, per column (shape ``shape``; a float count)."""
         return self._moments[0]
 
     @property
-    def mean(self):
+    def mean(self) -> np.ndarray | float:
+        """Mean of the finite samples, per column (shape ``shape``), in the samples' units."""
         return self._moments[1]
 
     @property
-    def std(self):
-        """Sample standard deviation (ddof = 1; 0 for a single sample)."""
+    def std(self) -> np.ndarray | float:
+        """Sample standard deviation (ddof = 1; 0 for a single sample), per column (shape
+        ``shape``), in the samples' units."""
         n, m2 = self._moments[0], self._moments[2]
         return np.sqrt(np.where(n > 1, m2 / np.where(n > 1, n - 1, 1.0), 0.0))
 
@@ -258,7 +261,7 @@ class StreamingSummary:
         value = (1.0 - frac) * order_statistic(k) + frac * order_statistic(k1)
         return np.clip(value, self.min, self.max)
 
-    def summary(self, percentiles=PERCENTILES, exact: ArrayLike | None = None) -> dict:
+    def summary(self, percentiles: Sequence[float] = PERCENTILES, exact: ArrayLike | None = None) -> dict:
         """`summarize`'s dict (scalar samples), with ``method`` saying how each statistic was
         computed. ``exact``: all the samples, if kept, for exact percentiles."""
         if self.shape != ():
