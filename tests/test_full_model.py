@@ -198,7 +198,7 @@ def test_trajectory_numbers_do_not_depend_on_the_device_count(tmp_path):
         print(len(jax.devices()))
         """
     )
-    env = {**os.environ, "XLA_FLAGS": f"--xla_force_host_platform_device_count={count}"}
+    env = {**os.environ, "XLA_FLAGS": f"{os.environ.get('XLA_FLAGS', '')} --xla_force_host_platform_device_count={count}"}
     path = tmp_path / "split.npy"
     done = subprocess.run([sys.executable, "-c", script, str(path), os.path.dirname(__file__)], env=env,
                           capture_output=True, text=True, timeout=600)

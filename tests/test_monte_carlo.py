@@ -123,7 +123,7 @@ def test_sharded_over_four_host_devices_equals_unsharded(tmp_path):
     )
     outputs = {}
     for count in (1, 4):
-        env = {**os.environ, "XLA_FLAGS": f"--xla_force_host_platform_device_count={count}"}
+        env = {**os.environ, "XLA_FLAGS": f"{os.environ.get('XLA_FLAGS', '')} --xla_force_host_platform_device_count={count}"}
         path = tmp_path / f"out{count}.npy"
         run = subprocess.run([sys.executable, "-c", script, str(path)], env=env, capture_output=True, text=True, timeout=300)
         assert run.returncode == 0, run.stderr
