@@ -182,7 +182,8 @@ def test_trajectory_numbers_do_not_depend_on_batch_order_or_blocks():
     perm = np.random.default_rng(0).permutation(24)
     np.testing.assert_array_equal(np.asarray(_run_table(_take(st, perm), lanes=5)), full[perm])
     np.testing.assert_array_equal(np.asarray(_run_table(_take(st, [17, 5]), lanes=8)), full[[17, 5]])
-    np.testing.assert_array_equal(np.asarray(_run_table(_take(st, [11]), lanes=8)), full[[11]])
+    for i in range(24):  # alone (a batch of one compiles its constants differently)
+        np.testing.assert_array_equal(np.asarray(_run_table(_take(st, [i]), lanes=8)), full[[i]], err_msg=str(i))
 
 
 def test_trajectory_numbers_do_not_depend_on_the_device_count(tmp_path):
