@@ -88,8 +88,8 @@ class Root(NamedTuple):
 
     Attributes:
         value: the root (the last iterate), same shape as the bracket.
-        converged: True where the last step moved the iterate by at most ``xtol`` (a Newton or
-            Halley step, not a bisection) or the bracket shrank to ``xtol``.
+        converged: True where the last step moved the iterate by at most ``report_xtol``
+            (default ``xtol``; a Newton or Halley step, not a bisection) or the bracket shrank to it.
     """
 
     value: Float[Array, "..."]

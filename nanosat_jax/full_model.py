@@ -365,8 +365,8 @@ def integrate(
         alpha_max=jnp.arccos(jnp.clip(lo, -1.0, 1.0)),
         alpha_min=jnp.arccos(jnp.clip(hi, -1.0, 1.0)),
         # A product with the reciprocal, not a division: with a batch of one t1 is a compile-time
-        # constant and XLA rewrites x / c as x · (1/c), which rounds differently from x / t1 (a
-        # trajectory alone then differed from itself in a batch by 1 ulp in β̄).
+        # constant and XLA rewrites x / c as x · (1/c), which rounds differently from x / t1: one
+        # form for every batch keeps a trajectory's β̄ the same alone and in a batch.
         beta_bar=y[9] * (1.0 / t1),
         final=(jnp.stack(y[0:3]), jnp.stack(y[3:6]), jnp.stack(y[6:9])),
         steps=k,

@@ -713,10 +713,10 @@ def descent_study(
                    statistics.StreamingSummary(TIME_GRID)) for i in set(index.values())}
     lifetime = statistics.StreamingSummary(TIME_GRID)
     beta_by_height = statistics.StreamingSummary(shape=heights.shape)
-    unconverged = [0]
+    counts = {"unconverged": 0}
 
     def stream(part):
-        unconverged[0] += int(np.count_nonzero(~part["converged"]))
+        counts["unconverged"] += int(np.count_nonzero(~part["converged"]))
         for i, (a, b, t) in streams.items():
             a.add(np.rad2deg(part["alpha_max"][:, i]))
             b.add(part["beta_bar"][:, i])
@@ -750,12 +750,12 @@ def descent_study(
                                     "method": "exact: block means merged (Chan et al. 1979)"},
         "lifetime_to_H_end": {**lifetime.summary(exact=life_exact), "unit": "s", "H_end_m": H_end},
         "validity": valid,
-        "solver": {"unconverged_samples": unconverged[0],
+        "solver": {"unconverged_samples": counts["unconverged"],
                    "criterion": f"a constant-action solve's last Newton step above {descent.CONVERGED_XTOL:g} rad "
                                 "after its trips (descent.alpha_max_path)"},
     }
-    if unconverged[0]:
-        message = (f"descent_study: the constant-action solve did not converge for {unconverged[0]} of {n} samples "
+    if counts["unconverged"]:
+        message = (f"descent_study: the constant-action solve did not converge for {counts['unconverged']} of {n} samples "
                    "(their α_max are the last iterates; samples['converged'] marks them)")
         warnings.warn(message, stacklevel=2)
     prov = provenance.record(
