@@ -7,7 +7,7 @@ time. Streaming holds one block (BLOCK samples) plus fixed-size histograms, so t
 grow with N; an N too long to run here is extrapolated in time only (``--extrapolate``).
 Writes benchmarks/results/bench_memory.json.
 
-    python benchmarks/bench_memory.py [--n 1000000 100000000] [--extrapolate 1000000000]
+    python benchmarks/bench_memory.py [--n 1000000 1000000000] [--extrapolate N]
 """
 
 import argparse
@@ -45,8 +45,8 @@ def child(n: int) -> dict:
 
 def main():
     p = argparse.ArgumentParser()
-    p.add_argument("--n", type=int, nargs="+", default=[1_000_000, 100_000_000])
-    p.add_argument("--extrapolate", type=int, default=1_000_000_000, help="N whose time is extrapolated from the largest run")
+    p.add_argument("--n", type=int, nargs="+", default=[1_000_000, 1_000_000_000])
+    p.add_argument("--extrapolate", type=int, default=0, help="an N above the largest run whose time is extrapolated from it")
     p.add_argument("--child", type=int, help=argparse.SUPPRESS)
     args = p.parse_args()
     if args.child is not None:
@@ -66,12 +66,14 @@ def main():
               f"(after warm-up {run['peak_rss_bytes_before'] / 1e9:.2f} GB), load {run['load_average'][0]:.1f}")
     largest = max(runs, key=lambda r: r["n"])
     growth = largest["peak_rss_bytes"] - min(runs, key=lambda r: r["n"])["peak_rss_bytes"]
-    extrapolated = {"n": args.extrapolate, "seconds": args.extrapolate / largest["samples_per_s"],
-                    "peak_rss_bytes": largest["peak_rss_bytes"],
-                    "basis": f"time at the throughput of N = {largest['n']:.0e}; memory as measured there (independent of N)"}
-    print(f"N = {args.extrapolate:.0e} (extrapolated): {extrapolated['seconds'] / 60:.0f} min, peak RSS "
-          f"{extrapolated['peak_rss_bytes'] / 1e9:.2f} GB; peak growth from N = {min(args.n):.0e} to {largest['n']:.0e}: "
-          f"{growth / 1e6:+.0f} MB")
+    extrapolated = None
+    if args.extrapolate > largest["n"]:
+        extrapolated = {"n": args.extrapolate, "seconds": args.extrapolate / largest["samples_per_s"],
+                        "peak_rss_bytes": largest["peak_rss_bytes"],
+                        "basis": f"time at the throughput of N = {largest['n']:.0e}; memory as measured there (independent of N)"}
+        print(f"N = {args.extrapolate:.0e} (extrapolated): {extrapolated['seconds'] / 60:.0f} min, peak RSS "
+              f"{extrapolated['peak_rss_bytes'] / 1e9:.2f} GB")
+    print(f"peak growth from N = {min(args.n):.0e} to {largest['n']:.0e}: {growth / 1e6:+.0f} MB")
     print(f"wrote {write('bench_memory', {'runs': runs, 'extrapolated': extrapolated, 'peak_growth_bytes': growth})}")
 
 

@@ -19,6 +19,7 @@ is rewritten the same way.
 import jax.numpy as jnp
 from jaxtyping import Array, ArrayLike, Float
 
+from ._xla_cpu import sincos
 from .atmosphere import USSA76, Atmosphere
 from .satellite import Satellite
 
@@ -99,7 +100,8 @@ def initial_rates(
     omega = _rates(omega)
     phi0 = jnp.asarray(phi0)
     wy, wz = omega[..., 1], omega[..., 2]
-    return wy * jnp.cos(phi0) + wz * jnp.sin(phi0), -wy * jnp.sin(phi0) + wz * jnp.cos(phi0)
+    s, c = sincos(phi0)
+    return wy * c + wz * s, -wy * s + wz * c
 
 
 def motion_constants(
