@@ -22,7 +22,9 @@
    study's own blocks, sampled beforehand: the core's time excludes sampling), in one process,
    compile excluded; issue #15 asks for ≥ 0.5×. ``--ratio-only`` runs this part alone.
 5. ``--descent-only``: `descent_study` of ``--descent`` samples 380 → 230 km on the 2 km grid (issue
-   #15's case: ≤ 2 s after compilation for 10⁴), first and second call, alone.
+   #15's case: ≤ 2 s after compilation for 10⁴), first and second call, alone, on the devices JAX
+   has (``XLA_FLAGS=--xla_force_host_platform_device_count=2``: one per core, each running its
+   share of every block; the JSON's name then says so).
 Writes benchmarks/results/bench_monte_carlo.json (``--ratio-only``: bench_study_vs_core.json,
 ``--descent-only``: bench_descent_study.json).
 
@@ -158,10 +160,11 @@ def main():
         _, t_first = timed(desc)
         _, t = timed(desc)
         out = {"samples": args.descent, "H0_m": H0, "H_end_m": 230e3, "dH_m": DH, "seconds": t, "first_call_seconds": t_first,
-               "load_average": os.getloadavg(), "goal_seconds": 2.0}
-        print(f"descent_study {H0 / 1e3:g} → 230 km, {args.descent} samples: {t:.2f} s after compilation, first call "
-              f"{t_first:.1f} s (load {out['load_average'][0]:.1f})")
-        print(f"wrote {write('bench_descent_study', {'descent_study': out})}")
+               "devices": jax.device_count(), "load_average": os.getloadavg(), "goal_seconds": 2.0}
+        print(f"descent_study {H0 / 1e3:g} → 230 km, {args.descent} samples on {jax.device_count()} device(s): {t:.2f} s "
+              f"after compilation, first call {t_first:.1f} s (load {out['load_average'][0]:.1f})")
+        name = "bench_descent_study" + ("" if jax.device_count() == 1 else f"_{jax.device_count()}_devices")
+        print(f"wrote {write(name, {'descent_study': out})}")
         return
     result["study_vs_core"] = study_vs_core(sat, smp, key, args.separation)
 

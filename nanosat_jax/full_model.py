@@ -401,11 +401,13 @@ def _by_step_count(one, n_steps, xs, lanes: int):
     the input order. The last block is filled up with copies of the longest trajectory (no
     extra steps), and a block has two lanes at least. With several local devices the batch is
     split across them first (`jax.shard_map`: a sharded loop would otherwise run replicated),
-    each sorting its share. Each trajectory's numbers are its own: a lane never reads another
+    each sorting its share, unless the caller's shard_map has split it already. Each trajectory's numbers are its own: a lane never reads another
     lane, and every block compiles to the same vector code.
     """
     devices = jax.local_devices()
-    if len(devices) == 1:
+    # Inside a caller's shard_map (the studies' blocks, `monte_carlo.run_chunks`) the batch is
+    # already this device's share.
+    if len(devices) == 1 or jax.sharding.get_abstract_mesh().manual_axes:
         return _sorted_blocks(one, n_steps, xs, lanes)
     n = n_steps.shape[0]
     pad = (-n) % len(devices)

@@ -207,12 +207,24 @@ def _progress(total: int, enabled: bool, desc: str):
 
 
 @eqx.filter_jit
-def _evaluate(fn, states, args, outputs=None):
+def _evaluate(fn, states, args, outputs=None, mesh=None):
     # ``fn`` is a module-level function (static, hashed by identity) and ``args`` a pytree, so
     # studies that differ only in array values (σ, satellite, altitude grid) share one compilation.
     # ``outputs`` (static): the names to return; XLA then drops the work of the others.
-    out = fn(args[0], states, *args[1:])
-    return out if outputs is None else {k: v for k, v in out.items() if k in outputs}
+    def run(states, args):
+        out = fn(args[0], states, *args[1:])
+        return out if outputs is None else {k: v for k, v in out.items() if k in outputs}
+
+    if mesh is None:
+        return run(states, args)
+    # Every block function maps samples independently: each device runs it on its own share
+    # (shard_map). Partitioned by GSPMD instead, the descent's gathered subsets of samples near a
+    # separatrix were computed on the whole block by both devices.
+    dynamic, static = eqx.partition(args, eqx.is_array)
+    spec = jax.sharding.PartitionSpec("samples")
+    sharded = jax.shard_map(lambda st, d: run(st, eqx.combine(d, static)), mesh=mesh,
+                            in_specs=(spec, jax.sharding.PartitionSpec()), out_specs=spec, check_vma=False)
+    return sharded(states, dynamic)
 
 
 MAX_SAMPLES = 100_000_000
@@ -283,9 +295,10 @@ def run_chunks(
     BLOCK, library versions and the caller's ``stamp``): a folder holding another study's blocks
     is refused with a ValueError (``discard_checkpoints=True`` deletes those blocks, and only
     them); a corrupt, mis-sized or foreign block is named in a `CheckpointWarning` and
-    recomputed. With several local devices (and ``shard``) each block is split across them with
-    `jax.sharding`; outputs equal the single-device ones to rounding (XLA vectorizes the
-    per-device shape differently).
+    recomputed. With several local devices (and ``shard``) each block is split across them
+    (`jax.shard_map`: each device runs ``fn`` on its share, so ``fn`` must map samples
+    independently); outputs equal the single-device ones to rounding (XLA vectorizes the
+    per-device shape differently; the descent's α_max by ≤ 1e-13 rad, the full model bitwise).
 
     ``n`` must be an int in [1, max_samples] (``max_samples=None``: no bound, but n must still fit
     in memory, which is checked after the first block). A NaN in any output is a ValueError: it
@@ -339,7 +352,7 @@ def run_chunks(
                     spec = jax.sharding.NamedSharding(mesh, jax.sharding.PartitionSpec("samples"))
                     states = jax.device_put(states, spec)
                 wanted = None if outputs is None or store is not None else tuple(sorted(outputs))
-                part = jax.tree.map(lambda x: np.asarray(x)[:size], _evaluate(fn, states, args, wanted))
+                part = jax.tree.map(lambda x: np.asarray(x)[:size], _evaluate(fn, states, args, wanted, mesh))
                 for name, value in part.items():
                     if np.issubdtype(value.dtype, np.floating) and np.isnan(value).any():
                         raise ValueError(

@@ -109,29 +109,44 @@ def test_checkpoints_are_reused_on_resume(tmp_path):
 
 
 def test_sharded_over_four_host_devices_equals_unsharded(tmp_path):
+    """Each device runs the block function on its share (shard_map): the studies' numbers do not
+    depend on the device count beyond rounding; the full model's are bitwise the same."""
     script = textwrap.dedent(
         """
-        import json, sys, jax, numpy as np
+        import sys, jax, numpy as np
         import nanosat_jax as nj
         from nanosat_jax import monte_carlo, sampling
         from nanosat_jax.presets import samsat_qb50_like
+        sat = samsat_qb50_like()
         smp = sampling.SeparationSampler(sampling.NormalRates.article(np.deg2rad(0.2)))
-        res = monte_carlo.separation_study(samsat_qb50_like(), smp, jax.random.PRNGKey(5), 3001, progress=False)
-        np.save(sys.argv[1], np.stack([res.samples["alpha_max"], res.samples["beta_bar"]]))
+        res = monte_carlo.separation_study(sat, smp, jax.random.PRNGKey(5), 3001, progress=False)
+        desc = monte_carlo.descent_study(sat, smp, jax.random.PRNGKey(6), 1001, H0=380e3, H_end=340e3,
+                                         report_heights=(380e3, 340e3), progress=False)
+        full = monte_carlo.separation_study(sat, smp, jax.random.PRNGKey(7), 37, progress=False, model="full", orbits=0.2)
+        np.savez(sys.argv[1], sep=np.stack([res.samples["alpha_max"], res.samples["beta_bar"]]),
+                 desc=np.stack([desc.samples["alpha_max"], desc.samples["beta_bar"]]),
+                 full=np.stack([full.samples["alpha_max"], full.samples["beta_bar"]]))
         print(len(jax.devices()))
         """
     )
     outputs = {}
     for count in (1, 4):
         env = {**os.environ, "XLA_FLAGS": f"{os.environ.get('XLA_FLAGS', '')} --xla_force_host_platform_device_count={count}"}
-        path = tmp_path / f"out{count}.npy"
-        run = subprocess.run([sys.executable, "-c", script, str(path)], env=env, capture_output=True, text=True, timeout=300)
+        path = tmp_path / f"out{count}.npz"
+        run = subprocess.run([sys.executable, "-W", "ignore", "-c", script, str(path)], env=env, capture_output=True,
+                             text=True, timeout=600)
         assert run.returncode == 0, run.stderr
         assert run.stdout.strip().splitlines()[-1] == str(count)
-        outputs[count] = np.load(path)
+        outputs[count] = dict(np.load(path))
+    one, four = outputs[1], outputs[4]
     # Same samples, same per-sample arithmetic; XLA vectorizes the per-device shape differently,
     # which moves the last bit of a transcendental here and there: agreement is to rounding.
-    np.testing.assert_allclose(outputs[1], outputs[4], rtol=1e-13, atol=0)
+    np.testing.assert_allclose(one["sep"], four["sep"], rtol=1e-13, atol=0)
+    # The descent accumulates such bits over its 20 steps and its action solves.
+    np.testing.assert_allclose(one["desc"][0], four["desc"][0], rtol=0, atol=1e-12)
+    np.testing.assert_allclose(one["desc"][1], four["desc"][1], rtol=1e-12, atol=0)
+    assert np.ptp(one["desc"][0][:, -1]) > 0.5  # a spread of amplitudes, near-separatrix solves included
+    np.testing.assert_array_equal(one["full"], four["full"])
 
 
 def test_cli_separation_writes_outputs_refuses_overwrite_and_rejects_typos(tmp_path, capsys):
