@@ -18,11 +18,14 @@ Every input is checked before anything is computed; a user error prints one line
 and exits with status 2 (``--debug`` shows the traceback). ``--quiet`` hides the progress bars.
 Compiled code is kept in the persistent compilation cache (`nanosat_jax._cache`: the folder
 ``$NANOSAT_JAX_CACHE``, default ``~/.cache/nanosat_jax/xla``), so a second run skips most of the
-compilation; ``--no-cache`` (or ``NANOSAT_JAX_CACHE=""``) turns it off.
+compilation; ``--no-cache`` (or ``NANOSAT_JAX_CACHE=""``) turns it off. The studies run on one
+XLA CPU device per core (``--devices N`` for N of them), each computing its share of every block:
+the numbers agree with a one-device run to rounding (the descent's α_max within 1e-12 rad).
 """
 
 import argparse
 import json
+import os
 import sys
 from collections.abc import Sequence
 
@@ -341,12 +344,32 @@ def _one_line(e: BaseException) -> str:
     return lines[0] if lines else type(e).__name__
 
 
+def _use_devices(count: int) -> None:
+    """One XLA CPU device per core (``count`` of them; 0: every core), before JAX starts.
+
+    JAX gives a CPU one device by default, on which a study's block runs largely on one core;
+    with a device per core `monte_carlo.run_chunks` gives each device its share of the block.
+    Left alone where the user chose (``XLA_FLAGS=--xla_force_host_platform_device_count``) and
+    where JAX has already started in this process (`main` called from Python).
+    """
+    if "xla_force_host_platform_device_count" in os.environ.get("XLA_FLAGS", ""):
+        return
+    import jax
+
+    try:
+        jax.config.update("jax_num_cpu_devices", count or os.cpu_count() or 1)
+    except RuntimeError:  # backends already initialized: keep the process's devices
+        pass
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     common = argparse.ArgumentParser(add_help=False)
     common.add_argument("--force", action="store_true", help="overwrite results (and files nanosat_jax did not write) and discard another study's checkpoints")
     common.add_argument("--quiet", action="store_true", help="no progress bars")
     common.add_argument("--debug", action="store_true", help="show the traceback of an error")
     common.add_argument("--allow-huge", action="store_true", help="allow more samples than the default bound (1e8)")
+    common.add_argument("--devices", type=int, default=0,
+                        help="XLA CPU devices to split each block across (default 0: one per core)")
     common.add_argument("--no-cache", action="store_true",
                         help="do not use the persistent compilation cache ($NANOSAT_JAX_CACHE, default ~/.cache/nanosat_jax/xla)")
     parser = argparse.ArgumentParser(prog="nanosat-jax", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -393,6 +416,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("--sigmas-deg", type=float, nargs="+", default=[0.05, 0.1, 0.2], help="rate σ, deg/s (σx = σ/3)")
     p.set_defaults(func=validity_command)
     args = parser.parse_args(argv)
+    if args.devices < 0:
+        print(f"error: --devices must be 0 (one per core) or a positive count, got {args.devices}", file=sys.stderr)
+        return EXIT_USER_ERROR
+    _use_devices(args.devices)
     try:
         from ._cache import use_compilation_cache
 

@@ -191,8 +191,24 @@ def test_compilation_cache_is_written_by_default_and_not_with_no_cache(tmp_path)
     on, off = tmp_path / "cache_on", tmp_path / "cache_off"
     _separation_process(tmp_path, on)
     assert on.is_dir() and any(p.name.endswith("-cache") for p in on.iterdir())
-    _separation_process(tmp_path, off, "--no-cache")
+    _separation_process(tmp_path, off, "--no-cache", "--devices", "1")
     assert not off.exists() or not any(off.iterdir())
+    # One device per core by default (each takes its share of a block), one with --devices 1:
+    # the same numbers to rounding.
+    runs = {}
+    for name in ("cache_on", "cache_off"):
+        devices = json.loads((tmp_path / f"{name}_out" / "summary.json").read_text())["provenance"]["devices"]
+        with np.load(tmp_path / f"{name}_out" / "samples.npz") as data:
+            runs[name] = (devices, data["alpha_max"], data["beta_bar"])
+    if "xla_force_host_platform_device_count" not in os.environ.get("XLA_FLAGS", ""):
+        assert len(runs["cache_on"][0]) == os.cpu_count() and len(runs["cache_off"][0]) == 1
+    for i in (1, 2):
+        np.testing.assert_allclose(runs["cache_on"][i], runs["cache_off"][i], rtol=1e-13, atol=0)
+
+
+def test_devices_must_be_a_count(capsys):
+    assert cli.main(["separation", "--devices", "-2", "--out", "unused"]) == cli.EXIT_USER_ERROR
+    assert "--devices must be 0 (one per core) or a positive count, got -2" in capsys.readouterr().err
 
 
 class _Captured(Exception):
