@@ -436,12 +436,39 @@ def stabilization_probability(satellite: Satellite, draws: RateNoise, rates: Rat
     return _probability(satellite, draws, rates, _f64(alpha_star), _f64(H), atmosphere, H_star, coupling, n_heights, n_iter)
 
 
+def _per_draw(fn, satellite, draws: RateNoise, *args):
+    """``fn(satellite, draws, *args)`` (outputs per draw on the leading axis), each local device
+    computing its share of the draws (`jax.shard_map`; one device: the call itself).
+
+    With one CPU device per core (``jax_num_cpu_devices``) the descent estimators then use every
+    core; the values equal the one-device ones to rounding (XLA vectorizes the share's shape
+    differently), derivatives included.
+    """
+    devices = jax.local_devices()
+    if len(devices) == 1 or jax.sharding.get_abstract_mesh().manual_axes:
+        return fn(satellite, draws, *args)
+    n = draws.alpha0.shape[0]
+    pad = -n % len(devices)
+    fill = lambda x: jnp.concatenate([x, jnp.repeat(x[-1:], pad, axis=0)]) if pad else x  # noqa: E731
+    dynamic, static = eqx.partition((satellite, args), eqx.is_array)
+    spec = jax.sharding.PartitionSpec("draws")
+
+    def share(d, dyn):
+        sat, rest = eqx.combine(dyn, static)
+        return fn(sat, d, *rest)
+
+    mesh = jax.sharding.Mesh(np.array(devices), ("draws",))
+    out = jax.shard_map(share, mesh=mesh, in_specs=(spec, jax.sharding.PartitionSpec()), out_specs=spec,
+                        check_vma=False)(jax.tree.map(fill, draws), dynamic)
+    return jax.tree.map(lambda x: x[:n], out)
+
+
 @eqx.filter_jit
 def _probability(satellite, draws, rates, alpha_star, H, atmosphere, H_star, coupling, n_heights, n_iter):
     if H_star is None:
         return _mean_se(probability_samples(satellite, draws, rates, alpha_star, H, atmosphere))
-    return _mean_se(descent_probability_samples(satellite, draws, rates, alpha_star, H, H_star, atmosphere, coupling,
-                                                n_heights, n_iter))
+    return _mean_se(_per_draw(descent_probability_samples, satellite, draws, rates, alpha_star, H, H_star, atmosphere,
+                              coupling, n_heights, n_iter))
 
 
 def _initial_oscillations(satellite, draws: RateNoise, rates, a) -> Oscillation:
@@ -497,7 +524,7 @@ def _expected_beta(satellite, draws, rates, H, atmosphere, H_star, coupling, n_h
     if H_star is None:
         osc = oscillations(satellite, draws, rates, H, atmosphere)
     else:
-        osc = descent_oscillations(satellite, draws, rates, H, H_star, atmosphere, coupling, n_heights)
+        osc = _per_draw(descent_oscillations, satellite, draws, rates, H, H_star, atmosphere, coupling, n_heights)
     return _mean_se(ballistic_model(satellite).mean(osc))
 
 
@@ -525,7 +552,7 @@ def quantile(satellite: Satellite, draws: RateNoise, rates: RateLaw, p: Scalar, 
 @eqx.filter_jit
 def _quantile(satellite, draws, rates, p, H, atmosphere, H_star, coupling, n_heights, n_iter):
     if H_star is not None:
-        osc = descent_oscillations(satellite, draws, rates, H, H_star, atmosphere, coupling, n_heights)
+        osc = _per_draw(descent_oscillations, satellite, draws, rates, H, H_star, atmosphere, coupling, n_heights)
         return kernel_quantile(osc.alpha_max, p, osc.stabilized, n_iter)
     R, sin_psi, a, cdf = _constants(satellite, draws, rates, H, atmosphere)
     F = lambda q, R, sin_psi, a: jnp.mean(  # noqa: E731

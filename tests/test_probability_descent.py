@@ -208,3 +208,43 @@ def test_design_requirement_at_h_star_agrees_with_confirm(plain_mc):
     assert abs(float(p) - mc["p"]) < 3 * np.hypot(np.sqrt(mc["p"] * (1 - mc["p"]) / n), mc["p_se"]), (float(p), mc)
     beta_se = mc["beta_se"] * np.sqrt(N_MC / n)
     assert abs(float(beta) - mc["beta"]) < 3 * np.hypot(beta_se, mc["beta_se"]), (float(beta), mc)
+
+
+def test_descent_estimators_split_across_devices_agree_with_one_device(tmp_path):
+    """On several CPU devices each computes its share of the draws (shard_map, the draws padded to
+    a multiple of the count): E[β̄](H*) and its forward derivative in σ as on one device."""
+    import os
+    import subprocess
+    import sys
+    import textwrap
+
+    script = textwrap.dedent(
+        """
+        import sys, jax, numpy as np
+        sys.path.insert(0, sys.argv[2])
+        import test_probability_descent as t
+        print(len(jax.devices()))
+        np.save(sys.argv[1], np.asarray(t._beta_and_slope()))
+        """
+    )
+    env = {**os.environ, "XLA_FLAGS": f"{os.environ.get('XLA_FLAGS', '')} --xla_force_host_platform_device_count=3"}
+    path = tmp_path / "split.npy"
+    done = subprocess.run([sys.executable, "-W", "ignore", "-c", script, str(path), os.path.dirname(__file__)], env=env,
+                          capture_output=True, text=True, timeout=600)
+    assert done.returncode == 0, done.stderr
+    assert done.stdout.strip().splitlines()[-1] == "3"
+    split, one = np.load(path), np.asarray(_beta_and_slope())
+    assert one[2] != 0.0  # the derivative is not trivially zero
+    np.testing.assert_allclose(split, one, rtol=1e-13, atol=0)
+
+
+def _beta_and_slope():
+    """(E[β̄](H*), its standard error, dE[β̄]/dσ_y) for 50 draws (not a multiple of 3)."""
+    draws = P.RateNoise.draw(SAMPLER, jax.random.key(4), 50)
+
+    def mean(sy):
+        rates = NormalRates(SIGMA[0], sy, SIGMA[2])
+        return P.expected_beta(SAT, draws, rates, 300e3, ATM, H_star=250e3)
+
+    (m, se), (dm, _) = jax.jvp(mean, (jnp.asarray(SIGMA[1]),), (jnp.asarray(1.0),))
+    return jnp.stack([m, se, dm])
