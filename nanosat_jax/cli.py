@@ -40,6 +40,7 @@ __all__ = [
     "figures_command",
     "main",
     "separation",
+    "usable_cores",
     "validity_command",
 ]
 
@@ -344,8 +345,16 @@ def _one_line(e: BaseException) -> str:
     return lines[0] if lines else type(e).__name__
 
 
+def usable_cores() -> int:
+    """The cores this process may run on (its CPU affinity; ``os.cpu_count()`` where unknown)."""
+    try:
+        return len(os.sched_getaffinity(0)) or 1
+    except (AttributeError, OSError):  # not Linux
+        return os.cpu_count() or 1
+
+
 def _use_devices(count: int) -> None:
-    """One XLA CPU device per core (``count`` of them; 0: every core), before JAX starts.
+    """One XLA CPU device per core (``count`` of them; 0: every `usable_cores` core), before JAX starts.
 
     JAX gives a CPU one device by default, on which a study's block runs largely on one core;
     with a device per core `monte_carlo.run_chunks` gives each device its share of the block.
@@ -357,7 +366,7 @@ def _use_devices(count: int) -> None:
     import jax
 
     try:
-        jax.config.update("jax_num_cpu_devices", count or os.cpu_count() or 1)
+        jax.config.update("jax_num_cpu_devices", count or usable_cores())
     except RuntimeError:  # backends already initialized: keep the process's devices
         pass
 

@@ -201,7 +201,7 @@ def test_compilation_cache_is_written_by_default_and_not_with_no_cache(tmp_path)
         with np.load(tmp_path / f"{name}_out" / "samples.npz") as data:
             runs[name] = (devices, data["alpha_max"], data["beta_bar"])
     if "xla_force_host_platform_device_count" not in os.environ.get("XLA_FLAGS", ""):
-        assert len(runs["cache_on"][0]) == os.cpu_count() and len(runs["cache_off"][0]) == 1
+        assert len(runs["cache_on"][0]) == cli.usable_cores() and len(runs["cache_off"][0]) == 1
     for i in (1, 2):
         np.testing.assert_allclose(runs["cache_on"][i], runs["cache_off"][i], rtol=1e-13, atol=0)
 
