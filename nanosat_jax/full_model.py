@@ -45,6 +45,7 @@ import numpy as np
 from jaxtyping import Array, ArrayLike, Float
 
 from . import _checks, aero
+from ._sharding import split_batch
 from .ballistic import BallisticModel, ballistic_model
 from .closed_form import Oscillation
 from .orbit import orbital_rate
@@ -400,23 +401,11 @@ def _by_step_count(one, n_steps, xs, lanes: int):
     (`jax.lax.map`), so a block's steps are close to its members'; the outputs are put back in
     the input order. The last block is filled up with copies of the longest trajectory (no
     extra steps), and a block has two lanes at least. With several local devices the batch is
-    split across them first (`jax.shard_map`: a sharded loop would otherwise run replicated),
-    each sorting its share, unless the caller's shard_map has split it already. Each trajectory's numbers are its own: a lane never reads another
-    lane, and every block compiles to the same vector code.
+    split across them first (`_sharding.split_batch`: a sharded loop would otherwise run
+    replicated), each sorting its share. Each trajectory's numbers are its own: a lane never
+    reads another lane, and every block compiles to the same vector code.
     """
-    devices = jax.local_devices()
-    # Inside a caller's shard_map (the studies' blocks, `monte_carlo.run_chunks`) the batch is
-    # already this device's share.
-    if len(devices) == 1 or jax.sharding.get_abstract_mesh().manual_axes:
-        return _sorted_blocks(one, n_steps, xs, lanes)
-    n = n_steps.shape[0]
-    pad = (-n) % len(devices)
-    fill = lambda x: jnp.concatenate([x, jnp.repeat(x[-1:], pad, axis=0)])  # noqa: E731
-    mesh = jax.sharding.Mesh(np.array(devices), ("samples",))
-    spec = jax.sharding.PartitionSpec("samples")
-    split = jax.shard_map(lambda k, x: _sorted_blocks(one, k, x, lanes), mesh=mesh, in_specs=spec, out_specs=spec,
-                          check_vma=False)
-    return jax.tree.map(lambda x: x[:n], split(fill(n_steps), jax.tree.map(fill, xs)))
+    return split_batch(lambda b, _: _sorted_blocks(one, *b, lanes), (n_steps, xs))
 
 
 def run(

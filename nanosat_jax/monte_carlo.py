@@ -34,6 +34,7 @@ from jaxtyping import Array, ArrayLike, Float, PRNGKeyArray
 from tqdm.auto import tqdm
 
 from . import _checks, _io, descent, full_model, provenance, statistics, validity
+from ._sharding import AXIS, split_batch
 from .atmosphere import USSA76, Atmosphere
 from .ballistic import BallisticModel, CosSeries, ballistic_model, check_model
 from .closed_form import Oscillation
@@ -174,7 +175,7 @@ def descent_outputs(
 def _mesh():
     # Local devices only: on several hosts each process shards its own blocks (see `run_chunks`).
     devices = jax.local_devices()
-    return jax.sharding.Mesh(np.array(devices), ("samples",)) if len(devices) > 1 else None
+    return jax.sharding.Mesh(np.array(devices), (AXIS,)) if len(devices) > 1 else None
 
 
 MIN_BATCH = 1024
@@ -207,24 +208,17 @@ def _progress(total: int, enabled: bool, desc: str):
 
 
 @eqx.filter_jit
-def _evaluate(fn, states, args, outputs=None, mesh=None):
+def _evaluate(fn, states, args, outputs=None, shard=False):
     # ``fn`` is a module-level function (static, hashed by identity) and ``args`` a pytree, so
     # studies that differ only in array values (σ, satellite, altitude grid) share one compilation.
     # ``outputs`` (static): the names to return; XLA then drops the work of the others.
+    # ``shard``: each local device runs ``fn`` on its share of the block (every block function
+    # maps samples independently).
     def run(states, args):
         out = fn(args[0], states, *args[1:])
         return out if outputs is None else {k: v for k, v in out.items() if k in outputs}
 
-    if mesh is None:
-        return run(states, args)
-    # Every block function maps samples independently: each device runs it on its own share
-    # (shard_map). Partitioned by GSPMD instead, the descent's gathered subsets of samples near a
-    # separatrix were computed on the whole block by both devices.
-    dynamic, static = eqx.partition(args, eqx.is_array)
-    spec = jax.sharding.PartitionSpec("samples")
-    sharded = jax.shard_map(lambda st, d: run(st, eqx.combine(d, static)), mesh=mesh,
-                            in_specs=(spec, jax.sharding.PartitionSpec()), out_specs=spec, check_vma=False)
-    return sharded(states, dynamic)
+    return split_batch(run, states, args) if shard else run(states, args)
 
 
 MAX_SAMPLES = 100_000_000
@@ -349,10 +343,10 @@ def run_chunks(
                 states = sample_block(sampler, key, block, size)
                 states = _pad(states, _padded_size(size, 1 if mesh is None else mesh.devices.size, min_batch))
                 if mesh is not None:
-                    spec = jax.sharding.NamedSharding(mesh, jax.sharding.PartitionSpec("samples"))
+                    spec = jax.sharding.NamedSharding(mesh, jax.sharding.PartitionSpec(AXIS))
                     states = jax.device_put(states, spec)
                 wanted = None if outputs is None or store is not None else tuple(sorted(outputs))
-                part = jax.tree.map(lambda x: np.asarray(x)[:size], _evaluate(fn, states, args, wanted, mesh))
+                part = jax.tree.map(lambda x: np.asarray(x)[:size], _evaluate(fn, states, args, wanted, mesh is not None))
                 for name, value in part.items():
                     if np.issubdtype(value.dtype, np.floating) and np.isnan(value).any():
                         raise ValueError(

@@ -95,6 +95,7 @@ import numpy as np
 from jaxtyping import Array, ArrayLike, Bool, Float, PRNGKeyArray
 
 from . import _checks, descent
+from ._sharding import split_batch
 from .ballistic import ballistic_model
 from ._numerics import bisect, bracketed_secant, safe_div as _safe_div, safe_sqrt as _safe_sqrt
 from .closed_form import Oscillation
@@ -438,29 +439,9 @@ def stabilization_probability(satellite: Satellite, draws: RateNoise, rates: Rat
 
 def _per_draw(fn, satellite, draws: RateNoise, *args):
     """``fn(satellite, draws, *args)`` (outputs per draw on the leading axis), each local device
-    computing its share of the draws (`jax.shard_map`; one device: the call itself).
-
-    With one CPU device per core (``jax_num_cpu_devices``) the descent estimators then use every
-    core; the values equal the one-device ones to rounding (XLA vectorizes the share's shape
-    differently), derivatives included.
-    """
-    devices = jax.local_devices()
-    if len(devices) == 1 or jax.sharding.get_abstract_mesh().manual_axes:
-        return fn(satellite, draws, *args)
-    n = draws.alpha0.shape[0]
-    pad = -n % len(devices)
-    fill = lambda x: jnp.concatenate([x, jnp.repeat(x[-1:], pad, axis=0)]) if pad else x  # noqa: E731
-    dynamic, static = eqx.partition((satellite, args), eqx.is_array)
-    spec = jax.sharding.PartitionSpec("draws")
-
-    def share(d, dyn):
-        sat, rest = eqx.combine(dyn, static)
-        return fn(sat, d, *rest)
-
-    mesh = jax.sharding.Mesh(np.array(devices), ("draws",))
-    out = jax.shard_map(share, mesh=mesh, in_specs=(spec, jax.sharding.PartitionSpec()), out_specs=spec,
-                        check_vma=False)(jax.tree.map(fill, draws), dynamic)
-    return jax.tree.map(lambda x: x[:n], out)
+    computing its share of the draws (`_sharding.split_batch`; one device: the call itself), so
+    the descent estimators use every core where there is a CPU device per core."""
+    return split_batch(lambda d, rest: fn(rest[0], d, *rest[1:]), draws, (satellite, *args))
 
 
 @eqx.filter_jit
