@@ -58,17 +58,21 @@ def draw(n, seed=0):
 def load_baseline(rev):
     """The averaging module of git revision ``rev``, importable next to the current one."""
     root = Path(__file__).resolve().parents[1]
-    src = subprocess.run(["git", "show", f"{rev}:nanosat_jax/averaging.py"], cwd=root, check=True,
-                         capture_output=True, text=True).stdout
-    # The helper it imported from elliptic now lives in _numerics.
-    from nanosat_jax import _numerics, elliptic
 
-    elliptic._horner_desc = _numerics.horner_desc
-    name = "nanosat_jax._averaging_baseline"
-    mod = types.ModuleType(name)
-    mod.__package__ = "nanosat_jax"
-    sys.modules[name] = mod
-    exec(compile(src, f"{rev}:nanosat_jax/averaging.py", "exec"), mod.__dict__)
+    def module(path, name, replace=()):
+        src = subprocess.run(["git", "show", f"{rev}:nanosat_jax/{path}"], cwd=root, check=True,
+                             capture_output=True, text=True).stdout
+        for old, new in replace:
+            src = src.replace(old, new)
+        mod = types.ModuleType(f"nanosat_jax.{name}")
+        mod.__package__ = "nanosat_jax"
+        sys.modules[mod.__name__] = mod
+        exec(compile(src, f"{rev}:nanosat_jax/{path}", "exec"), mod.__dict__)
+        return mod
+
+    # The elliptic module of the same revision (its private helpers are gone from today's).
+    module("elliptic.py", "_elliptic_baseline")
+    mod = module("averaging.py", "_averaging_baseline", [("from .elliptic import", "from ._elliptic_baseline import")])
     mod.at_altitude = lambda o, *a, **k: o.at_altitude(*a, **k)
     return mod
 

@@ -29,6 +29,8 @@ captures them into libration once the separatrix action exceeds theirs.
 
 from __future__ import annotations
 
+import functools
+
 from typing import Literal
 
 import equinox as eqx
@@ -112,6 +114,11 @@ def drift_rate(osc: Oscillation, mu: Float[ArrayLike, "..."]) -> Float[Array, ".
     return -safe_div(sin_al * mu, osc.d10)
 
 
+# Rematerialized under reverse mode (`jax.checkpoint`): a pullback through the path's scan would
+# otherwise store every intermediate of the oscillation (roots, K, E, moments) at every RK4 stage
+# of every interval for the whole batch, and its backward pass, memory-bound, ran 5× slower than
+# recomputing each stage (benchmarks/bench_estimators.py). Values and forward mode are unaffected.
+@functools.partial(jax.checkpoint, static_argnums=(4,), prevent_cse=False)
 def _rates(al, L, R, G, coupling, ballistic):
     """(dα_max/dL, dJ/dL) at α_max = al, L = ln|a|."""
     a = -jnp.exp(L)
@@ -122,6 +129,7 @@ def _rates(al, L, R, G, coupling, ballistic):
     return drift_rate(osc, mu), dJ
 
 
+@functools.partial(jax.checkpoint, prevent_cse=False)  # as `_rates`: pullbacks recompute the action
 def _action_residual(al, R, G, a1, J1):
     """J(α_max = al; R, G, a1) − J1 (rad/s) and its slope dJ/dα_max at fixed (R, G, a1)."""
     # ∂J/∂E = T/2 at fixed (R, G, a), and f(x1; E) = 0 gives dE/dx1 = −f′(x1)/(2 sin²α_max)

@@ -86,6 +86,7 @@ m²/kg in E[β̄] and 3e-4 rad in the kernel 90th percentile for normal rates σ
 
 from __future__ import annotations
 
+import warnings
 from typing import NamedTuple
 
 import equinox as eqx
@@ -267,23 +268,29 @@ def _alpha_max_end(wt, cos_psi, sin_psi, alpha0, R, a_path, coupling, ballistic,
     ``separatrix=True``: as `descent.track` at its last height (`_descend`, Newton-corrected on J
     near separatrix crossings, draws over the top captured). ``separatrix=False``: the plain RK4
     path only (no action integrals; draws over the top start at α_max = `descent.ALPHA_MAX_CEILING`), the cheap form
-    used inside the root iterations."""
+    used inside the root iterations.
+
+    Returns (α_max, converged): whether every constant-action solve of the draw's path converged
+    (`descent.alpha_max_path`'s flags; all True on the plain path, which has none)."""
     osc0 = Oscillation.from_initial_state(alpha0, wt * cos_psi, wt * sin_psi, R, a_path[0])
     if not separatrix:
-        return descent.alpha_max_path(jnp.minimum(osc0.alpha_max, descent.ALPHA_MAX_CEILING), R, osc0.G, a_path, coupling,
-                                      ballistic=ballistic)[-1]
+        end = descent.alpha_max_path(jnp.minimum(osc0.alpha_max, descent.ALPHA_MAX_CEILING), R, osc0.G, a_path, coupling,
+                                     ballistic=ballistic)[-1]
+        return end, jnp.ones(end.shape, bool)
     return _descend(osc0, a_path, coupling, ballistic)
 
 
 def _descend(osc0: Oscillation, a_path, coupling, ballistic):
-    """α_max (rad) at a_path[-1] (s⁻²) after the descent from ``osc0`` at a_path[0], per draw, as
-    `descent.track` at its last height: librating draws on `descent.alpha_max_path`, corrected on
-    J near separatrix crossings, and draws over the top at separation captured at constant J
-    (``over_top``; π where still over the top); implicit derivatives for both."""
+    """(α_max (rad) at a_path[-1] (s⁻²) after the descent from ``osc0`` at a_path[0], whether
+    every constant-action solve on the way converged), per draw, as `descent.track` at its last
+    height: librating draws on `descent.alpha_max_path`, corrected on J near separatrix
+    crossings, and draws over the top at separation captured at constant J (``over_top``; π
+    where still over the top); implicit derivatives for both."""
     lib = osc0.stabilized
     al0 = jnp.where(lib, osc0.alpha_max, 0.5 * jnp.pi)
-    return descent.alpha_max_path(al0, osc0.R, osc0.G, a_path, coupling, ballistic=ballistic, action0=osc0.action(),
-                                  over_top=osc0.restoring & ~lib)[-1]
+    path, ok = descent.alpha_max_path(al0, osc0.R, osc0.G, a_path, coupling, ballistic=ballistic, action0=osc0.action(),
+                                      over_top=osc0.restoring & ~lib, return_converged=True)
+    return path[-1], jnp.all(ok, axis=0)
 
 
 def _restoring_path(satellite, H, H_star, atmosphere, n_heights):
@@ -308,7 +315,8 @@ class DescentThreshold(NamedTuple):
         p_sep: the separation-altitude conditional probability (used for the others).
         cdf: the conditional law of ω_t.
         converged: the search's final Newton step within `THRESHOLD_XTOL` (relative) or no
-            root above ω_t* = 0; True for the draws that are not ``regular`` (no search).
+            root above ω_t* = 0, and every constant-action solve of the corrected path at the
+            root converged; True for the draws that are not ``regular`` (no search).
     """
 
     w_star: Float[Array, " n"]
@@ -345,12 +353,12 @@ def descent_threshold(satellite: Satellite, draws: RateNoise, rates: RateLaw, al
 
     # The root search on stopped constants: nothing is differentiated through the iterations.
     cst = _SG((cos_psi, sin_psi, al0, R, a_path))
-    h = lambda w, cp, sp, al, R, ap, full=True: _alpha_max_end(w, cp, sp, al, R, ap, coupling, ballistic, full) - alpha_star  # noqa: E731
+    end = lambda w, cp, sp, al, R, ap, full=True: _alpha_max_end(w, cp, sp, al, R, ap, coupling, ballistic, full)  # noqa: E731
     # The iterations use the plain RK4 path (the action-based separatrix correction would put
     # the action solves into every trip) and the secant method: a slope by forward-mode
     # autodiff through the path costs ~6 path evaluations on XLA:CPU, one secant step one.
     # The final implicit step uses the corrected path.
-    h_sg = lambda w: h(w, *cst, full=False)  # noqa: E731
+    h_sg = lambda w: end(w, *cst, full=False)[0] - alpha_star  # noqa: E731
     unit = jnp.ones_like(lo)
     scale = 1e-3 * jnp.sqrt(jnp.maximum(-_SG(a0), _TINY))  # a rate step where x = 0 and no bracket
     x0 = _SG(guess)
@@ -361,7 +369,8 @@ def descent_threshold(satellite: Satellite, draws: RateNoise, rates: RateLaw, al
     # dω*/dθ = −(∂h/∂θ)/(∂h/∂ω_t) exactly.
     # The slope comes from the plain path (the same away from separatrix crossings); forming
     # it on the corrected path would put a jvp of the action solves into every compilation.
-    hx = h(x, cos_psi, sin_psi, al0, R, a_path)
+    end_x, path_ok = end(x, cos_psi, sin_psi, al0, R, a_path)
+    hx = end_x - alpha_star
     dh = _SG(jax.jvp(h_sg, (x,), (unit,))[1])
     w_star = x - _safe_div(hx, dh)
     # No root above a zero lower bound (α* ≤ α0 and α_max(H*) > α* already at rest): ω* = 0.
@@ -372,7 +381,7 @@ def descent_threshold(satellite: Satellite, draws: RateNoise, rates: RateLaw, al
     # (The secant's own last step says nothing once it has converged: through two iterates that agree
     # to rounding it can jump anywhere in the bracket, while the best iterate is kept.)
     step_ok = (dh > 0) & (jnp.abs(_SG(w_star) - x) <= THRESHOLD_XTOL * jnp.maximum(x, scale))
-    return DescentThreshold(w_star, _SG(hx), regular, p_sep, cdf, step_ok | none | ~regular)
+    return DescentThreshold(w_star, _SG(hx), regular, p_sep, cdf, ((step_ok | none) & path_ok) | ~regular)
 
 
 def descent_probability_samples(satellite: Satellite, draws: RateNoise, rates: RateLaw, alpha_star: Scalar, H: Scalar, H_star: Scalar, atmosphere: Atmosphere,
@@ -393,8 +402,13 @@ def descent_probability_samples(satellite: Satellite, draws: RateNoise, rates: R
     Draws in the corner A2 = s*² − g² ≤ 0 at separation (α* within α0 of 180°, where α_max is
     not monotone in ω_t) keep their separation-altitude probability: a lower bound there.
     """
+    return _descent_probability(satellite, draws, rates, alpha_star, H, H_star, atmosphere, coupling, n_heights, n_iter)[0]
+
+
+def _descent_probability(satellite, draws, rates, alpha_star, H, H_star, atmosphere, coupling, n_heights, n_iter):
+    """(`descent_probability_samples`, the threshold's ``converged`` flags), per draw."""
     th = descent_threshold(satellite, draws, rates, alpha_star, H, H_star, atmosphere, coupling, n_heights, n_iter)
-    return jnp.where(th.regular, th.cdf(jnp.maximum(th.w_star, 0.0)), th.p_sep)
+    return jnp.where(th.regular, th.cdf(jnp.maximum(th.w_star, 0.0)), th.p_sep), th.converged
 
 
 def _at_separation(H, H_star) -> bool:
@@ -423,18 +437,39 @@ def _f64(x):
 
 def stabilization_probability(satellite: Satellite, draws: RateNoise, rates: RateLaw, alpha_star: Scalar, H: Scalar, atmosphere: Atmosphere, *,
                 H_star: Scalar | None = None, coupling: str = "drag", n_heights: int = DESCENT_HEIGHTS,
-                n_iter: int = DESCENT_ROOT_TRIPS) -> tuple[Array, Array]:
+                n_iter: int = DESCENT_ROOT_TRIPS, return_converged: bool = False) -> tuple[Array, ...]:
     """Conditional-MC estimate of P(α_max ≤ α*) and its standard error.
 
     At the altitude H (m) where the rates are given (``H_star=None``), or at a lower H_star (m)
     after the adiabatic descent from H (`descent_probability_samples`: ``coupling``,
     ``n_heights``, ``n_iter``). Compiled by itself: one compilation per draw count and option,
     shared by every α*, H, H*, satellite and rate law of the same structure.
+
+    ``return_converged``: also return the per-draw flags (n,) of `descent_threshold` (the
+    threshold search and the corrected path at its root converged; all True at separation,
+    where P is closed-form). Without it, a call outside any JAX transformation warns when a draw
+    did not converge; under ``jit``/``grad`` only the flags can tell.
     """
     _check_entry("probability", alpha_star=alpha_star, H=H, H_star=H_star)
     descent._check_coupling(coupling)
     H_star = None if _at_separation(H, H_star) else _f64(H_star)
-    return _probability(satellite, draws, rates, _f64(alpha_star), _f64(H), atmosphere, H_star, coupling, n_heights, n_iter)
+    out = _probability(satellite, draws, rates, _f64(alpha_star), _f64(H), atmosphere, H_star, coupling, n_heights, n_iter)
+    return _with_flags("stabilization_probability", out, return_converged,
+                       "the threshold search or a constant-action solve of the descent path")
+
+
+def _with_flags(where, out, return_converged, what):
+    """``out`` = (*estimate, per-draw converged flags): all of it with ``return_converged``, else
+    the estimate, after a warning if the flags are concrete and some are False."""
+    *estimate, converged = out
+    if return_converged:
+        return (*estimate, converged)
+    if not isinstance(converged, jax.core.Tracer):
+        bad = int(np.count_nonzero(~np.asarray(converged)))
+        if bad:
+            warnings.warn(f"{where}: {what} did not converge for {bad} of {np.size(converged)} draws (their values "
+                          "are the last iterates); return_converged=True gives the per-draw flags", stacklevel=3)
+    return estimate[0] if len(estimate) == 1 else tuple(estimate)
 
 
 def _per_draw(fn, satellite, draws: RateNoise, *args):
@@ -447,9 +482,11 @@ def _per_draw(fn, satellite, draws: RateNoise, *args):
 @eqx.filter_jit
 def _probability(satellite, draws, rates, alpha_star, H, atmosphere, H_star, coupling, n_heights, n_iter):
     if H_star is None:
-        return _mean_se(probability_samples(satellite, draws, rates, alpha_star, H, atmosphere))
-    return _mean_se(_per_draw(descent_probability_samples, satellite, draws, rates, alpha_star, H, H_star, atmosphere,
-                              coupling, n_heights, n_iter))
+        samples = probability_samples(satellite, draws, rates, alpha_star, H, atmosphere)
+        return (*_mean_se(samples), jnp.ones(samples.shape, bool))
+    samples, converged = _per_draw(_descent_probability, satellite, draws, rates, alpha_star, H, H_star, atmosphere,
+                                   coupling, n_heights, n_iter)
+    return (*_mean_se(samples), converged)
 
 
 def _initial_oscillations(satellite, draws: RateNoise, rates, a) -> Oscillation:
@@ -467,7 +504,8 @@ def oscillations(satellite: Satellite, draws: RateNoise, rates: RateLaw, H: Scal
 
 
 def descent_oscillations(satellite: Satellite, draws: RateNoise, rates: RateLaw, H: Scalar, H_star: Scalar, atmosphere: Atmosphere, coupling: str = "drag",
-                         n_heights: int = DESCENT_HEIGHTS) -> Oscillation:
+                         n_heights: int = DESCENT_HEIGHTS, *,
+                         return_converged: bool = False) -> Oscillation | tuple[Oscillation, Bool[Array, " n"]]:
     """The oscillation of every draw at H_star (m) after the adiabatic descent from the separation
     altitude H (m): `descent.track` evaluated at its last height only.
 
@@ -477,41 +515,56 @@ def descent_oscillations(satellite: Satellite, draws: RateNoise, rates: RateLaw,
     captured by the constant-J solve, and those still over the top at H* keep α_max = π with
     ``stabilized`` False (as for a ≥ 0): finite everywhere. R and G stay fixed. Differentiable
     (forward mode compiles several times faster than reverse mode through the path's scan).
+    ``return_converged``: also return per draw whether every constant-action solve of its path
+    converged (`descent.alpha_max_path`'s flags).
     """
     a_path = _restoring_path(satellite, H, H_star, atmosphere, n_heights)
     osc0 = _initial_oscillations(satellite, draws, rates, a_path[0])
-    end = _descend(osc0, a_path, coupling, ballistic_model(satellite))
+    end, converged = _descend(osc0, a_path, coupling, ballistic_model(satellite))
     osc = Oscillation.from_alpha_max(end, osc0.R, osc0.G, a_path[-1])
-    return eqx.tree_at(lambda o: o.stabilized, osc, osc.stabilized & (end < jnp.pi))
+    osc = eqx.tree_at(lambda o: o.stabilized, osc, osc.stabilized & (end < jnp.pi))
+    return (osc, converged) if return_converged else osc
 
 
 def expected_beta(satellite: Satellite, draws: RateNoise, rates: RateLaw, H: Scalar, atmosphere: Atmosphere, *,
-                  H_star: Scalar | None = None, coupling: str = "drag", n_heights: int = DESCENT_HEIGHTS) -> tuple[Array, Array]:
+                  H_star: Scalar | None = None, coupling: str = "drag", n_heights: int = DESCENT_HEIGHTS,
+                  return_converged: bool = False) -> tuple[Array, ...]:
     """Pathwise MC estimate of E[β̄] (eq. 6 on the satellite's series, m²/kg) and its standard error.
 
     At the altitude H (m) where the rates are given (``H_star=None``), or at a lower H_star (m),
     each draw carried down the adiabatic descent (`descent_oscillations`: ``coupling``,
     ``n_heights``). Unbiased for the β̄ of the discretized descent; rotating or unstable draws
     enter with the β̄ that `descent.track` gives them. Compiled by itself.
+    ``return_converged``: also return the per-draw flags (n,) of `descent_oscillations` (all
+    True at separation); without it, a call outside any JAX transformation warns when a draw's
+    path did not converge.
     """
     _check_entry("expected_beta", H=H, H_star=H_star)
     descent._check_coupling(coupling)
     H_star = None if _at_separation(H, H_star) else _f64(H_star)
-    return _expected_beta(satellite, draws, rates, _f64(H), atmosphere, H_star, coupling, n_heights)
+    out = _expected_beta(satellite, draws, rates, _f64(H), atmosphere, H_star, coupling, n_heights)
+    return _with_flags("expected_beta", out, return_converged, "a constant-action solve of the descent path")
+
+
+def _oscillations_and_flags(satellite, draws, rates, H, H_star, atmosphere, coupling, n_heights):
+    """The draws' oscillations at H (``H_star=None``) or at H_star after the descent, and their
+    converged flags, each device computing its share of the draws."""
+    if H_star is None:
+        osc = oscillations(satellite, draws, rates, H, atmosphere)
+        return osc, jnp.ones(osc.alpha_max.shape, bool)
+    path = lambda *args: descent_oscillations(*args, return_converged=True)  # noqa: E731
+    return _per_draw(path, satellite, draws, rates, H, H_star, atmosphere, coupling, n_heights)
 
 
 @eqx.filter_jit
 def _expected_beta(satellite, draws, rates, H, atmosphere, H_star, coupling, n_heights):
-    if H_star is None:
-        osc = oscillations(satellite, draws, rates, H, atmosphere)
-    else:
-        osc = _per_draw(descent_oscillations, satellite, draws, rates, H, H_star, atmosphere, coupling, n_heights)
-    return _mean_se(ballistic_model(satellite).mean(osc))
+    osc, converged = _oscillations_and_flags(satellite, draws, rates, H, H_star, atmosphere, coupling, n_heights)
+    return (*_mean_se(ballistic_model(satellite).mean(osc)), converged)
 
 
 def quantile(satellite: Satellite, draws: RateNoise, rates: RateLaw, p: Scalar, H: Scalar, atmosphere: Atmosphere, *,
              H_star: Scalar | None = None, coupling: str = "drag", n_heights: int = DESCENT_HEIGHTS,
-             n_iter: int = 60) -> Float[Array, ""]:
+             n_iter: int = 60, return_converged: bool = False) -> Array | tuple[Array, Array]:
     """p-quantile of α_max (rad).
 
     At the separation altitude H (m) (``H_star=None``): the root of F̂(q) = p, F̂ the
@@ -522,19 +575,29 @@ def quantile(satellite: Satellite, draws: RateNoise, rates: RateLaw, p: Scalar, 
 
     At a lower H_star (m): `kernel_quantile` of the per-draw α_max(H*) of
     `descent_oscillations` (``coupling``, ``n_heights``); see the module docstring for its bias
-    and why it is not the conditional CDF's root. ``n_iter``: bisection trips. Compiled by itself.
+    and why it is not the conditional CDF's root. ``n_iter``: bisection trips (60 take any
+    bracket in [0, π] below 3e-18 rad: converged by construction). Compiled by itself.
+    ``return_converged``: also return the per-draw flags (n,) of `descent_oscillations` (all
+    True at separation); without it, a call outside any JAX transformation warns when a draw's
+    path did not converge.
     """
     _check_entry("quantile", p=p, H=H, H_star=H_star)
     descent._check_coupling(coupling)
     H_star = None if _at_separation(H, H_star) else _f64(H_star)
-    return _quantile(satellite, draws, rates, _f64(p), _f64(H), atmosphere, H_star, coupling, n_heights, n_iter)
+    out = _quantile(satellite, draws, rates, _f64(p), _f64(H), atmosphere, H_star, coupling, n_heights, n_iter)
+    return _with_flags("quantile", out, return_converged, "a constant-action solve of the descent path")
 
 
 @eqx.filter_jit
 def _quantile(satellite, draws, rates, p, H, atmosphere, H_star, coupling, n_heights, n_iter):
     if H_star is not None:
-        osc = _per_draw(descent_oscillations, satellite, draws, rates, H, H_star, atmosphere, coupling, n_heights)
-        return kernel_quantile(osc.alpha_max, p, osc.stabilized, n_iter)
+        osc, converged = _oscillations_and_flags(satellite, draws, rates, H, H_star, atmosphere, coupling, n_heights)
+        return kernel_quantile(osc.alpha_max, p, osc.stabilized, n_iter), converged
+    return _separation_quantile(satellite, draws, rates, p, H, atmosphere, n_iter), jnp.ones(draws.alpha0.shape, bool)
+
+
+def _separation_quantile(satellite, draws, rates, p, H, atmosphere, n_iter):
+    """The root of the conditional-MC CDF F̂(q) = p at the separation altitude (`quantile`)."""
     R, sin_psi, a, cdf = _constants(satellite, draws, rates, H, atmosphere)
     F = lambda q, R, sin_psi, a: jnp.mean(  # noqa: E731
         _conditional_probability(q, draws.sin_alpha0, draws.sin_half_alpha0, sin_psi, R, a, cdf)

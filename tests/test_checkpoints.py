@@ -51,32 +51,28 @@ def _assert_equal(a, b):
         np.testing.assert_array_equal(a[k], b[k], err_msg=k)
 
 
-class _Counting:
-    """Wraps ``monte_carlo._evaluate``: counts the blocks computed, raises at call ``fail_at``."""
+class _Interrupt:
+    """``on_block`` hook that raises KeyboardInterrupt at its call ``at`` (after that block was
+    checkpointed: run_chunks saves a block before handing it on)."""
 
-    def __init__(self, fail_at=None):
-        self.calls, self.fail_at, self.inner = 0, fail_at, monte_carlo._evaluate
+    def __init__(self, at):
+        self.calls, self.at = 0, at
 
-    def __call__(self, *a):
+    def __call__(self, part):
         self.calls += 1
-        if self.fail_at is not None and self.calls == self.fail_at:
+        if self.calls == self.at:
             raise KeyboardInterrupt("simulated interruption")
-        return self.inner(*a)
+        return part
 
 
-def test_interrupted_run_resumes_to_identical_numbers(tmp_path, monkeypatch, reference):
+def test_interrupted_run_resumes_to_identical_numbers(tmp_path, reference):
     # The reference is a run without checkpoints; independent of them by construction.
-    counting = _Counting(fail_at=3)
-    monkeypatch.setattr(monte_carlo, "_evaluate", counting)
     with pytest.raises(KeyboardInterrupt):
-        _run(tmp_path)
-    assert len(list(tmp_path.glob("block_*.npz"))) == 2
+        _run(tmp_path, on_block=_Interrupt(at=3))
+    assert len(list(tmp_path.glob("block_*.npz"))) == 3
     assert not list(tmp_path.glob(".*.tmp"))  # no temporary file left behind
-    counting = _Counting()
-    monkeypatch.setattr(monte_carlo, "_evaluate", counting)
     resumed = _run(tmp_path)
-    assert counting.calls == 2  # only the two missing blocks were computed
-    assert resumed.resumed_blocks == 2
+    assert resumed.resumed_blocks == 3  # of 4: only the missing block was computed
     _assert_equal(resumed, reference)
 
 
@@ -130,11 +126,7 @@ def test_bad_block_is_named_and_recomputed(tmp_path, damage, reference):
     _assert_equal(out, reference)
     assert out.resumed_blocks == 3
     # The recomputed block was saved again, valid: the next run reads all four.
-    counting = _Counting()
-    with pytest.MonkeyPatch.context() as mp:
-        mp.setattr(monte_carlo, "_evaluate", counting)
-        again = _run(d)
-    assert counting.calls == 0 and again.resumed_blocks == 4
+    assert _run(d).resumed_blocks == 4
 
 
 def test_a_valid_block_is_read_back_not_recomputed(tmp_path, reference):
@@ -215,9 +207,6 @@ def test_save_never_overwrites_a_users_file_without_force(tmp_path):
 def test_worker_holds_nothing_and_merge_assembles(tmp_path, reference):
     assert _run(tmp_path, worker=(0, 2)) is None
     assert _run(tmp_path, worker=(1, 2)) is None
-    counting = _Counting()
-    with pytest.MonkeyPatch.context() as mp:
-        mp.setattr(monte_carlo, "_evaluate", counting)
-        merged = _run(tmp_path)
-    assert counting.calls == 0
+    merged = _run(tmp_path)
+    assert merged.resumed_blocks == 4  # nothing computed
     _assert_equal(merged, reference)

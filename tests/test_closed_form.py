@@ -16,6 +16,7 @@ from scipy.optimize import brentq
 
 from nanosat_jax import closed_form as av, descent
 from nanosat_jax.closed_form import Oscillation, action as cf_action
+from nanosat_jax.elliptic import ellippi_article
 
 
 # ----------------------------------------------------------------------------- reference
@@ -92,13 +93,12 @@ def test_worked_example():
                Ek=1.52000027294, n1=7.98732336742, n2=-0.132307740217, Pi1=0.532770875941,
                J=0.216756779251, cos=0.835064436817)
     got = dict(E=E, x1=o.x1, x2=o.x2, eta=o.eta, m=o.m, gamma=o.gamma, T=o.period, K=o.K, Ek=ee,
-               n1=o.amp / o.v2, n2=-o.amp / (1 + o.x2), Pi1=cf_action._pi_terms(o, rf)[0], J=o.action(),
+               n1=o.amp / o.v2, n2=-o.amp / (1 + o.x2), Pi1=ellippi_article(o.amp / o.v2, o.m), J=o.action(),
                cos=o.mean_cos_powers(1)[1])
     for k, v in ref.items():
         assert abs(float(got[k]) - v) < 1e-10 * max(1.0, abs(v)) + 1e-11, k
-    # Π2 = λΠ2 / λ (article "+n" convention), printed 1.7457398854
-    lam = float(o.w1 / (o.amp + o.w1))
-    assert abs(float(cf_action._pi_terms(o, rf)[1]) / lam - 1.7457398854) < 1e-9
+    # Π2 (article "+n" convention), printed 1.7457398854
+    assert abs(float(ellippi_article(-o.amp / (1 + o.x2), o.m)) - 1.7457398854) < 1e-9
     assert abs(np.rad2deg(float(o.alpha_min)) - 14.66775585) < 1e-7
     # the constants path reproduces it from the 12-digit E
     assert abs(float(av.action_integral(R, G, a, ref["E"])) - ref["J"]) < 1e-10

@@ -4,6 +4,7 @@ percentiles at H* on the descended draws; their H* = H limits, their gradients a
 differences, the descent only helping, and a design requirement at H* confirmed by plain MC."""
 
 import functools
+import warnings
 
 import equinox as eqx
 import jax
@@ -51,22 +52,46 @@ def plain_mc():
     return P.plain_monte_carlo(SAT, SAMPLER, jax.random.key(22), N_MC, ALPHA_STAR, H, ATM, block=N_MC, H_star=H_STAR)
 
 
+FEW = P.RateNoise.draw(SAMPLER, jax.random.key(5), 256)
+
+
+@functools.partial(jax.jit, static_argnums=0)
+def _threshold(n_iter):
+    th = P.descent_threshold(SAT, FEW, NormalRates(*SIGMA), ALPHA_STAR, H, H_STAR, ATM, n_iter=n_iter)
+    return th.w_star, th.regular, th.converged, th.residual
+
+
 def test_threshold_search_reports_convergence():
     """The default trips converge on every regular draw (final Newton step ≤ 1e-9 relative);
     two trips leave ω_t* off by ~1e-4 and every regular draw flagged unconverged."""
-    draws = P.RateNoise.draw(SAMPLER, jax.random.key(5), 256)
-
-    @functools.partial(jax.jit, static_argnums=0)
-    def threshold(n_iter):
-        th = P.descent_threshold(SAT, draws, NormalRates(*SIGMA), ALPHA_STAR, H, H_STAR, ATM, n_iter=n_iter)
-        return th.w_star, th.regular, th.converged, th.residual
-
-    w, regular, ok, residual = map(np.asarray, threshold(P.DESCENT_ROOT_TRIPS))
+    w, regular, ok, residual = map(np.asarray, _threshold(P.DESCENT_ROOT_TRIPS))
     assert regular.sum() > 100 and ok.all()
     assert np.abs(residual[regular]).max() < 1e-12  # α_max(H*; ω_t*) − α*, rad
-    w2, _, ok2, _ = map(np.asarray, threshold(2))
+    w2, _, ok2, _ = map(np.asarray, _threshold(2))
     assert not ok2[regular].any()
     assert np.median(np.abs(w2 - w)[regular] / w[regular]) > 1e-6
+
+
+def test_estimators_surface_unconverged_draws():
+    """Two threshold trips: `stabilization_probability` at H* warns with the count of unconverged
+    draws, and ``return_converged`` gives `descent_threshold`'s flags; E[β̄] and the quantile at H*
+    give their paths' flags (every solve converges on these draws) and the same values either way."""
+    rates = NormalRates(*SIGMA)
+    _, regular, ok2, _ = map(np.asarray, _threshold(2))
+    kw = dict(H_star=H_STAR, n_iter=2)
+    with pytest.warns(UserWarning, match=rf"stabilization_probability: .* did not converge for {(~ok2).sum()} of 256 draws"):
+        p2, se2 = P.stabilization_probability(SAT, FEW, rates, ALPHA_STAR, H, ATM, **kw)
+    q2, qse2, flags = P.stabilization_probability(SAT, FEW, rates, ALPHA_STAR, H, ATM, return_converged=True, **kw)
+    assert flags.shape == (256,) and flags.dtype == bool and (~ok2).sum() > 100
+    np.testing.assert_array_equal(flags, ok2)
+    assert (float(q2), float(qse2)) == (float(p2), float(se2))
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # converged: no warning
+        b, b_se = P.expected_beta(SAT, FEW, rates, H, ATM, H_star=H_STAR)
+        b_f, b_se_f, b_ok = P.expected_beta(SAT, FEW, rates, H, ATM, H_star=H_STAR, return_converged=True)
+        _, sep_ok = P.quantile(SAT, FEW, rates, 0.9, H, ATM, return_converged=True)
+    assert b_ok.shape == (256,) and b_ok.all() and sep_ok.shape == (256,) and sep_ok.all()
+    assert (float(b_f), float(b_se_f)) == (float(b), float(b_se))
 
 
 def test_descent_estimate_matches_plain_monte_carlo_and_separation_limit(plain_mc):
