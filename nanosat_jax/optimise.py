@@ -246,8 +246,9 @@ def sensitivities(
             `lax.map` over the input basis (the design variables, the rate fields and
             ``sigma_scale``: ~10 in all); the cost grows with the number of inputs, not outputs.
     Pick ``"forward"`` when the inputs are few next to the outputs, for outputs through the
-    descent path (quantities at a lower altitude H*, e.g. ``stabilization_probability(..., H_star=...)``),
-    where reverse mode compiles ~2.5× more slowly and runs about as fast once compiled, and for
+    descent path (quantities at a lower altitude H*, e.g. ``stabilization_probability(..., H_star=...)``)
+    when compile time matters more than run time (reverse mode compiles ~1.4× more slowly there and
+    runs ~4× faster: P and E[β̄] at H*, 2000 draws), and for
     outputs that contain the full model (forward-differentiable only).
     """
     mode = _checks.check_choice("mode", mode, SENSITIVITY_MODES)

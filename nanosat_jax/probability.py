@@ -59,14 +59,12 @@ per draw as `descent.track` at its last height (the drift path of `descent.alpha
 derivative of that correction), then β̄(H*) of eq. (6) at that amplitude. Draws over the top at
 H take the constant-J capture (`descent.at_altitude`); still over the top at H* means
 α_max = π, ``stabilized`` False, and an unstable design (a ≥ 0) gives π and the
-isotropic-tumbling β̄: no NaN. (The plain RK4 path, used here before the correction had a
-derivative, was off by up to 0.07 rad for single draws crossing a separatrix, and by −1.2e-6
-m²/kg in E[β̄] and 3e-4 rad in the kernel 90th percentile for normal rates σ = (2, 6, 6) mrad/s,
-α0 ≤ 40°, 300 → 250 km; the correction roughly doubles the compile time under jvp.)
+isotropic-tumbling β̄: no NaN. (The plain RK4 path alone is off by up to 0.07 rad for single
+draws crossing a separatrix, and by −1.2e-6 m²/kg in E[β̄] and 3e-4 rad in the kernel 90th
+percentile for normal rates σ = (2, 6, 6) mrad/s, α0 ≤ 40°, 300 → 250 km.)
 
 - E[β̄](H*): pathwise mean of β̄(H*) over the draws — unbiased for the discretized descent,
-  standard error std/√n, gradient exact (forward mode: reverse mode through the path's scan
-  compiles several times slower).
+  standard error std/√n, gradient exact in both modes.
 - Percentiles at H*: the conditional CDF F̂(q; H*) of `descent_probability_samples` would need a
   Newton solve through the descent per draw for every bisection step, so instead `kernel_quantile`
   of the per-draw α_max(H*): the root of the Gaussian-kernel-smoothed empirical CDF, bandwidth
@@ -514,7 +512,7 @@ def descent_oscillations(satellite: Satellite, draws: RateNoise, rates: RateLaw,
     derivative of the correction); draws over the top at H are
     captured by the constant-J solve, and those still over the top at H* keep α_max = π with
     ``stabilized`` False (as for a ≥ 0): finite everywhere. R and G stay fixed. Differentiable
-    (forward mode compiles several times faster than reverse mode through the path's scan).
+    in both modes (reverse mode recomputes the path's stages rather than storing them: `descent._rates`).
     ``return_converged``: also return per draw whether every constant-action solve of its path
     converged (`descent.alpha_max_path`'s flags).
     """

@@ -87,7 +87,7 @@ def test_worked_example():
     a, R, G = -1.0, 0.3, 0.5
     o = Oscillation.from_alpha_max(np.deg2rad(45.0), R, G, a)
     E = a * o.x1 + (R * R + G * G - 2 * R * G * o.x1) / (2 * (1 - o.x1**2))
-    rf, ee = o.rf, o.rf - (o.m / 3.0) * o.rd  # K and E in Carlson form
+    ee = o.rf - (o.m / 3.0) * o.rd  # E in Carlson form (K = R_F)
     ref = dict(E=-0.579238815543, x1=0.707106781187, x2=0.967410406098, eta=1.03134438892,
                m=0.126196267565, gamma=1.01555127341, T=3.19868202874, K=1.62421280376,
                Ek=1.52000027294, n1=7.98732336742, n2=-0.132307740217, Pi1=0.532770875941,
