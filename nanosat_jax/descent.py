@@ -116,8 +116,9 @@ def drift_rate(osc: Oscillation, mu: Float[ArrayLike, "..."]) -> Float[Array, ".
 
 # Rematerialized under reverse mode (`jax.checkpoint`): a pullback through the path's scan would
 # otherwise store every intermediate of the oscillation (roots, K, E, moments) at every RK4 stage
-# of every interval for the whole batch, and its backward pass, memory-bound, ran 5× slower than
-# recomputing each stage (benchmarks/bench_estimators.py). Values and forward mode are unaffected.
+# of every interval for the whole batch, and its backward pass, memory-bound, ran several times
+# slower than recomputing each stage (benchmarks/bench_estimators.py). Values and forward mode are
+# unaffected.
 @functools.partial(jax.checkpoint, static_argnums=(4,), prevent_cse=False)
 def _rates(al, L, R, G, coupling, ballistic):
     """(dα_max/dL, dJ/dL) at α_max = al, L = ln|a|."""

@@ -22,8 +22,8 @@ a few path evaluations per estimate. `expected_beta_of` follows the same H* (eac
 the descent, `probability.descent_oscillations`), as does `probability.quantile(...,
 H_star=req.H_star)` for the α_max percentiles. `optimise.sensitivities` takes any ``quantities``
 callable, so its outputs are at whatever altitude that callable evaluates them; through the
-descent path its default reverse mode compiles ~1.4× more slowly than ``mode="forward"`` and runs
-~4× faster once compiled (P and E[β̄] at H*, 2000 draws, 10 inputs).
+descent path its default reverse mode compiles more slowly than ``mode="forward"`` and runs
+several times faster once compiled.
 
 **Bounds and constraints.** Each variable lives in [lower, upper] through x = lo + (hi − lo)
 σ(z) (σ the logistic function; lo = hi fixes a variable). Inequality constraints g_i(x) ≤ 0 enter

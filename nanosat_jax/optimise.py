@@ -247,8 +247,8 @@ def sensitivities(
             ``sigma_scale``: ~10 in all); the cost grows with the number of inputs, not outputs.
     Pick ``"forward"`` when the inputs are few next to the outputs, for outputs through the
     descent path (quantities at a lower altitude H*, e.g. ``stabilization_probability(..., H_star=...)``)
-    when compile time matters more than run time (reverse mode compiles ~1.4× more slowly there and
-    runs ~4× faster: P and E[β̄] at H*, 2000 draws), and for
+    when compile time matters more than run time (reverse mode compiles more slowly there and runs
+    several times faster), and for
     outputs that contain the full model (forward-differentiable only).
     """
     mode = _checks.check_choice("mode", mode, SENSITIVITY_MODES)
