@@ -138,17 +138,19 @@ def test_drag_coupled_path_converges_and_differs_from_constant_J():
 
 
 def test_gradients_match_finite_differences():
-    """d α_max(end)/d(α_max0, R, G) (forward mode) against central differences: through the RK4
-    path, and for swings starting at m ≈ 0.87–0.96, whose first intervals are corrected on J
-    (the implicit derivative; as constants the corrections gave errors of 3e-4 to 7 %)."""
+    """d α_max(end)/d(α_max0, R, G), forward and reverse mode, against central differences:
+    through the RK4 path, and for swings starting at m ≈ 0.87–0.96, whose first intervals are
+    corrected on J (the implicit derivative; as constants the corrections gave errors of 3e-4 to
+    7 %). Reverse mode recomputes the stages (`jax.checkpoint`) rather than storing them."""
     f = jax.jit(lambda x: _drag_path.__wrapped__(x[0], x[1], x[2], 1)[-1])
-    jac = jax.jit(jax.jacfwd(f))
+    jac, rev = jax.jit(jax.jacfwd(f)), jax.jit(jax.grad(f))
     cases = ([0.6, 1e-3, 1.3e-3], [1.4, -1e-3, 2e-3], [3.0, 1e-4, 1.2e-4], [3.1, -1e-4, 2e-4], [2.8, 1e-4, 1e-4])
     for x in map(jnp.asarray, cases):
         g = np.asarray(jac(x))
         h = np.asarray([1e-6, 1e-9, 1e-9])
         fd = [(float(f(x + h[i] * np.eye(3)[i])) - float(f(x - h[i] * np.eye(3)[i]))) / (2 * h[i]) for i in range(3)]
         np.testing.assert_allclose(g, fd, rtol=1e-6)
+        np.testing.assert_allclose(np.asarray(rev(x)), fd, rtol=1e-6)
     # Planar (R = G = 0) from m = 0.9999: only α_max0 matters.
     x = jnp.asarray([3.12, 0.0, 0.0])
     fd = (float(f(x.at[0].add(1e-6))) - float(f(x.at[0].add(-1e-6)))) / 2e-6
