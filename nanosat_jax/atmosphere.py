@@ -37,6 +37,7 @@ __all__ = [
     "H_MAX_MSIS",
     "NRLMSIS",
     "USSA76",
+    "USSA76_SMOOTH_MAX_DEVIATION",
 ]
 
 
@@ -150,7 +151,7 @@ _USSA76_SCALE = 1e3 * _USSA76_SCALE_KM
 _USSA76_SUBDIVISIONS = 4
 """Hermite intervals per table band in the smooth USSA76 profile."""
 
-_USSA76_SMOOTH_MAX_DEVIATION = 0.009
+USSA76_SMOOTH_MAX_DEVIATION = 0.009
 """Bound on |rho_smooth / rho_exact - 1| over 0-1000 km (measured maximum 0.874 %, at 119 km)."""
 
 
@@ -199,8 +200,9 @@ class USSA76(Atmosphere):
     ``smooth=False`` is the table law rho_i exp(-(H - h_i)/H_i) on each band [h_i, h_{i+1}):
     continuous to 0.015 %, but d(rho)/dH jumps at the 26 interior base altitudes.
     ``smooth=True`` (default) is a C¹ monotone cubic Hermite interpolant of log rho (see
-    ``_ussa76_smooth_knots``): equal to the table at every base altitude and within 0.9 % of
-    the table law everywhere (maximum 0.874 %, near 119 km where the scale height changes most).
+    ``_ussa76_smooth_knots``): equal to the table at every base altitude and within 0.9 %
+    (`USSA76_SMOOTH_MAX_DEVIATION`) of the table law everywhere (maximum 0.874 %, near 119 km
+    where the scale height changes most).
     """
 
     smooth: bool = eqx.field(default=True, static=True)

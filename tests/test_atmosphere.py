@@ -91,8 +91,8 @@ def test_ussa76_smooth_deviation_bound_and_monotone():
     H = np.linspace(0.0, 1e6, 200_001)
     smooth, exact = USSA76().density(H), USSA76(smooth=False).density(H)
     deviation = np.max(np.abs(np.asarray(smooth / exact) - 1))
-    assert deviation <= atmosphere._USSA76_SMOOTH_MAX_DEVIATION
-    assert deviation > 0.5 * atmosphere._USSA76_SMOOTH_MAX_DEVIATION  # the bound is not slack
+    assert deviation <= atmosphere.USSA76_SMOOTH_MAX_DEVIATION
+    assert deviation > 0.5 * atmosphere.USSA76_SMOOTH_MAX_DEVIATION  # the bound is not slack
     for rho in (smooth, exact):
         assert np.all(np.diff(np.asarray(rho)) < 0)
     assert np.all(np.asarray(jax.jit(jax.vmap(jax.grad(USSA76().density)))(H)) < 0)
