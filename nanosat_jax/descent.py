@@ -335,7 +335,8 @@ def track(
     rotation over the top) are captured by the constant-J solve (``over_top`` of
     `alpha_max_path`; its cost follows their number). Unstable satellites (a ≥ 0) stay unstabilized. ``ballistic``: as in
     `alpha_max_path` (e.g. ``CosSeries(satellite.ballistic_coeffs)``; required for "drag").
-    ``return_converged``: also return the converged flags of `alpha_max_path`.
+    ``return_converged``: also return the converged flags of `alpha_max_path`, and'ed with
+    ``osc0.converged`` (its roots).
     """
     a = jnp.asarray(a, jnp.float64)
     if a.ndim == 1:  # one a per step, shared by every sample
@@ -348,7 +349,7 @@ def track(
     osc = Oscillation.from_alpha_max(alpha, osc0.R, osc0.G, a)
     # A still-rotating sample's α_max is π exactly.
     osc = eqx.tree_at(lambda o: o.stabilized, osc, osc.stabilized & (alpha < jnp.pi))
-    return (osc, converged) if return_converged else osc
+    return (osc, converged & osc0.converged) if return_converged else osc
 
 
 # ------------------------------------------------------------------ the constant-action solve

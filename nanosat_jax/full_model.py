@@ -463,7 +463,7 @@ def separation_outputs(
         ``alpha_max``, ``alpha_min``, ``beta_bar`` over the horizon; ``osculating_alpha_max``, the
         closed-form α_max of the osculating (R, G, E) at the end of the horizon (`handover`);
         ``R``, ``G`` (rad/s) and ``E`` (s⁻²) of that state; ``stabilized``: the osculating
-        oscillation stays below 180°; ``jacobi_drift``, the change of the Jacobi integral over
+        oscillation stays below 180°; ``converged``: its roots (`Oscillation.converged`); ``jacobi_drift``, the change of the Jacobi integral over
         the horizon relative to |a| + ω·Jω (an accuracy check); ``steps``.
     """
     _checks.require_x64("full_model.separation_outputs")
@@ -482,6 +482,7 @@ def separation_outputs(
         "G": osc.G,
         "E": 0.5 * (alpha_dot**2 + omega_perp**2 + R**2) + rb.a * jnp.cos(alpha),
         "stabilized": osc.stabilized,
+        "converged": osc.converged,
         "jacobi_drift": (C1 - C0) / scale,
         "steps": traj.steps,
     }

@@ -98,7 +98,8 @@ def separation_outputs(
     atmosphere: Atmosphere,
     ballistic: BallisticModel | None = None,
 ) -> dict:
-    """Per-sample α_max (rad), α_min (rad), β̄ (m²/kg), period (s), R, G (rad/s), stabilized.
+    """Per-sample α_max (rad), α_min (rad), β̄ (m²/kg), period (s), R, G (rad/s), stabilized and
+    converged (the roots of the energy cubic, `closed_form.roots.ROOT_RESIDUAL`).
 
     β̄ is ``ballistic.mean`` (`ballistic.BallisticModel`; None: eq. (6) on the satellite's series)."""
     osc = oscillation_at_separation(satellite, states, H, atmosphere)
@@ -110,6 +111,7 @@ def separation_outputs(
         "R": osc.R,
         "G": osc.G,
         "stabilized": osc.stabilized,
+        "converged": osc.converged,
     }
 
 
@@ -134,7 +136,8 @@ def descent_outputs(
     """α_max(H), β̄(H) and the time t(H) (s) to descend from heights[0] to each height (m).
 
     ``heights`` must be decreasing, heights[0] the separation altitude. Shapes (n, h);
-    ``converged`` (n,): every constant-action solve of the sample's path converged.
+    ``converged`` (n,): the separation oscillation's roots and every constant-action solve of the
+    sample's path converged.
     α_max(H) follows the adiabatic drift equation of `descent` (RK4 in ln|a| with ``substeps``
     steps per grid interval, Newton-corrected on the action near separatrix crossings).
     ``coupling="drag"`` (default) accounts for the descent rate depending on the phase of the
@@ -396,10 +399,13 @@ SAMPLE_UNITS = {
 """Units of the sample arrays of the studies (saved as the ``units`` entry of samples.npz)."""
 
 
+_ROOTS_CRITERION = ("a root of the energy cubic off by more than closed_form.roots.ROOT_RESIDUAL rounding errors "
+                    "of the cubic (backward error)")
+
 OUTPUT_NAMES = ("alpha_max", "alpha_min", "beta_bar", "period", "R", "G", "stabilized", "time", "lifetime",
                 "converged")
-"""Per-sample outputs of the closed-form studies (separation: all but time, lifetime and
-converged; descent: alpha_max, beta_bar, time, stabilized, lifetime, converged), for ``keep``."""
+"""Per-sample outputs of the closed-form studies (separation: all but time and lifetime;
+descent: alpha_max, beta_bar, time, stabilized, lifetime, converged), for ``keep``."""
 
 
 class _Samples(dict):
@@ -604,16 +610,17 @@ def separation_study(
     alpha = statistics.StreamingSummary(ALPHA_GRID)
     beta = statistics.StreamingSummary(beta_grid(satellite, ballistic))
     limits = np.deg2rad(np.asarray(alpha_limits_deg, dtype=np.float64))
-    counts = {"not_stabilized": 0, "above": np.zeros(limits.size, np.int64)}
+    counts = {"not_stabilized": 0, "above": np.zeros(limits.size, np.int64), "unconverged": 0}
 
     def stream(part):
+        counts["unconverged"] += int(np.count_nonzero(~part["converged"]))
         alpha.add(np.rad2deg(part["alpha_max"]))
         beta.add(part["beta_bar"])
         counts["not_stabilized"] += int(np.count_nonzero(~part["stabilized"]))
         counts["above"] += np.count_nonzero(part["alpha_max"][:, None] > limits, axis=0)
         return part
 
-    needed = None if keep is None else ("alpha_max", "beta_bar", "stabilized", *keep)
+    needed = None if keep is None else ("alpha_max", "beta_bar", "stabilized", "converged", *keep)
     samples = run_chunks(fn, args, sampler, key, n, progress, checkpoint_dir, worker=worker, max_samples=max_samples,
                          on_block=_Keep("separation_study", keep, stream), outputs=needed,
                          min_batch=_min_batch(full))
@@ -626,7 +633,11 @@ def separation_study(
         "fraction_not_stabilized": counts["not_stabilized"] / n,
         "probability_alpha_max_above_deg": {str(x): int(c) / n for x, c in zip(alpha_limits_deg, counts["above"])},
         "validity": valid,
+        "solver": {"unconverged_samples": counts["unconverged"], "criterion": _ROOTS_CRITERION},
     }
+    if counts["unconverged"]:
+        warnings.warn(f"separation_study: the roots of the energy cubic did not converge for {counts['unconverged']} "
+                      f"of {n} samples (samples['converged'] marks them)", stacklevel=2)
     prov = provenance.record(
         study="separation", n=n, key=np.asarray(jax.random.key_data(key)).tolist(), altitude_m=H,
         satellite=satellite.describe(), sampler=sampler.describe(), atmosphere=atmosphere.describe(),
@@ -758,11 +769,12 @@ def descent_study(
         "lifetime_to_H_end": {**lifetime.summary(exact=life_exact), "unit": "s", "H_end_m": H_end},
         "validity": valid,
         "solver": {"unconverged_samples": counts["unconverged"],
-                   "criterion": f"a constant-action solve's last Newton step above {descent.CONVERGED_XTOL:g} rad "
-                                "after its trips (descent.alpha_max_path)"},
+                   "criterion": f"{_ROOTS_CRITERION} at separation, or a constant-action solve's last Newton step "
+                                f"above {descent.CONVERGED_XTOL:g} rad after its trips (descent.alpha_max_path)"},
     }
     if counts["unconverged"]:
-        message = (f"descent_study: the constant-action solve did not converge for {counts['unconverged']} of {n} samples "
+        message = (f"descent_study: the roots at separation or the constant-action solve did not converge for "
+                   f"{counts['unconverged']} of {n} samples "
                    "(their α_max are the last iterates; samples['converged'] marks them)")
         warnings.warn(message, stacklevel=2)
     prov = provenance.record(

@@ -280,7 +280,7 @@ def _alpha_max_end(wt, cos_psi, sin_psi, alpha0, R, a_path, coupling, ballistic,
 
 def _descend(osc0: Oscillation, a_path, coupling, ballistic):
     """(α_max (rad) at a_path[-1] (s⁻²) after the descent from ``osc0`` at a_path[0], whether
-    every constant-action solve on the way converged), per draw, as `descent.track` at its last
+    every constant-action solve on the way and the roots of ``osc0`` converged), per draw, as `descent.track` at its last
     height: librating draws on `descent.alpha_max_path`, corrected on J near separatrix
     crossings, and draws over the top at separation captured at constant J (``over_top``; π
     where still over the top); implicit derivatives for both."""
@@ -288,7 +288,7 @@ def _descend(osc0: Oscillation, a_path, coupling, ballistic):
     al0 = jnp.where(lib, osc0.alpha_max, 0.5 * jnp.pi)
     path, ok = descent.alpha_max_path(al0, osc0.R, osc0.G, a_path, coupling, ballistic=ballistic, action0=osc0.action(),
                                       over_top=osc0.restoring & ~lib, return_converged=True)
-    return path[-1], jnp.all(ok, axis=0)
+    return path[-1], jnp.all(ok, axis=0) & osc0.converged
 
 
 def _restoring_path(satellite, H, H_star, atmosphere, n_heights):

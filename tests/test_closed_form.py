@@ -491,6 +491,94 @@ def test_roots_near_separatrix_planar():
         assert float(o.w0) == 0.0 and float(o.v2) == 0.0 and bool(o.stabilized)
 
 
+# ----------------------------------------------------------------------------- root convergence
+def _root_sweep(n=400, seed=7):
+    """States across the domain: random magnitudes, tiny α0, near the planar separatrix, fast spin."""
+    rng = np.random.default_rng(seed)
+    mag = lambda: 10.0 ** rng.uniform(-9, 1.5, n) * rng.choice([-1.0, 1.0], n)  # noqa: E731
+    al = np.where(rng.random(n) < 0.2, 10.0 ** rng.uniform(-8, 0, n), rng.uniform(0, np.pi, n))
+    ad, wp, R = mag(), mag(), mag()
+    a = -(10.0 ** rng.uniform(-9, 1.5, n))
+    sep = rng.random(n) < 0.25
+    ad = np.where(sep, np.sqrt(-2 * a * (1 + np.cos(al))) * (1 + 10.0 ** rng.uniform(-12, -2, n) * rng.choice([-1, 1], n)), ad)
+    wp, R = np.where(sep, wp * 1e-6, wp), np.where(sep, R * 1e-6, R)
+    return al, ad, wp, R, a
+
+
+def _exact_cubic(state):
+    """The cubic about u0 = cos α0 from the state, exactly (mpmath): the arguments of
+    `roots.libration_roots` rounded once each, and the exact roots with the condition of each."""
+    import mpmath
+
+    A, D, W, r, a = (mpmath.mpf(float(v)) for v in state)
+    u0, s0 = mpmath.cos(A), mpmath.sin(A)
+    G = r * u0 + W * s0
+    E = (D * D + W * W + r * r) / 2 + a * u0
+    f = [2 * a, -2 * E, -2 * a + 2 * r * G, 2 * E - r * r - G * G]  # f(u), highest power first
+    F = [mpmath.polyval(f, u0), mpmath.polyval([6 * a, -4 * E, -2 * a + 2 * r * G], u0), 6 * a * u0 - 2 * E, 2 * a]
+    x0, x1, x2 = sorted(mpmath.re(z) for z in mpmath.polyroots(f, maxsteps=400, extraprec=400))
+    args = [F, E - a, E + a, 1 - u0, 1 + u0, r - G, r + G, 4 * (E - a) - 2 * r * G, 4 * (E + a) + 2 * r * G]
+
+    def cond(x):
+        """ε Σ|c_i||d|^i / |f′(x)| over the expansions about u0 and about ±1: the error a few-ulp
+        perturbation of the coefficients makes in the root x (absolute, in u)."""
+        dfdx = abs(mpmath.polyval([6 * a, -4 * E, -2 * a + 2 * r * G], x))
+        s = sum(abs(Fi) * abs(x - u0) ** i for i, Fi in enumerate(F))
+        for pole in (1, -1):
+            cp = [mpmath.polyval(f, pole), mpmath.polyval([6 * a, -4 * E, -2 * a + 2 * r * G], pole),
+                  6 * a * pole - 2 * E, 2 * a]
+            s += sum(abs(ci) * abs(x - pole) ** i for i, ci in enumerate(cp))
+        return float(np.finfo(float).eps * s / dfdx) if dfdx else np.inf
+
+    ref = (float(x2 - x1), float(1 - x2), float(1 + x1))
+    return args, ref, (cond(x1) + cond(x2), cond(x2), cond(x1))
+
+
+@pytest.fixture(scope="module")
+def root_sweep():
+    states = np.stack(_root_sweep())
+    import mpmath
+
+    with mpmath.workdps(60):
+        cubics = [_exact_cubic(s) for s in states.T]
+    cdn = [np.array([float(a[0][k]) for a, _, _ in cubics]) for k in range(4)]
+    rest = [np.array([float(a[j]) for a, _, _ in cubics]) for j in range(1, 9)]
+    refs = np.array([r for _, r, _ in cubics])
+    conds = np.array([c for _, _, c in cubics])
+    return states, cdn, rest, refs, conds
+
+
+@pytest.mark.parametrize("n_iter", [1, av.roots.N_ROOT_ITER])
+def test_root_convergence_flag_against_mpmath(root_sweep, n_iter):
+    """A root that is off by more than a few ulps of the coefficients' worth (mpmath) is flagged;
+    at the default trip count nothing is flagged and every root is within that bound."""
+    states, cdn, (Ep, Em, onemc, onepc, rmg, rpg, cv1, cw1), refs, conds = root_sweep
+    R, a = states[3], states[4]
+    G = R - rmg
+    solve = jax.jit(lambda *v: av.roots.libration_roots(*v[:5], list(v[5:9]), *v[9:], n_iter=n_iter))
+    amp, v2, w1, _, converged = map(np.asarray, solve(
+        R, G, a, Ep, Em, *cdn, onemc, onepc, np.ones_like(R, bool), rmg, rpg, cv1, cw1))
+    err = np.abs(np.stack([amp, v2, w1], 1) - refs)
+    off = np.any(err > 64 * conds + 4 * np.finfo(float).eps * np.abs(refs), axis=1)
+    assert not np.any(off & converged), np.flatnonzero(off & converged)
+    if n_iter == av.roots.N_ROOT_ITER:
+        assert np.all(converged) and not np.any(off)
+        o = Oscillation.from_initial_state(*states)  # the public path: flags the same
+        assert np.all(np.asarray(o.converged))
+    elif n_iter == 1:
+        assert np.sum(off) >= 10  # the cut search leaves roots off, and the flag sees every one
+
+
+def test_converged_flag_of_the_constructors():
+    """from_alpha_max is closed-form (always converged); NaN input is never reported converged."""
+    o = Oscillation.from_alpha_max(jnp.array([0.3, 1.2, 3.0]), 0.1, 0.05, -1.0)
+    assert np.all(np.asarray(o.converged))
+    o = Oscillation.from_initial_state(jnp.array([0.3, np.nan]), 0.1, 0.0, 0.1, -1.0)
+    np.testing.assert_array_equal(np.asarray(o.converged), [True, False])
+    o = Oscillation.from_constants(0.1, 0.05, jnp.array([-1.0, np.nan]), 0.3)
+    np.testing.assert_array_equal(np.asarray(o.converged), [True, False])
+
+
 def test_separation_outputs_blockwise():
     """The blockwise entry point gives the composition's values, with padding and any shape."""
     rng = np.random.default_rng(7)

@@ -110,6 +110,7 @@ def test_separation_keep_nothing_streams_the_summary_of_the_kept_samples(small_b
     full = monte_carlo.separation_study(SAT, SMP, key, n, progress=False)
     streamed = monte_carlo.separation_study(SAT, SMP, key, n, progress=False, keep=())
     assert dict(streamed.samples) == {} and streamed.provenance["inputs"]["kept_samples"] == []
+    assert full.samples["converged"].all() and streamed.summary["solver"]["unconverged_samples"] == 0
     alpha, beta = np.rad2deg(full.samples["alpha_max"]), full.samples["beta_bar"]
     for s, x in ((streamed.summary["alpha_max"], alpha), (streamed.summary["beta_bar"], beta)):
         np.testing.assert_allclose([s["mean"], s["std"]], [x.mean(), x.std(ddof=1)], rtol=1e-12)

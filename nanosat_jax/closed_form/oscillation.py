@@ -68,8 +68,9 @@ class Oscillation(eqx.Module):
     ``x0`` and their exact differences ``amp`` = x2 − x1, ``v2`` = 1 − x2, ``w1`` = 1 + x1,
     ``d10`` = x1 − x0, ``w0`` = 1 + x0 (≤ 0); the parameter ``m`` = k², ``m1`` = 1 − m, ``eta``,
     ``gamma`` = √(−a η), ``rf`` = R_F(0, m1, 1) = K(m) and ``rd`` = R_D(0, m1, 1) (computed once,
-    shared by the period, averages and action), ``restoring`` (a < 0) and ``stabilized`` (a < 0
-    and α_max < π). Where
+    shared by the period, averages and action), ``restoring`` (a < 0), ``stabilized`` (a < 0
+    and α_max < π) and ``converged`` (the roots passed `roots.ROOT_RESIDUAL`;
+    always True for `from_alpha_max`, whose roots are closed-form; False for NaN input). Where
     a ≥ 0 the other fields describe a placeholder oscillation computed with a = −1.
     """
 
@@ -92,16 +93,17 @@ class Oscillation(eqx.Module):
     rd: Float[Array, "..."]
     restoring: Bool[Array, "..."]
     stabilized: Bool[Array, "..."]
+    converged: Bool[Array, "..."]
 
     # ----------------------------------------------------------------- constructors
     @classmethod
     def _from_cubic(cls, R, G, a, a_ok, *args, **kwargs):
         """From the cubic expanded about an interior point (`roots.libration_roots` arguments)."""
-        amp, v2, w1, w0 = libration_roots(R, G, a, *args, **kwargs)
-        return cls._assemble(R, G, a, a_ok, amp, v2, w1, w1 - w0, w0)
+        amp, v2, w1, w0, converged = libration_roots(R, G, a, *args, **kwargs)
+        return cls._assemble(R, G, a, a_ok, amp, v2, w1, w1 - w0, w0, converged)
 
     @classmethod
-    def _assemble(cls, R, G, a, a_ok, amp, v2, w1, d10, w0):
+    def _assemble(cls, R, G, a, a_ok, amp, v2, w1, d10, w0, converged):
         # The constructors put NaN into a for any NaN input; the root searches' selects and clips
         # would turn it into a plausible root, so the roots are NaN there.
         nan_in = jnp.isnan(a)
@@ -118,7 +120,8 @@ class Oscillation(eqx.Module):
         stabilized = a_ok & ~(w1 <= 0)
         x1, x2, m, m1, gamma = materialize(x1, x2, m, m1, gamma)
         rf, rd = k_e_series(m1)
-        return cls(R, G, a, x1, x2, w0 - 1.0, amp, v2, w1, d10, w0, m, m1, eta, gamma, rf, rd, a_ok, stabilized)
+        return cls(R, G, a, x1, x2, w0 - 1.0, amp, v2, w1, d10, w0, m, m1, eta, gamma, rf, rd, a_ok, stabilized,
+                   converged & ~nan_in)
 
     @classmethod
     def from_constants(cls, R: Scalar, G: Scalar, a: Scalar, E: Scalar) -> "Oscillation":
@@ -212,7 +215,7 @@ class Oscillation(eqx.Module):
         a = jnp.where(a_ok, a, -1.0)
         sh, ch = sincos(0.5 * al)
         amp, v2, w1, d10 = roots_from_alpha_max(sh, ch, R, G, a)
-        return cls._assemble(R, G, a, a_ok, amp, v2, w1, d10, w1 - d10)
+        return cls._assemble(R, G, a, a_ok, amp, v2, w1, d10, w1 - d10, jnp.ones_like(a_ok))
 
     # ------------------------------------------------------------------- properties
     @property

@@ -23,7 +23,7 @@ from jaxtyping import Array, ArrayLike, Bool, Float
 from .._numerics import NONE, bracketed_root, implicit_step, safe_div, safe_sqrt
 from .._xla_cpu import materialize
 
-__all__ = ["N_ROOT_ITER", "libration_roots", "roots_from_alpha_max"]
+__all__ = ["N_ROOT_ITER", "ROOT_RESIDUAL", "libration_roots", "roots_from_alpha_max"]
 
 _SG = jax.lax.stop_gradient
 _EPS = float(jnp.finfo(jnp.float64).eps)
@@ -33,12 +33,27 @@ N_ROOT_ITER = 6
 guesses, in the expansion that resolves the root, the domain sweeps (against mpmath, 12000
 states) converge to rounding in 6 trips (4 left a few unconverged)."""
 
+ROOT_RESIDUAL = 32.0
+"""Convergence test of the roots, a posteriori: each root x, in each expansion c it is computed
+in, satisfies |c(x)| ≤ ROOT_RESIDUAL · ε · Σ|c_i| |x|^i — x is an exact root of the cubic with
+its coefficients perturbed by a few ulps (backward error). It holds at double roots and
+separatrices, where a test on the step or on the error cannot be met. Over a sweep of the
+domain (mpmath reference) converged roots reach at most 3; a search cut short, 10⁵ and more."""
+
 
 def _horner(c, x):
     """c[0] + c[1] x + c[2] x² + c[3] x³ and its derivative."""
     p = ((c[3] * x + c[2]) * x + c[1]) * x + c[0]
     dp = (3.0 * c[3] * x + 2.0 * c[2]) * x + c[1]
     return p, dp
+
+
+def _is_root(c, x):
+    """|c(x)| within ROOT_RESIDUAL rounding errors of evaluating the cubic c at x."""
+    p, _ = _horner(c, x)
+    ax = jnp.abs(x)
+    scale = ((jnp.abs(c[3]) * ax + jnp.abs(c[2])) * ax + jnp.abs(c[1])) * ax + jnp.abs(c[0])
+    return jnp.abs(p) <= ROOT_RESIDUAL * _EPS * scale
 
 
 def _newton_polish(c, x):
@@ -48,12 +63,12 @@ def _newton_polish(c, x):
     return implicit_step(p, dp, x)
 
 
-def _cubic_root(c, lo, hi, guesses):
+def _cubic_root(c, lo, hi, guesses, n_iter):
     """Rising root of the cubic c in [lo, hi], p(lo) ≤ 0 ≤ p(hi); no gradient flows through it.
 
     Starts from the best candidate of ``guesses`` (the smallest Newton step |p/p′| on the rising
     side whose Newton target lies in the bracket; the middle of the bracket where none
-    qualifies), then N_ROOT_ITER Halley/bisection trips.
+    qualifies), then ``n_iter`` Halley/bisection trips.
     """
     c, lo, hi, guesses = jax.tree.map(_SG, (list(c), lo, hi, list(guesses)))
     x = 0.5 * (lo + hi)
@@ -75,7 +90,7 @@ def _cubic_root(c, lo, hi, guesses):
     # Unrolled: XLA:CPU fuses the candidate selection and all the trips into one kernel that keeps
     # its state in registers (a fori_loop moves x, lo, hi and the coefficients through memory
     # every trip). The result is materialized so that consumers share one copy of it.
-    root = bracketed_root(residual, x, lo, hi, n_iter=N_ROOT_ITER, unroll=True)
+    root = bracketed_root(residual, x, lo, hi, n_iter=n_iter, unroll=True)
     return materialize(root.value)[0]
 
 
@@ -118,14 +133,18 @@ def libration_roots(
     rpg: Float[ArrayLike, "..."] | None = None,
     cv1: Float[ArrayLike, "..."] | None = None,
     cw1: Float[ArrayLike, "..."] | None = None,
-) -> tuple[Float[Array, "..."], Float[Array, "..."], Float[Array, "..."], Float[Array, "..."]]:
-    """(A, v2, w1, w0) of the libration around an interior point c, from the cubic expanded there.
+    *,
+    n_iter: int = N_ROOT_ITER,
+) -> tuple[Float[Array, "..."], Float[Array, "..."], Float[Array, "..."], Float[Array, "..."], Bool[Array, "..."]]:
+    """(A, v2, w1, w0, converged) of the libration around an interior point c, from the cubic expanded there.
 
     ``cdn``: coefficients of f(c + d) in d (constant first); ``Ep`` = E − a, ``Em`` = E + a,
     ``onemc`` = 1 − c, ``onepc`` = 1 + c, all exact. Where not ``feasible`` (f(c) ≤ 0: no motion)
     the amplitude is zero at c. ``rmg``, ``rpg``, ``cv1``, ``cw1``: R − G, R + G, 4Ep − 2RG and
     4Em + 2RG where the caller has them more accurately than from R, G, E (the initial state:
-    G = R cos α0 + ω⊥ sin α0 rounds away a small R ∓ G).
+    G = R cos α0 + ω⊥ sin α0 rounds away a small R ∓ G). ``converged``: every root passes the
+    ROOT_RESIDUAL test after ``n_iter`` search trips (True where not ``feasible``: nothing to
+    search; False for NaN input).
     """
     rmg = R - G if rmg is None else rmg
     rpg = R + G if rpg is None else rpg
@@ -151,10 +170,10 @@ def libration_roots(
              & (4.0 * jnp.abs(cw[3]) * pw < cw[2]))
     zero1, zero2 = jnp.zeros_like(onepc), jnp.zeros_like(onemc)
     t1 = _cubic_root(_select(pole1, cw, cdn), jnp.where(pole1, zero1, -onepc),
-                     jnp.where(pole1, onepc, zero1), [jnp.where(pole1, onepc + g, g) for g in g1])
+                     jnp.where(pole1, onepc, zero1), [jnp.where(pole1, onepc + g, g) for g in g1], n_iter)
     # x2 about c (as −d in the mirrored cubic: an increasing bracket), also near u = +1: the roots
     # crowding it are x2 and x1, on both sides of c, which the expansion about c resolves.
-    t2 = _cubic_root(_flip(cdn), -onemc, zero2, g2)
+    t2 = _cubic_root(_flip(cdn), -onemc, zero2, g2, n_iter)
     d1 = jnp.where(feasible, jnp.where(pole1, t1 - onepc, t1), 0.0)
     d2 = jnp.where(feasible, -t2, 0.0)
     # Last (implicit) Newton steps: about c for d1, d2 (A), then in the pole expansion where the
@@ -182,7 +201,10 @@ def libration_roots(
     prod = feasible & (w1 > 1e-150) & (w1 >= _EPS * jnp.abs(w0))
     w0p = safe_div(rpg**2, 2.0 * a * jnp.where(prod, w1 * w2, 1.0))
     w0 = jnp.where(prod, jnp.minimum(w0p, 0.0), w0)
-    return materialize(amp, v2, w1, w0)
+    # Each root in the expansions it was computed in (d1, d2 about c; w1, w0 in w; v2 in v).
+    converged = ~feasible | (_is_root(cdn, d1) & _is_root(cdn, d2) & _is_root(cw, w1) & _is_root(cv, v2)
+                             & _is_root(cw, w0))
+    return (*materialize(amp, v2, w1, w0), converged)
 
 
 def roots_from_alpha_max(
