@@ -39,11 +39,13 @@ _COS2 = np.cos(_THETA) ** 2
 
 
 def _pi_terms(osc: "Oscillation", rf):
-    """(Π_article(n1, k), λ Π_article(n2, k)) from one R_J evaluation on both argument sets.
+    """(Π_article(n1, k), λ Π_article(n2, k)), each from one R_J.
 
     n1 = A/(1 − x2) (possibly ∞): "+n" convention, n → m/n for n1 > 1, so R_J's fourth argument
     is 1 + n1 or 1 + m/n1. n2 = −A/(1 + x2), λ = 1 + n2 = (1 + x1)/(1 + x2) (λΠ2 → 0 as √λ).
-    Both R_J come from one `elliprj` call (stacked on a trailing axis). `elliprj_complete` is ~4×
+    Two `elliprj` calls: one call on both argument sets stacked on a trailing axis of 2 runs
+    ~8 % slower (XLA:CPU vectorizes the (…, 2) arrays worse; benchmarks/bench_averaging.py's
+    descent scan) and compiles about as fast. `elliprj_complete` is ~4×
     cheaper but not used here: with it the constant-action solve on one state of
     tests/test_xla_cpu.py differs between the XLA:CPU builds by more than the test allows (J's
     own rounding near G = −R, which that state's slope amplifies).
@@ -61,10 +63,8 @@ def _pi_terms(osc: "Oscillation", rf):
     # the value and to relative O(√(λ/m1)) in the derivative.
     tiny = lam < 1e-18
     lam_s, m1_s = _SG(lam), _SG(m1)
-    y = jnp.stack([m1, jnp.where(tiny, m1_s, m1)], axis=-1)
-    p = jnp.stack([jnp.where(big, 1.0 + m * r, 1.0 + n1), jnp.where(tiny, lam_s, lam)], axis=-1)
-    rj = elliprj(0.0, y, 1.0, p)
-    rj1, rj2 = rj[..., 0], rj[..., 1]
+    rj1 = elliprj(0.0, m1, 1.0, jnp.where(big, 1.0 + m * r, 1.0 + n1))
+    rj2 = elliprj(0.0, jnp.where(tiny, m1_s, m1), 1.0, jnp.where(tiny, lam_s, lam))
     small = rf - (n1 / 3.0) * rj1
     large = 0.5 * jnp.pi * safe_sqrt(safe_div(r, (1.0 + r) * (1.0 + m * r))) + (m * r / 3.0) * rj1
     pi1 = jnp.where(big, large, small)

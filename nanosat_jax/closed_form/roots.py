@@ -34,8 +34,8 @@ guesses, in the expansion that resolves the root, the domain sweeps (against mpm
 states) converge to rounding in 6 trips (4 left a few unconverged)."""
 
 ROOT_RESIDUAL = 32.0
-"""Convergence test of the roots, a posteriori: each root x, in each expansion c it is computed
-in, satisfies |c(x)| ≤ ROOT_RESIDUAL · ε · Σ|c_i| |x|^i — x is an exact root of the cubic with
+"""Convergence test of the roots, a posteriori: each searched root x, in each expansion c it is
+computed in, satisfies |c(x)| ≤ ROOT_RESIDUAL · ε · Σ|c_i| |x|^i — x is an exact root of the cubic with
 its coefficients perturbed by a few ulps (backward error). It holds at double roots and
 separatrices, where a test on the step or on the error cannot be met. Over a sweep of the
 domain (mpmath reference) converged roots reach at most 3; a search cut short, 10⁵ and more."""
@@ -150,6 +150,12 @@ def libration_roots(
     rpg = R + G if rpg is None else rpg
     cv1 = 4.0 * Ep - 2.0 * R * G if cv1 is None else cv1
     cw1 = 4.0 * Em + 2.0 * R * G if cw1 is None else cw1
+    # One copy of the coefficients for the searches, the polish and the convergence test: XLA
+    # may otherwise recompute them inside each consumer's kernel, rounding each copy its own way
+    # (with or without FMA), and a root would be tested against a cubic a few (or, where a
+    # coefficient is a difference, hundreds of) ulps away from the one it was found on.
+    a, Ep, Em, cdn, onemc, onepc, rmg, rpg, cv1, cw1 = jax.lax.optimization_barrier(
+        (a, Ep, Em, list(cdn), onemc, onepc, rmg, rpg, cv1, cw1))
     # Expansions about u = +1 (v = 1 − u) and u = −1 (w = 1 + u): exact constant terms.
     cv = [-(rmg**2), cv1, 4.0 * a - 2.0 * Ep, -2.0 * a]
     cw = [-(rpg**2), cw1, -4.0 * a - 2.0 * Em, 2.0 * a]
@@ -201,9 +207,13 @@ def libration_roots(
     prod = feasible & (w1 > 1e-150) & (w1 >= _EPS * jnp.abs(w0))
     w0p = safe_div(rpg**2, 2.0 * a * jnp.where(prod, w1 * w2, 1.0))
     w0 = jnp.where(prod, jnp.minimum(w0p, 0.0), w0)
-    # Each root in the expansions it was computed in (d1, d2 about c; w1, w0 in w; v2 in v).
+    # Each searched root in the expansions it was computed in (d1, d2 about c; w1 in w; v2 in v),
+    # and w0 where it was polished in w. The product form is no search, and w0 from it need not
+    # satisfy cw to rounding: R + G enters cw[0] and w0p through copies of its computation that
+    # XLA may fuse (and round, with or without FMA) separately, and near G = −R it is the
+    # difference of two terms (hundreds of ulps between the copies were seen).
     converged = ~feasible | (_is_root(cdn, d1) & _is_root(cdn, d2) & _is_root(cw, w1) & _is_root(cv, v2)
-                             & _is_root(cw, w0))
+                             & (prod | _is_root(cw, w0)))
     return (*materialize(amp, v2, w1, w0), converged)
 
 
