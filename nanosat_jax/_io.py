@@ -45,12 +45,6 @@ __all__ = [
 ]
 
 
-def _write_all(path: Path, f, data: bytes) -> None:
-    """Writes ``data`` to ``f``, the open temporary file for ``path`` (one place to inject faults
-    such as a full disk)."""
-    f.write(data)
-
-
 def _fsync_dir(directory: Path) -> None:
     # Makes the rename itself durable; not every platform lets a directory be opened.
     with contextlib.suppress(OSError):
@@ -67,7 +61,7 @@ def atomic_write_bytes(path: str | Path, data: bytes) -> str:
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
     try:
         with os.fdopen(fd, "wb") as f:
-            _write_all(path, f, data)
+            f.write(data)
             f.flush()
             os.fsync(f.fileno())
         os.chmod(tmp, 0o644)  # mkstemp's 0600 would make results unreadable to the user's group

@@ -1,5 +1,7 @@
 import os
+import signal
 
+import pytest
 from hypothesis import settings
 
 import nanosat_jax  # noqa: F401  (enables float64 before any test builds arrays)
@@ -17,3 +19,26 @@ use_compilation_cache()
 settings.register_profile("derandomized", derandomize=True)
 settings.register_profile("random", derandomize=False)
 settings.load_profile(os.environ.get("NANOSAT_JAX_HYPOTHESIS", "derandomized"))
+
+
+@pytest.fixture
+def file_size_limit():
+    """``limit(nbytes)``: from then until ``limit.lift()`` (or the test's end) no file of this
+    process may grow past ``nbytes``; a write beyond stores what fits and fails with OSError
+    (EFBIG), as on a full disk (RLIMIT_FSIZE, SIGXFSZ ignored). The soft limit is lowered only,
+    so it can be restored."""
+    resource = pytest.importorskip("resource")  # POSIX
+    soft, hard = resource.getrlimit(resource.RLIMIT_FSIZE)
+    handler = signal.getsignal(signal.SIGXFSZ)
+
+    def limit(nbytes):
+        signal.signal(signal.SIGXFSZ, signal.SIG_IGN)
+        resource.setrlimit(resource.RLIMIT_FSIZE, (nbytes, hard))
+
+    def lift():
+        resource.setrlimit(resource.RLIMIT_FSIZE, (soft, hard))
+        signal.signal(signal.SIGXFSZ, handler)
+
+    limit.lift = lift
+    yield limit
+    lift()

@@ -21,7 +21,6 @@ SAT, ATM = samsat_qb50_like(), USSA76()
 SMALL = 256
 N = 3 * SMALL + 10  # four blocks, the last one short
 KEY = jax.random.PRNGKey(3)
-_REAL_WRITE = _io._write_all
 ARGS = (SAT, jnp.asarray(380e3), ATM, None)
 
 
@@ -140,46 +139,52 @@ def test_a_valid_block_is_read_back_not_recomputed(tmp_path, reference):
     np.testing.assert_array_equal(out["beta_bar"][SMALL:], reference["beta_bar"][SMALL:])
 
 
-def _disk_full_on(name):
-    real = _io._write_all
-
-    def write(path, f, data):
-        if name in path.name:
-            f.write(data[: len(data) // 2])  # part of it reaches the disk, then it is full
-            raise OSError(errno.ENOSPC, "No space left on device")
-        return real(path, f, data)
-
-    return write
+FULL = 1024
+"""The file size (bytes) at which the simulated disk is full: below every block and sample file."""
 
 
-def test_disk_full_while_checkpointing_keeps_previous_blocks(tmp_path, monkeypatch, reference):
-    monkeypatch.setattr(_io, "_write_all", _disk_full_on("block_000002"))
-    with pytest.raises(OSError, match="No space"):
-        _run(tmp_path)
+class _DiskFullAfter:
+    """``on_block`` hook that fills the disk (`file_size_limit`) once ``at`` blocks were checkpointed."""
+
+    def __init__(self, at, limit):
+        self.calls, self.at, self.limit = 0, at, limit
+
+    def __call__(self, part):
+        self.calls += 1
+        if self.calls == self.at:
+            self.limit(FULL)
+        return part
+
+
+def test_disk_full_while_checkpointing_keeps_previous_blocks(tmp_path, reference, file_size_limit):
+    with pytest.raises(OSError) as err:
+        _run(tmp_path, on_block=_DiskFullAfter(2, file_size_limit))
+    file_size_limit.lift()
+    assert err.value.errno == errno.EFBIG  # the kernel's, for a file that cannot grow
     assert sorted(p.name for p in tmp_path.iterdir() if p.name.startswith("block")) == [
         f"block_{0:06d}_{SMALL}.npz", f"block_{1:06d}_{SMALL}.npz"
     ]
-    assert not list(tmp_path.glob(".*.tmp"))
-    monkeypatch.setattr(_io, "_write_all", _REAL_WRITE)
+    assert not list(tmp_path.glob(".*.tmp"))  # the part of block 2 that was written is gone
     out = _run(tmp_path)
     _assert_equal(out, reference)
     assert out.resumed_blocks == 2
 
 
-def test_study_result_save_disk_full_leaves_previous_result(tmp_path, monkeypatch):
+def test_study_result_save_disk_full_leaves_previous_result(tmp_path, file_size_limit):
     res = monte_carlo.separation_study(SAT, _sampler(0.2), KEY, 300, progress=False)
     res.save(tmp_path)
     before = {p.name: p.read_bytes() for p in tmp_path.iterdir()}
     res2 = monte_carlo.separation_study(SAT, _sampler(0.1), KEY, 300, progress=False)
-    monkeypatch.setattr(_io, "_write_all", _disk_full_on("samples.npz"))
-    with pytest.raises(OSError, match="No space"):
+    file_size_limit(FULL)
+    with pytest.raises(OSError) as err:
         res2.save(tmp_path, force=True)
+    file_size_limit.lift()
+    assert err.value.errno == errno.EFBIG
     # The old samples are intact; the old summary (commit marker) was withdrawn first, so the
     # folder never pairs the old summary with other samples.
     assert (tmp_path / "samples.npz").read_bytes() == before["samples.npz"]
     assert not (tmp_path / "summary.json").exists()
     assert not list(tmp_path.glob(".*.tmp"))
-    monkeypatch.setattr(_io, "_write_all", _REAL_WRITE)
     res2.save(tmp_path)  # no force needed: the folder holds no committed result
     with np.load(tmp_path / "samples.npz") as data:
         np.testing.assert_array_equal(data["alpha_max"], res2.samples["alpha_max"])

@@ -1,7 +1,6 @@
 """The command line in-process (`cli.main`): one-line errors before any computation, safe outputs,
 resumed runs. Tiny n; the compiled block functions are shared by all tests of the module."""
 
-import errno
 import json
 import os
 import subprocess
@@ -12,7 +11,7 @@ import numpy as np
 import pytest
 
 import nanosat_jax
-from nanosat_jax import _io, cli
+from nanosat_jax import cli
 
 SMALL = "[study]\nn = 200\n"
 DESCENT = "[study]\nn = 40\n[descent]\nH_end_km = 370.0\ndH_km = 5.0\nreport_heights_km = [380.0, 375.0]\n"
@@ -100,7 +99,7 @@ def _summary(out):
     return json.loads((out / "summary.json").read_text())
 
 
-def test_separation_results_refusals_force_and_resume(tmp_path, capsys, monkeypatch):
+def test_separation_results_refusals_force_and_resume(tmp_path, capsys, file_size_limit):
     cfg = _config(tmp_path, SMALL)
     out = tmp_path / "sep"
     assert cli.main(["separation", "--config", cfg, "--out", str(out), "--quiet"]) == 0
@@ -119,18 +118,12 @@ def test_separation_results_refusals_force_and_resume(tmp_path, capsys, monkeypa
 
     # Disk full while writing the samples: an error line, the checkpoint intact, and the rerun
     # (no --force needed: nothing was committed) resumes to the same numbers.
-    real = _io._write_all
-
-    def full(path, f, data):
-        if path.name == "samples.npz":
-            raise OSError(errno.ENOSPC, "No space left on device")
-        return real(path, f, data)
-
-    monkeypatch.setattr(_io, "_write_all", full)
-    assert cli.main(["separation", "--config", cfg, "--out", str(out), "--quiet", "--force"]) == 2
-    assert "No space left" in _error_line(capsys)
+    file_size_limit(4096)  # below the samples file (800 samples), above what is written before it
+    code = cli.main(["separation", "--config", cfg, "--out", str(out), "--quiet", "--force"])
+    file_size_limit.lift()
+    assert code == 2
+    assert "File too large" in _error_line(capsys)
     assert not (out / "summary.json").exists()
-    monkeypatch.setattr(_io, "_write_all", real)
     assert cli.main(["separation", "--config", cfg, "--out", str(out), "--quiet"]) == 0
     with np.load(out / "samples.npz") as data:
         np.testing.assert_array_equal(data["alpha_max"], samples["alpha_max"])
