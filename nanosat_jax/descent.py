@@ -49,6 +49,8 @@ __all__ = [
     "ALPHA_MAX_CEILING",
     "CONVERGED_XTOL",
     "Coupling",
+    "EQ8_TRIPS",
+    "EQ8_XTOL",
     "alpha_max_at_altitude",
     "alpha_max_eq8",
     "alpha_max_path",
@@ -444,19 +446,29 @@ def planar_invariant(m: Float[ArrayLike, "..."], m1: Float[ArrayLike, "..."] | N
     return m * (rf - rd / 3.0)
 
 
+EQ8_TRIPS = 30
+"""Trips of eq. (8)'s exact inversion (bracketed Newton in k² ∈ [0, 1] from the series)."""
+EQ8_XTOL = 1e-13
+"""The exact inversion of eq. (8) has converged once its Newton step in k² is within this."""
+
+
 def alpha_max_eq8(
     alpha_max0: Float[ArrayLike, "..."],
     a0: Float[ArrayLike, "..."],
     a_new: Float[ArrayLike, "..."],
     variant: Literal["article", "series", "exact"] = "article",
-) -> Float[Array, "..."]:
+    *,
+    n_iter: int = EQ8_TRIPS,
+    return_converged: bool = False,
+) -> Float[Array, "..."] | tuple[Float[Array, "..."], Bool[Array, "..."]]:
     """Planar adiabatic α_max (rad) after a changes from a0 to a_new (s⁻², eq. 8).
 
     D = (E(k0) − k1₀² K(k0)) √(a0/a_new), k0 = sin(α_max0/2) (the corrected I0 of docs/physics.md).
     ``"article"``: α = 2 arcsin √(4D/π − 2D²/π² − D³/π³ − 2.5 D⁴/π⁴) as printed; ``"series"``: the
     exact series reversion (fourth coefficient 1.25); ``"exact"``: solves E(k) − k1²K(k) = D for
-    k² (bracketed Newton, implicit gradient). The arcsin argument is clipped to [0, 1]; D ≥ 1
-    (over the top) gives π.
+    k² (``n_iter`` bracketed Newton trips, implicit gradient). The arcsin argument is clipped to
+    [0, 1]; D ≥ 1 (over the top) gives π. ``return_converged``: also return whether the exact
+    inversion converged (its last Newton step within `EQ8_XTOL` in k²; always True for the series).
     """
     al0, a0, a_new = jnp.broadcast_arrays(*(jnp.asarray(v, jnp.float64) for v in (alpha_max0, a0, a_new)))
     sh, ch = sincos(0.5 * al0)
@@ -464,6 +476,7 @@ def alpha_max_eq8(
     x = D / jnp.pi
     c4 = 2.5 if variant == "article" else 1.25
     y = jnp.clip(4.0 * x - 2.0 * x**2 - x**3 - c4 * x**4, 0.0, 1.0)
+    converged = jnp.ones(y.shape, bool)
     if variant == "exact":
         Ds = jax.lax.stop_gradient(D)
 
@@ -471,9 +484,12 @@ def alpha_max_eq8(
             p, dp = jax.jvp(planar_invariant, (mm,), (jnp.ones_like(mm),))
             return p - Ds, dp
 
-        root = bracketed_root(resid, y, jnp.zeros_like(y), jnp.ones_like(y), n_iter=30)
+        root = bracketed_root(resid, y, jnp.zeros_like(y), jnp.ones_like(y), n_iter=n_iter, report_xtol=EQ8_XTOL)
         mm = root.value
         _, dp = resid(mm)
         y = jnp.clip(mm - safe_div(planar_invariant(mm) - D, jax.lax.stop_gradient(dp)), 0.0, 1.0)
+        over = Ds >= 1.0
         y = jnp.where(D >= 1.0, 1.0, y)
-    return 2.0 * jnp.arcsin(jnp.sqrt(y))
+        converged = root.converged | over
+    alpha = 2.0 * jnp.arcsin(jnp.sqrt(y))
+    return (alpha, converged) if return_converged else alpha

@@ -180,3 +180,35 @@ def test_bad_arguments_raise():
         descent.mean_swing(osc, "drag", SAT.ballistic_coeffs)
     with pytest.raises(ValueError, match="substeps"):
         descent.alpha_max_path(0.5, 0.0, 0.0, A_PATH, "article", substeps=0)
+
+
+def _mp_eq8_exact(al0, ratio):
+    """α_max (rad) with E(k) − (1 − k²) K(k) = (that at sin(al0/2)) √ratio (mpmath; π over the top)."""
+    import mpmath as mp
+
+    with mp.workdps(30):
+        inv = lambda m: mp.ellipe(m) - (1 - m) * mp.ellipk(m)  # noqa: E731
+        D = inv(mp.sin(mp.mpf(al0) / 2) ** 2) * mp.sqrt(mp.mpf(ratio))
+        if D >= 1:
+            return float(mp.pi)
+        lo, hi = mp.mpf(0), mp.mpf(1)  # inv rises from 0 to 1 on [0, 1]
+        for _ in range(80):
+            mid = (lo + hi) / 2
+            lo, hi = (mid, hi) if inv(mid) < D else (lo, mid)
+        return float(2 * mp.asin(mp.sqrt((lo + hi) / 2)))
+
+
+def test_eq8_exact_inversion_against_mpmath_and_its_flag():
+    """Eq. (8) inverted exactly agrees with mpmath (planar invariant, from 1° to 178° and |a|
+    changing 30× either way); cut to one trip, every inversion left off is flagged."""
+    rng = np.random.default_rng(4)
+    al0 = rng.uniform(np.deg2rad(1.0), np.deg2rad(178.0), 60)
+    ratio = 10.0 ** rng.uniform(-1.5, 1.5, 60)  # a0/a_new
+    ref = np.array([_mp_eq8_exact(a, r) for a, r in zip(al0, ratio)])
+    solve = jax.jit(lambda n: alpha_max_eq8(al0, -ratio, -1.0, "exact", n_iter=n, return_converged=True), static_argnums=0)
+    alpha, ok = map(np.asarray, solve(descent.EQ8_TRIPS))
+    assert ok.all()
+    np.testing.assert_allclose(alpha, ref, rtol=0, atol=1e-11)
+    alpha1, ok1 = map(np.asarray, solve(1))
+    off = np.abs(alpha1 - ref) > 1e-11
+    assert off.sum() >= 5 and not np.any(off & ok1)  # one trip leaves some off; each is flagged
