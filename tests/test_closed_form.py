@@ -17,6 +17,7 @@ from scipy.optimize import brentq
 from nanosat_jax import closed_form as av, descent
 from nanosat_jax.closed_form import Oscillation, action as cf_action
 from nanosat_jax.elliptic import ellippi_article
+from mp_reference import polyroots, polyval
 
 
 # ----------------------------------------------------------------------------- reference
@@ -515,17 +516,17 @@ def _exact_cubic(state):
     G = r * u0 + W * s0
     E = (D * D + W * W + r * r) / 2 + a * u0
     f = [2 * a, -2 * E, -2 * a + 2 * r * G, 2 * E - r * r - G * G]  # f(u), highest power first
-    F = [mpmath.polyval(f, u0), mpmath.polyval([6 * a, -4 * E, -2 * a + 2 * r * G], u0), 6 * a * u0 - 2 * E, 2 * a]
-    x0, x1, x2 = sorted(mpmath.re(z) for z in mpmath.polyroots(f, maxsteps=400, extraprec=400))
+    F = [polyval(f, u0), polyval([6 * a, -4 * E, -2 * a + 2 * r * G], u0), 6 * a * u0 - 2 * E, 2 * a]
+    x0, x1, x2 = sorted(mpmath.re(z) for z in polyroots(f, maxsteps=400, extraprec=400))
     args = [F, E - a, E + a, 1 - u0, 1 + u0, r - G, r + G, 4 * (E - a) - 2 * r * G, 4 * (E + a) + 2 * r * G]
 
     def cond(x):
         """ε Σ|c_i||d|^i / |f′(x)| over the expansions about u0 and about ±1: the error a few-ulp
         perturbation of the coefficients makes in the root x (absolute, in u)."""
-        dfdx = abs(mpmath.polyval([6 * a, -4 * E, -2 * a + 2 * r * G], x))
+        dfdx = abs(polyval([6 * a, -4 * E, -2 * a + 2 * r * G], x))
         s = sum(abs(Fi) * abs(x - u0) ** i for i, Fi in enumerate(F))
         for pole in (1, -1):
-            cp = [mpmath.polyval(f, pole), mpmath.polyval([6 * a, -4 * E, -2 * a + 2 * r * G], pole),
+            cp = [polyval(f, pole), polyval([6 * a, -4 * E, -2 * a + 2 * r * G], pole),
                   6 * a * pole - 2 * E, 2 * a]
             s += sum(abs(ci) * abs(x - pole) ** i for i, ci in enumerate(cp))
         return float(np.finfo(float).eps * s / dfdx) if dfdx else np.inf

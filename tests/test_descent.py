@@ -13,6 +13,7 @@ from nanosat_jax import descent, monte_carlo, sampling
 from nanosat_jax.atmosphere import USSA76
 from nanosat_jax.ballistic import CosSeries
 from nanosat_jax.closed_form import Oscillation
+from mp_reference import polyroots
 from nanosat_jax.descent import alpha_max_eq8, at_altitude
 from nanosat_jax.presets import samsat_qb50_like
 
@@ -97,7 +98,7 @@ def _mp_action(alpha_max, R, G, a):
         E = a * x1 + (R * R + G * G - 2 * R * G * x1) / (2 * (1 - x1 * x1))
         f = lambda u: 2 * (E - a * u) * (1 - u * u) - (R * R + G * G - 2 * R * G * u)  # noqa: E731
         # f(u) = 2a u³ − 2E u² + 2(RG − a) u + 2E − R² − G²; x2 is its next root above x1
-        roots = mp.polyroots([2 * a, -2 * E, 2 * (R * G - a), 2 * E - R * R - G * G], maxsteps=200, extraprec=60)
+        roots = polyroots([2 * a, -2 * E, 2 * (R * G - a), 2 * E - R * R - G * G], maxsteps=200, extraprec=60)
         x2 = min((mp.re(r) for r in roots if abs(mp.im(r)) < 1e-20 and mp.re(r) > x1 + mp.mpf(10) ** -25), key=lambda r: r)
         return float(mp.quad(lambda u: mp.sqrt(max(f(u), 0)) / (1 - u * u), [x1, (x1 + x2) / 2, x2]))
 

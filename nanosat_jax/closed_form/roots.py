@@ -208,10 +208,9 @@ def libration_roots(
     w0p = safe_div(rpg**2, 2.0 * a * jnp.where(prod, w1 * w2, 1.0))
     w0 = jnp.where(prod, jnp.minimum(w0p, 0.0), w0)
     # Each searched root in the expansions it was computed in (d1, d2 about c; w1 in w; v2 in v),
-    # and w0 where it was polished in w. The product form is no search, and w0 from it need not
-    # satisfy cw to rounding: R + G enters cw[0] and w0p through copies of its computation that
-    # XLA may fuse (and round, with or without FMA) separately, and near G = −R it is the
-    # difference of two terms (hundreds of ulps between the copies were seen).
+    # and w0 where it was polished in w. The product form is no search: w0 from it is as accurate
+    # as w1, w2 and R + G are; how well it satisfies cw (whose linear coefficient rounds apart
+    # from w1 w2) is not a question of convergence.
     converged = ~feasible | (_is_root(cdn, d1) & _is_root(cdn, d2) & _is_root(cw, w1) & _is_root(cv, v2)
                              & (prod | _is_root(cw, w0)))
     return (*materialize(amp, v2, w1, w0), converged)
