@@ -488,8 +488,8 @@ def alpha_max_eq8(
         mm = root.value
         _, dp = resid(mm)
         y = jnp.clip(mm - safe_div(planar_invariant(mm) - D, jax.lax.stop_gradient(dp)), 0.0, 1.0)
-        over = Ds >= 1.0
-        y = jnp.where(D >= 1.0, 1.0, y)
+        over = D >= 1.0
+        y = jnp.where(over, 1.0, y)
         converged = root.converged | over
     alpha = 2.0 * jnp.arcsin(jnp.sqrt(y))
     return (alpha, converged) if return_converged else alpha

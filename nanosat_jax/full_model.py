@@ -463,8 +463,9 @@ def separation_outputs(
         ``alpha_max``, ``alpha_min``, ``beta_bar`` over the horizon; ``osculating_alpha_max``, the
         closed-form α_max of the osculating (R, G, E) at the end of the horizon (`handover`);
         ``R``, ``G`` (rad/s) and ``E`` (s⁻²) of that state; ``stabilized``: the osculating
-        oscillation stays below 180°; ``converged``: its roots (`Oscillation.converged`); ``jacobi_drift``, the change of the Jacobi integral over
-        the horizon relative to |a| + ω·Jω (an accuracy check); ``steps``.
+        oscillation stays below 180°; ``converged``: its roots (`Oscillation.converged`);
+        ``jacobi_drift``, the change of the Jacobi integral over the horizon relative to
+        |a| + ω·Jω (an accuracy check); ``steps``.
     """
     _checks.require_x64("full_model.separation_outputs")
     _checks.check_float64("full_model.separation_outputs: inputs", (satellite, states))

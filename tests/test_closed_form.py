@@ -516,19 +516,17 @@ def _exact_cubic(state):
     G = r * u0 + W * s0
     E = (D * D + W * W + r * r) / 2 + a * u0
     f = [2 * a, -2 * E, -2 * a + 2 * r * G, 2 * E - r * r - G * G]  # f(u), highest power first
-    F = [polyval(f, u0), polyval([6 * a, -4 * E, -2 * a + 2 * r * G], u0), 6 * a * u0 - 2 * E, 2 * a]
+    df = [6 * a, -4 * E, -2 * a + 2 * r * G]  # f′(u)
+    expand = lambda c: [polyval(f, c), polyval(df, c), 6 * a * c - 2 * E, 2 * a]  # noqa: E731  f(c + d) in d
+    F = expand(u0)
     x0, x1, x2 = sorted(mpmath.re(z) for z in polyroots(f, maxsteps=400, extraprec=400))
     args = [F, E - a, E + a, 1 - u0, 1 + u0, r - G, r + G, 4 * (E - a) - 2 * r * G, 4 * (E + a) + 2 * r * G]
 
     def cond(x):
         """ε Σ|c_i||d|^i / |f′(x)| over the expansions about u0 and about ±1: the error a few-ulp
         perturbation of the coefficients makes in the root x (absolute, in u)."""
-        dfdx = abs(polyval([6 * a, -4 * E, -2 * a + 2 * r * G], x))
-        s = sum(abs(Fi) * abs(x - u0) ** i for i, Fi in enumerate(F))
-        for pole in (1, -1):
-            cp = [polyval(f, pole), polyval([6 * a, -4 * E, -2 * a + 2 * r * G], pole),
-                  6 * a * pole - 2 * E, 2 * a]
-            s += sum(abs(ci) * abs(x - pole) ** i for i, ci in enumerate(cp))
+        dfdx = abs(polyval(df, x))
+        s = sum(sum(abs(ci) * abs(x - c) ** i for i, ci in enumerate(expand(c))) for c in (u0, 1, -1))
         return float(np.finfo(float).eps * s / dfdx) if dfdx else np.inf
 
     ref = (float(x2 - x1), float(1 - x2), float(1 + x1))
