@@ -211,12 +211,19 @@ def _progress(total: int, enabled: bool, desc: str):
 
 
 @eqx.filter_jit
-def _evaluate(fn, states, args, outputs=None, shard=False):
-    # ``fn`` is a module-level function (static, hashed by identity) and ``args`` a pytree, so
-    # studies that differ only in array values (σ, satellite, altitude grid) share one compilation.
+def _evaluate_block(fn, sampler, key, block, padded, args, outputs=None, shard=False):
+    # One program per block: the draws of block ``block`` (`sample_block`: BLOCK of them, so a
+    # block's draws do not depend on n), their first ``padded`` rows, and ``fn`` on them. The
+    # rows past the block's n are further draws of the same block, evaluated and dropped by the
+    # caller; sampling inside the program lets XLA skip draws ``fn`` does not read (ψ0 in the
+    # closed form). ``fn`` is a module-level function (static, hashed by identity) and ``args``
+    # a pytree, so studies that differ only in array values (σ, satellite, altitude grid) share
+    # one compilation; ``block`` is traced, so every block of a study shares it too.
     # ``outputs`` (static): the names to return; XLA then drops the work of the others.
     # ``shard``: each local device runs ``fn`` on its share of the block (every block function
     # maps samples independently).
+    states = jax.tree.map(lambda x: x[:padded], sampler.sample(jax.random.fold_in(key, block), BLOCK))
+
     def run(states, args):
         out = fn(args[0], states, *args[1:])
         return out if outputs is None else {k: v for k, v in out.items() if k in outputs}
@@ -343,13 +350,11 @@ def run_chunks(
             if part is not None:
                 resumed += 1
             else:
-                states = sample_block(sampler, key, block, size)
-                states = _pad(states, _padded_size(size, 1 if mesh is None else mesh.devices.size, min_batch))
-                if mesh is not None:
-                    spec = jax.sharding.NamedSharding(mesh, jax.sharding.PartitionSpec(AXIS))
-                    states = jax.device_put(states, spec)
+                padded = _padded_size(size, 1 if mesh is None else mesh.devices.size, min_batch)
                 wanted = None if outputs is None or store is not None else tuple(sorted(outputs))
-                part = jax.tree.map(lambda x: np.asarray(x)[:size], _evaluate(fn, states, args, wanted, mesh is not None))
+                part = _evaluate_block(fn, sampler, key, jnp.asarray(block, jnp.uint32), padded, args, wanted,
+                                       mesh is not None)
+                part = jax.tree.map(lambda x: np.asarray(x)[:size], part)
                 for name, value in part.items():
                     if np.issubdtype(value.dtype, np.floating) and np.isnan(value).any():
                         raise ValueError(

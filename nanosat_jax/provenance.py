@@ -1,6 +1,7 @@
 """What every saved result carries: inputs, versions, commit, models (JSON-serialisable)."""
 
 import datetime
+import functools
 import importlib.metadata
 import platform
 import subprocess
@@ -26,13 +27,17 @@ _PACKAGE_DIR = Path(__file__).resolve().parent
 
 def versions(packages: Sequence[str] = PACKAGES) -> dict:
     """{distribution: version or None} for ``packages``."""
-    out = {}
-    for name in packages:
-        try:
-            out[name] = importlib.metadata.version(name)
-        except importlib.metadata.PackageNotFoundError:
-            out[name] = None
-    return out
+    return {name: _version(name) for name in packages}
+
+
+@functools.cache
+def _version(name: str) -> str | None:
+    # Once per process: the code a process runs is what it imported, whatever is installed later;
+    # reading the metadata of 11 distributions costs ~20 ms, a sixth of a 10⁶-sample study.
+    try:
+        return importlib.metadata.version(name)
+    except importlib.metadata.PackageNotFoundError:
+        return None
 
 
 def _git(*args) -> str | None:
