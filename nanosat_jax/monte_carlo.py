@@ -24,7 +24,7 @@ import sys
 import warnings
 from pathlib import Path
 from collections.abc import Sequence
-from typing import TYPE_CHECKING, Callable
+from typing import TYPE_CHECKING, Any, Callable
 
 import equinox as eqx
 import jax
@@ -211,24 +211,35 @@ def _progress(total: int, enabled: bool, desc: str):
 
 
 @eqx.filter_jit
-def _evaluate_block(fn, sampler, key, block, padded, args, outputs=None, shard=False):
+def _evaluate_block(fn, sampler, key, block, padded, size, args, outputs=None, shard=False, reduce=None, transfer=None):
     # One program per block: the draws of block ``block`` (`sample_block`: BLOCK of them, so a
     # block's draws do not depend on n), their first ``padded`` rows, and ``fn`` on them. The
-    # rows past the block's n are further draws of the same block, evaluated and dropped by the
-    # caller; sampling inside the program lets XLA skip draws ``fn`` does not read (ψ0 in the
-    # closed form). ``fn`` is a module-level function (static, hashed by identity) and ``args``
-    # a pytree, so studies that differ only in array values (σ, satellite, altitude grid) share
-    # one compilation; ``block`` is traced, so every block of a study shares it too.
-    # ``outputs`` (static): the names to return; XLA then drops the work of the others.
+    # rows past the block's ``size`` are further draws of the same block, evaluated and left out
+    # of every count; sampling inside the program lets XLA skip draws ``fn`` does not read (ψ0
+    # in the closed form). ``fn`` is a module-level function (static, hashed by identity) and
+    # ``args`` a pytree, so studies that differ only in array values (σ, satellite, altitude
+    # grid) share one compilation; ``block`` and ``size`` are traced, so a study's blocks share it.
+    # ``outputs`` (static): the names to compute; XLA then drops the work of the others.
     # ``shard``: each local device runs ``fn`` on its share of the block (every block function
-    # maps samples independently).
+    # maps samples independently). Returns (the ``transfer`` outputs (None: all), the number of
+    # valid rows with a NaN in each floating output, ``reduce(outputs, valid)`` or None): a
+    # study that streams its statistics by ``reduce`` moves only what it keeps off the device.
     states = jax.tree.map(lambda x: x[:padded], sampler.sample(jax.random.fold_in(key, block), BLOCK))
 
     def run(states, args):
         out = fn(args[0], states, *args[1:])
         return out if outputs is None else {k: v for k, v in out.items() if k in outputs}
 
-    return split_batch(run, states, args) if shard else run(states, args)
+    out = split_batch(run, states, args) if shard else run(states, args)
+    valid = jnp.arange(padded) < size
+    nan = {k: jnp.sum(valid & jnp.isnan(v).reshape(padded, -1).any(axis=1))
+           for k, v in out.items() if jnp.issubdtype(v.dtype, jnp.floating)}
+    kept = out if transfer is None else {k: out[k] for k in transfer if k in out}
+    return kept, nan, None if reduce is None else reduce(out, valid)
+
+
+_reduce_loaded = eqx.filter_jit(lambda reduce, part: reduce(part, jnp.ones(jax.tree.leaves(part)[0].shape[:1], bool)))
+"""``reduce`` of a block loaded from a checkpoint (all its rows valid)."""
 
 
 MAX_SAMPLES = 100_000_000
@@ -282,6 +293,8 @@ def run_chunks(
     on_block: Callable[[dict[str, np.ndarray]], dict[str, np.ndarray]] | None = None,
     outputs: tuple[str, ...] | None = None,
     min_batch: int = MIN_BATCH,
+    reduce: Callable[[dict, jax.Array], Any] | None = None,
+    keep: tuple[str, ...] | None = None,
 ) -> dict[str, np.ndarray] | None:
     """Evaluate ``fn(args[0], states, *args[1:])`` block by block over n samples; concatenate.
 
@@ -291,7 +304,10 @@ def run_chunks(
     smallest padded batch (the full model pads to its lanes instead: every padded trajectory is
     integrated). ``outputs``: the names
     of ``fn``'s outputs to compute (default all; ignored with a ``checkpoint_dir``, whose blocks
-    always hold every output).
+    always hold every output). ``reduce``: a function of (a block's outputs, which rows are
+    valid) run inside the block's program (an `eqx.Module` or module-level function); its result,
+    as numpy, is passed to ``on_block`` as ``on_block(part, reduced)``, and only the outputs named
+    in ``keep`` (None: all) leave the device.
 
     With ``checkpoint_dir`` each finished block is saved there (atomically, with a checksum) and
     reused on a rerun, so an interrupted study resumes to the identical result. The folder is
@@ -346,26 +362,31 @@ def run_chunks(
             if worker is not None and block % worker[1] != worker[0]:
                 continue
             size = min(BLOCK, n - block * BLOCK)
+            reduced = None
             part = store.load(block, size) if store is not None else None
             if part is not None:
                 resumed += 1
             else:
                 padded = _padded_size(size, 1 if mesh is None else mesh.devices.size, min_batch)
                 wanted = None if outputs is None or store is not None else tuple(sorted(outputs))
-                part = _evaluate_block(fn, sampler, key, jnp.asarray(block, jnp.uint32), padded, args, wanted,
-                                       mesh is not None)
+                transfer = None if reduce is None or store is not None or keep is None else tuple(sorted(keep))
+                part, nan, reduced = _evaluate_block(fn, sampler, key, jnp.asarray(block, jnp.uint32), padded,
+                                                     jnp.asarray(size), args, wanted, mesh is not None, reduce, transfer)
                 part = jax.tree.map(lambda x: np.asarray(x)[:size], part)
-                for name, value in part.items():
-                    if np.issubdtype(value.dtype, np.floating) and np.isnan(value).any():
+                for name, count in nan.items():
+                    if int(count):
                         raise ValueError(
-                            f"{fn.__name__}: output {name!r} is NaN for {int(np.isnan(value).any(axis=tuple(range(1, value.ndim))).sum())} "
+                            f"{fn.__name__}: output {name!r} is NaN for {int(count)} "
                             f"of the {size} samples of block {block}: an input (atmosphere, satellite, sampler) is "
                             "outside the models' domain"
                         )
                 if store is not None:
                     store.save(block, size, part)
             if worker is None:
-                part = part if on_block is None else on_block(part)
+                if reduce is not None:
+                    reduced = jax.tree.map(np.asarray, _reduce_loaded(reduce, part) if reduced is None else reduced)
+                    part = {k: part[k] for k in (part if keep is None else keep) if k in part}
+                part = part if on_block is None else on_block(part) if reduce is None else on_block(part, reduced)
                 if out is None:
                     need = sum(v[:1].nbytes for v in part.values()) * n
                     mem = _memory_bytes()
@@ -531,6 +552,25 @@ def _check_keep(where: str, keep) -> tuple[str, ...] | None:
     return tuple(keep)
 
 
+class _SeparationStatistics(eqx.Module):
+    """A separation block's streamed statistics, computed inside its program (`run_chunks`'
+    ``reduce``): `statistics.block_statistics` of α_max (deg) and β̄, and the counts of the
+    summary. Only valid rows count."""
+
+    alpha_grid: statistics.HistogramGrid = eqx.field(static=True)
+    beta_grid: statistics.HistogramGrid = eqx.field(static=True)
+    limits: Float[Array, " k"] = eqx.field(converter=jnp.asarray)  # rad
+
+    def __call__(self, out: dict, valid: jax.Array) -> dict:
+        return {
+            "alpha_max": statistics.block_statistics(jnp.rad2deg(out["alpha_max"]), valid, self.alpha_grid),
+            "beta_bar": statistics.block_statistics(out["beta_bar"], valid, self.beta_grid),
+            "not_stabilized": jnp.sum(valid & ~out["stabilized"]),
+            "above": jnp.sum(valid[:, None] & (out["alpha_max"][:, None] > self.limits), axis=0),
+            "unconverged": jnp.sum(valid & ~out["converged"]),
+        }
+
+
 class _Keep:
     """``on_block`` of a study: streams the block into ``stream(part)`` and returns the kept
     outputs (all for ``keep=None``); an unknown name is refused at the first block."""
@@ -538,8 +578,8 @@ class _Keep:
     def __init__(self, where, keep, stream):
         self.where, self.keep, self.stream, self.checked = where, keep, stream, False
 
-    def __call__(self, part):
-        part = self.stream(part)
+    def __call__(self, part, *reduced):
+        part = self.stream(part, *reduced)
         if self.keep is None:
             return part
         if not self.checked:
@@ -594,7 +634,8 @@ def separation_study(
     stabilized (α reaches 180°; for the full model, of the osculating oscillation at the end of the
     horizon) and ``validity``: |a|/n² at H, with a warning where the closed form is run below
     `validity.MIN_RATIO`. Under the full model α_max is the maximum over the horizon and β̄ the time
-    average over it. The statistics are streamed over the blocks (`statistics.StreamingSummary`):
+    average over it. Each block's statistics are computed inside its program
+    (`statistics.block_statistics`) and merged over the blocks (`statistics.StreamingSummary`):
     moments, min/max and probabilities exact; percentiles exact for kept outputs, otherwise from
     histograms on `ALPHA_GRID` and `beta_grid` (within half a bin); each summary's ``method`` says
     which.
@@ -617,18 +658,18 @@ def separation_study(
     limits = np.deg2rad(np.asarray(alpha_limits_deg, dtype=np.float64))
     counts = {"not_stabilized": 0, "above": np.zeros(limits.size, np.int64), "unconverged": 0}
 
-    def stream(part):
-        counts["unconverged"] += int(np.count_nonzero(~part["converged"]))
-        alpha.add(np.rad2deg(part["alpha_max"]))
-        beta.add(part["beta_bar"])
-        counts["not_stabilized"] += int(np.count_nonzero(~part["stabilized"]))
-        counts["above"] += np.count_nonzero(part["alpha_max"][:, None] > limits, axis=0)
+    def stream(part, reduced):
+        alpha.merge(reduced["alpha_max"])
+        beta.merge(reduced["beta_bar"])
+        counts["above"] += reduced["above"]
+        counts["not_stabilized"] += int(reduced["not_stabilized"])
+        counts["unconverged"] += int(reduced["unconverged"])
         return part
 
     needed = None if keep is None else ("alpha_max", "beta_bar", "stabilized", "converged", *keep)
     samples = run_chunks(fn, args, sampler, key, n, progress, checkpoint_dir, worker=worker, max_samples=max_samples,
                          on_block=_Keep("separation_study", keep, stream), outputs=needed,
-                         min_batch=_min_batch(full))
+                         min_batch=_min_batch(full), reduce=_SeparationStatistics(alpha.grid, beta.grid, limits), keep=keep)
     if samples is None:
         return None
     kept = lambda name: samples.get(name)  # noqa: E731

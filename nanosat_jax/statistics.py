@@ -16,6 +16,7 @@ import numpy as np
 from jaxtyping import ArrayLike
 
 __all__ = [
+    "block_statistics",
     "ecdf",
     "histogram_density",
     "HistogramGrid",
@@ -136,15 +137,20 @@ class HistogramGrid:
 
     def index(self, x: np.ndarray) -> tuple[np.ndarray, int]:
         """Bin of every value (clipped to the grid) and how many values lie outside it."""
-        x = np.asarray(x, dtype=np.float64)
+        j, outside = self._bins(np.asarray(x, dtype=np.float64), np)
+        return j, int(np.count_nonzero(outside))
+
+    def _bins(self, x, xp):
+        """(bin of every finite value, clipped to the grid; is it outside the grid), in the array
+        namespace ``xp`` (numpy, or jax.numpy inside a compiled block)."""
         if self.kind == "linear":
-            raw = np.floor((x - self.lo) / self.step)
-            outside = int(np.count_nonzero((x < self.lo) | (x > self.hi)))
+            raw = xp.floor((x - self.lo) / self.step)
+            outside = (x < self.lo) | (x > self.hi)
         else:
             with np.errstate(divide="ignore", invalid="ignore"):
-                raw = np.where(x < self.lo, 0.0, 1.0 + np.floor(np.log(np.maximum(x, self.lo) / self.lo) / math.log(self.step)))
-            outside = int(np.count_nonzero((x < 0) | (x > self.hi)))
-        return np.clip(raw, 0, self.bins - 1).astype(np.int64), outside
+                raw = xp.where(x < self.lo, 0.0, 1.0 + xp.floor(xp.log(xp.maximum(x, self.lo) / self.lo) / math.log(self.step)))
+            outside = (x < 0) | (x > self.hi)
+        return xp.clip(xp.where(xp.isfinite(raw), raw, 0.0), 0, self.bins - 1).astype(xp.int64), outside
 
     def bounds(self, j: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Lower and upper edges of bins ``j``."""
@@ -179,6 +185,38 @@ def _merge_moments(a, b):
     return n, mean, m2, m3, m4
 
 
+def block_statistics(x: ArrayLike, valid: ArrayLike | None = None, grid: HistogramGrid | None = None) -> dict:
+    """What `StreamingSummary.merge` needs of one block ``x`` (n, *shape): the number of rows, the
+    finite count, mean and central moment sums M2…M4, min and max of each column and, with a
+    ``grid``, the histogram of the finite values and how many lie outside it. Only the rows where
+    ``valid`` (n,) is true count. Numpy arrays in, numpy out; JAX arrays (also traced, inside a
+    compiled block) in, JAX out."""
+    import jax
+    import jax.numpy as jnp
+
+    xp = jnp if isinstance(x, jax.Array) else np
+    x = xp.asarray(x, dtype=xp.float64)
+    rows = xp.ones(x.shape[:1], bool) if valid is None else xp.asarray(valid, bool)
+    ok = xp.isfinite(x) & rows.reshape(rows.shape + (1,) * (x.ndim - 1))
+    nb = ok.sum(axis=0).astype(xp.float64)
+    mean = xp.where(ok, x, 0.0).sum(axis=0) / xp.where(nb > 0, nb, 1.0)
+    d = xp.where(ok, x - mean, 0.0)
+    d2 = d * d
+    out = {"count": rows.sum(), "finite": nb, "mean": mean, "m2": d2.sum(axis=0), "m3": (d2 * d).sum(axis=0),
+           "m4": (d2 * d2).sum(axis=0), "min": xp.min(xp.where(ok, x, xp.inf), axis=0, initial=xp.inf),
+           "max": xp.max(xp.where(ok, x, -xp.inf), axis=0, initial=-xp.inf)}
+    if grid is not None:
+        if x.ndim != 1:
+            raise ValueError(f"block_statistics: a histogram needs scalar samples (shape (n,)), got {x.shape}")
+        j, outside = grid._bins(x, xp)
+        if xp is np:
+            out["histogram"] = np.bincount(j[ok], minlength=grid.bins).astype(np.int64)
+        else:
+            out["histogram"] = jnp.zeros(grid.bins, jnp.int64).at[j].add(ok.astype(jnp.int64))
+        out["outside"] = (outside & ok).sum()
+    return out
+
+
 class StreamingSummary:
     """The statistics of `summarize`, accumulated block by block in memory independent of the count.
 
@@ -199,27 +237,24 @@ class StreamingSummary:
         self.outside = 0
 
     def add(self, x: ArrayLike) -> None:
+        """Add a block ``x`` of shape (n, *shape)."""
         x = np.asarray(x, dtype=np.float64)
         if x.shape[1:] != self.shape:
             raise ValueError(f"StreamingSummary.add: block of shape {x.shape}, expected (n, *{self.shape})")
-        self.count += x.shape[0]
-        ok = np.isfinite(x)
-        if not ok.all():
-            x = np.where(ok, x, np.nan)
-        nb = ok.sum(axis=0).astype(np.float64)
-        with np.errstate(invalid="ignore", divide="ignore"):
-            mb = np.where(nb > 0, np.nansum(x, axis=0) / np.where(nb > 0, nb, 1.0), 0.0)
-            d = np.where(ok, x - mb, 0.0)
-        d2 = d * d
-        block = (nb, mb, d2.sum(axis=0), (d2 * d).sum(axis=0), (d2 * d2).sum(axis=0))
-        self._moments = _merge_moments(self._moments, block)
-        if ok.any():
-            self.min = np.fmin(self.min, np.nanmin(x, axis=0, initial=np.inf))
-            self.max = np.fmax(self.max, np.nanmax(x, axis=0, initial=-np.inf))
+        self.merge(block_statistics(x, grid=self.grid))
+
+    def merge(self, block: dict) -> None:
+        """Add a block summarized by `block_statistics` (with this summary's grid), e.g. inside a
+        compiled study block, so that only these few numbers leave it."""
+        block = {k: np.asarray(v) for k, v in block.items()}
+        if block["mean"].shape != self.shape or ("histogram" in block) != (self.histogram is not None):
+            raise ValueError("StreamingSummary.merge: the block statistics are of another shape or grid")
+        self.count += int(block["count"])
+        self._moments = _merge_moments(self._moments, tuple(block[k] for k in ("finite", "mean", "m2", "m3", "m4")))
+        self.min, self.max = np.fmin(self.min, block["min"]), np.fmax(self.max, block["max"])
         if self.histogram is not None:
-            j, outside = self.grid.index(x[ok])
-            self.histogram += np.bincount(j, minlength=self.grid.bins)
-            self.outside += outside
+            self.histogram += block["histogram"]
+            self.outside += int(block["outside"])
 
     @property
     def finite(self) -> np.ndarray | float:
