@@ -130,6 +130,9 @@ def main():
             "samples, H* estimators 1000 draws (H = 300 km, H* = 230 km), full_model.run 16 states.\n")
     table = "\n".join(lines)
     print(table + note)
+    if args.only or args.modes != p.get_default("modes"):
+        print("partial run (--only or --modes): benchmarks/results/compile.md and compile.json kept as they were")
+        return
     out = root / "benchmarks" / "results" / "compile.md"
     out.write_text("# First-call (compile) times of the public entry points\n\n"
                    "`python benchmarks/bench_compile.py`: each entry point in fresh processes, cache off, cold (empty "
