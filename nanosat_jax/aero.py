@@ -50,7 +50,7 @@ algebraically (error ~1e-5 relative at the defaults).
 **Fits and tables** (`summarize`): eq. (3) β(α) ≈ Σ a_σi cosⁱα by `fit_cos_series`, m(α) ≈
 m0 sin α by `fit_sin`, both with their max errors; the small-α slope `restoring_slope`; the
 small-α centre of pressure and static margin. `ballistic_coefficient(geometry, α)` is the exact
-φ-averaged β(α) at any α, for the averaging core's quadrature; `roll_tables` gives the φ-averaged
+φ-averaged β(α) at any α, for the closed form's quadrature; `roll_tables` gives the φ-averaged
 C_xa, m and ∂m/∂x_cm that all of them are built on. Everything is pure JAX: `jax.grad`
 reaches the builder parameters of `geometry` (panel sizes, cant, centre-of-mass position).
 
@@ -517,7 +517,7 @@ def roll_averaged(
 def ballistic_coefficient(
     geometry: Geometry, alpha: Float[ArrayLike, "..."], flow: FlowModel = FlowModel()
 ) -> Float[Array, "..."]:
-    """Exact φ-averaged β(α) = C_xa S / m, m²/kg (the tabulated input of the averaging core)."""
+    """Exact φ-averaged β(α) = C_xa S / m, m²/kg (the tabulated input of the closed form)."""
     return roll_averaged(geometry, alpha, flow)[0] * geometry.ref_area / geometry.mass
 
 
