@@ -638,7 +638,9 @@ def separation_study(
     (`statistics.block_statistics`) and merged over the blocks (`statistics.StreamingSummary`):
     moments, min/max and probabilities exact; percentiles exact for kept outputs, otherwise from
     histograms on `ALPHA_GRID` and `beta_grid` (within half a bin); each summary's ``method`` says
-    which.
+    which. α reaches 180° only over the top in a plane or where G = −R: for rates drawn in three
+    dimensions a set of measure zero, so the fraction not stabilized is 0 even where α_max comes
+    within a degree of 180°; P(α_max > limit) measures how far from the flow the draws swing.
     """
     atmosphere = USSA76() if atmosphere is None else atmosphere
     keep = _check_keep("separation_study", keep)
