@@ -24,7 +24,10 @@
 5. ``--descent-only``: `descent_study` of ``--descent`` samples 380 → 230 km on the 2 km grid (issue
    #15's case: ≤ 2 s after compilation for 10⁴), first and second call, alone, on the devices JAX
    has (``XLA_FLAGS=--xla_force_host_platform_device_count=2``: one per core, each running its
-   share of every block; the JSON's name then says so).
+   share of every block; the JSON's name then says so), and against its core:
+   ``equinox.filter_jit(monte_carlo.descent_outputs)`` on the study's own draws and grid, on one
+   device (interleaved, best of three; the same-machine ratio issue #15 asks ≥ 0.5× of, meaningful
+   with one device: with several the study has them all and the core one).
 Writes benchmarks/results/bench_monte_carlo.json (``--ratio-only``: bench_study_vs_core.json,
 ``--descent-only``: bench_descent_study.json).
 
@@ -139,6 +142,31 @@ def study_vs_core(sat, smp, key, n, H=380e3):
     return result
 
 
+def descent_vs_core(sat, smp, key, n, heights):
+    """Seconds of descent_study and of the jitted core (`descent_outputs`) on the same draws and grid."""
+    import equinox as eqx
+
+    atm = nj.USSA76()
+    if n > monte_carlo.BLOCK:
+        raise ValueError(f"--descent {n}: the core comparison takes one block (≤ {monte_carlo.BLOCK})")
+    states = jax.block_until_ready(monte_carlo.sample_block(smp, key, 0, n))
+    grid = jnp.asarray(heights)
+    core = eqx.filter_jit(monte_carlo.descent_outputs)
+    kw = dict(H0=heights[0], H_end=heights[-1], dH=DH, report_heights=(heights[0], heights[-1]), progress=False)
+    runs = {"core": lambda: jax.block_until_ready(core(sat, states, grid, atm)["alpha_max"]),
+            "study": lambda: monte_carlo.descent_study(sat, smp, key, n, **kw).samples["alpha_max"]}
+    for run in runs.values():
+        timed(run)  # compile
+    out = {}
+    for _ in range(3):  # interleaved repeats, best of three: the machine is shared
+        for name, run in runs.items():
+            _, t = timed(run)
+            out[name] = min(out.get(name, np.inf), t)
+    difference = float(np.max(np.abs(np.asarray(runs["core"]()) - runs["study"]())))
+    return {"seconds": out, "ratio_study_to_core": out["core"] / out["study"], "study_devices": jax.device_count(),
+            "core_devices": 1, "max_abs_alpha_max_difference_rad": difference}
+
+
 def main():
     p = argparse.ArgumentParser()
     p.add_argument("--separation", type=int, default=1_000_000)
@@ -159,10 +187,13 @@ def main():
         desc = lambda: monte_carlo.descent_study(sat, smp, key, args.descent, **kw).samples["lifetime"]  # noqa: E731
         _, t_first = timed(desc)
         _, t = timed(desc)
+        vs = descent_vs_core(sat, smp, key, args.descent, H0 - DH * np.arange(round((H0 - 230e3) / DH) + 1))
         out = {"samples": args.descent, "H0_m": H0, "H_end_m": 230e3, "dH_m": DH, "seconds": t, "first_call_seconds": t_first,
-               "devices": jax.device_count(), "load_average": os.getloadavg(), "goal_seconds": 2.0}
+               "devices": jax.device_count(), "load_average": os.getloadavg(), "goal_seconds": 2.0, "vs_core": vs}
         print(f"descent_study {H0 / 1e3:g} → 230 km, {args.descent} samples on {jax.device_count()} device(s): {t:.2f} s "
-              f"after compilation, first call {t_first:.1f} s (load {out['load_average'][0]:.1f})")
+              f"after compilation, first call {t_first:.1f} s (load {out['load_average'][0]:.1f}); against the jitted "
+              f"core on one device {vs['ratio_study_to_core']:.2f}× its throughput (study {vs['seconds']['study']:.2f} s, "
+              f"core {vs['seconds']['core']:.2f} s, best of three; α_max within {vs['max_abs_alpha_max_difference_rad']:.1e} rad)")
         name = "bench_descent_study" + ("" if jax.device_count() == 1 else f"_{jax.device_count()}_devices")
         print(f"wrote {write(name, {'descent_study': out})}")
         return
