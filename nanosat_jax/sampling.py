@@ -30,7 +30,7 @@ import numpy as np
 from jaxtyping import Array, ArrayLike, Float, PRNGKeyArray
 
 from ._checks import is_concrete
-from ._xla_cpu import materialize, sincos
+from ._xla_cpu import materialize
 from .atmosphere import Atmosphere
 from .closed_form import Oscillation
 from .motion import initial_rates
@@ -105,22 +105,6 @@ class AbstractRates(eqx.Module):
         ``TypeError`` for a law whose transverse magnitude is not Rayleigh."""
 
 
-def _standard_normal(key: PRNGKeyArray, n: int, k: int) -> Float[Array, "n k"]:
-    """n × k independent N(0, 1) draws: the Box–Muller transform of 64-bit uniforms.
-
-    Why not `jax.random.normal`: its float64 inverse error function costs ~30 ns a draw on XLA:CPU
-    (its three polynomial branches are all evaluated), two thirds of a closed-form study's
-    sampling; the transform costs ~5 (one log, square root and sin/cos pair per two draws).
-    Column pair j is (r cos θ, r sin θ), r = √(−2 ln(1 − u)) ≤ 8.6, θ = 2π v, with u and v drawn
-    as vectors of n from keys of their own: an (n, 2) draw of uniforms vectorizes ~3× worse,
-    and vectors keep the first m of n draws equal to the m draws of the same key."""
-    pairs = -(-k // 2)
-    u = [jax.random.uniform(sub, (n,)) for sub in jax.random.split(key, 2 * pairs)]
-    r = [jnp.sqrt(-2.0 * jnp.log1p(-u[2 * j])) for j in range(pairs)]
-    sin, cos = zip(*(sincos(2.0 * jnp.pi * u[2 * j + 1]) for j in range(pairs)))
-    return jnp.stack([r[j // 2] * (cos if j % 2 == 0 else sin)[j // 2] for j in range(k)], axis=1)
-
-
 def _transverse_direction(w):
     """(ω_t² > 0, 1/ω_t (0 where ω_t = 0), cos θ, sin θ) of the rates ``w`` (n, 3).
 
@@ -160,14 +144,14 @@ class NormalRates(AbstractRates):
 
     def sample(self, key: PRNGKeyArray, n: int) -> Float[Array, "n 3"]:
         scale = jnp.stack([self.sigma_x, self.sigma_y, self.sigma_z])
-        return scale * _standard_normal(key, n, 3)
+        return scale * jax.random.normal(key, (n, 3))
 
     def describe(self) -> dict:
         return {"law": "normal", "sigma_rad_s": [float(self.sigma_x), float(self.sigma_y), float(self.sigma_z)]}
 
     def standard_draws(self, key: PRNGKeyArray, n: int) -> Float[Array, "n 3"]:
         """e ~ N(0, 1) (n, 3): the same draws as ``sample`` of the same key, before scaling."""
-        return _standard_normal(key, n, 3)
+        return jax.random.normal(key, (n, 3))
 
     def from_standard(self, e: Float[Array, "n 3"]) -> Float[Array, "n 3"]:
         """ω = σ e (rad/s)."""
@@ -265,7 +249,7 @@ class RayleighRates(AbstractRates):
         u = jax.random.uniform(k_mag, (n,), minval=jnp.finfo(jnp.float64).tiny)
         magnitude = self.sigma_transverse * jnp.sqrt(-2.0 * jnp.log(u))
         theta = jax.random.uniform(k_dir, (n,), maxval=2 * jnp.pi)
-        wx = self.sigma_x * _standard_normal(k_x, n, 1)[:, 0]
+        wx = self.sigma_x * jax.random.normal(k_x, (n,))
         return jnp.stack([wx, magnitude * jnp.cos(theta), magnitude * jnp.sin(theta)], axis=-1)
 
     def describe(self) -> dict:
@@ -276,7 +260,7 @@ class RayleighRates(AbstractRates):
         ``sample``, which splits its key differently)."""
         kx, ku = jax.random.split(key)
         u = jax.random.uniform(ku, (n, 2), minval=jnp.finfo(jnp.float64).tiny)
-        return jnp.concatenate([_standard_normal(kx, n, 1), u], axis=1)
+        return jnp.concatenate([jax.random.normal(kx, (n, 1)), u], axis=1)
 
     def from_standard(self, e: Float[Array, "n 3"]) -> Float[Array, "n 3"]:
         """ωx = σx e_x, ω_t = σ_t √(−2 ln e_1) (inverse CDF), θ = 2π e_2 (rad/s)."""
