@@ -35,6 +35,7 @@ from tqdm.auto import tqdm
 
 from . import _checks, _io, descent, full_model, provenance, statistics, validity
 from ._sharding import AXIS, split_batch
+from ._xla_cpu import materialize
 from .atmosphere import USSA76, Atmosphere
 from .ballistic import BallisticModel, CosSeries, ballistic_model, check_model
 from .closed_form import Oscillation
@@ -225,6 +226,11 @@ def _evaluate_block(fn, sampler, key, block, padded, size, args, outputs=None, s
     # valid rows with a NaN in each floating output, ``reduce(outputs, valid)`` or None): a
     # study that streams its statistics by ``reduce`` moves only what it keeps off the device.
     states = jax.tree.map(lambda x: x[:padded], sampler.sample(jax.random.fold_in(key, block), BLOCK))
+    # The draws are computed as their own fusion (`_xla_cpu.materialize`): fused into ``fn`` they
+    # would be vectorized with its per-device shape, and their last bits (erfinv, sin/cos) would
+    # depend on the device count.
+    leaves, treedef = jax.tree.flatten(states)
+    states = jax.tree.unflatten(treedef, materialize(*leaves))
 
     def run(states, args):
         out = fn(args[0], states, *args[1:])
