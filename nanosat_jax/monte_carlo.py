@@ -77,8 +77,12 @@ def sample_block(
     """Block number ``block`` of the sample stream, truncated to ``n`` ≤ BLOCK samples."""
     _checks.check_count("block", block, 0)
     _checks.check_count("n", n, 1, BLOCK)
-    states = sampler.sample(jax.random.fold_in(key, block), BLOCK)
-    return jax.tree.map(lambda x: x[:n], states)
+    return _block_draws(sampler, key, block, n)
+
+
+def _block_draws(sampler, key, block, n):
+    # `sample_block` without the checks, for a traced ``block`` inside a compiled study block.
+    return jax.tree.map(lambda x: x[:n], sampler.sample(jax.random.fold_in(key, block), BLOCK))
 
 
 def oscillation_at_separation(
@@ -225,7 +229,7 @@ def _evaluate_block(fn, sampler, key, block, padded, size, args, outputs=None, s
     # maps samples independently). Returns (the ``transfer`` outputs (None: all), the number of
     # valid rows with a NaN in each floating output, ``reduce(outputs, valid)`` or None): a
     # study that streams its statistics by ``reduce`` moves only what it keeps off the device.
-    states = jax.tree.map(lambda x: x[:padded], sampler.sample(jax.random.fold_in(key, block), BLOCK))
+    states = _block_draws(sampler, key, block, padded)
     # The draws are computed as their own fusion (`_xla_cpu.materialize`): fused into ``fn`` they
     # would be vectorized with its per-device shape, and their last bits (erfinv, sin/cos) would
     # depend on the device count.
@@ -392,7 +396,8 @@ def run_chunks(
                 if reduce is not None:
                     reduced = jax.tree.map(np.asarray, _reduce_loaded(reduce, part) if reduced is None else reduced)
                     part = {k: part[k] for k in (part if keep is None else keep) if k in part}
-                part = part if on_block is None else on_block(part) if reduce is None else on_block(part, reduced)
+                if on_block is not None:
+                    part = on_block(part) if reduce is None else on_block(part, reduced)
                 if out is None:
                     need = sum(v[:1].nbytes for v in part.values()) * n
                     mem = _memory_bytes()
