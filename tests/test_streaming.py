@@ -66,6 +66,28 @@ def test_non_finite_values_are_counted_but_not_used():
     np.testing.assert_allclose([r["mean"], r["std"]], [ok.mean(), ok.std(ddof=1)], rtol=1e-12)
 
 
+def test_block_statistics_under_jit_with_a_valid_mask_equal_numpy():
+    """The in-program path (`block_statistics` on traced JAX arrays, padding rows masked out)
+    against numpy and np.histogram on the valid finite rows alone."""
+    rng = np.random.default_rng(3)
+    x = rng.lognormal(0.0, 1.0, 5000)
+    x[::101] = np.nan
+    valid = np.arange(x.size) < 4321
+    grid = statistics.HistogramGrid.linear(0.5, 5.0, 0.01)
+    b = jax.jit(lambda x, v: statistics.block_statistics(x, v, grid))(jax.numpy.asarray(x), jax.numpy.asarray(valid))
+    ok = x[valid & np.isfinite(x)]
+    assert int(b["count"]) == valid.sum() and float(b["finite"]) == ok.size
+    np.testing.assert_allclose(b["mean"], ok.mean(), rtol=1e-13)
+    np.testing.assert_allclose([b["m2"], b["m3"], b["m4"]], [np.sum((ok - ok.mean()) ** k) for k in (2, 3, 4)], rtol=1e-11)
+    assert (float(b["min"]), float(b["max"])) == (ok.min(), ok.max())
+    # A value outside the grid is counted in the nearest end bin (and in ``outside``).
+    expected, _ = np.histogram(ok, bins=grid.bins, range=(grid.lo, grid.hi))
+    expected[0] += np.count_nonzero(ok < grid.lo)
+    expected[-1] += np.count_nonzero(ok > grid.hi)
+    np.testing.assert_array_equal(b["histogram"], expected)
+    assert int(b["outside"]) == np.count_nonzero((ok < grid.lo) | (ok > grid.hi))
+
+
 @pytest.mark.parametrize("law", ["uniform", "lognormal"])
 def test_histogram_percentiles_within_half_a_bin_of_numpy(law):
     rng = np.random.default_rng(3)
