@@ -8,10 +8,14 @@ form spends much of its time on those two effects (benchmarks/bench_averaging.py
   vectorizable;
 - `half_angle`: 2 arctan2(√om, √op) by Cephes' rational arctangent (~1 ulp), vectorizable;
 - `materialize`: computes arrays once (a fusion barrier XLA:CPU keeps: it drops
-  ``lax.optimization_barrier`` there); values and derivatives are the identity's.
+  ``lax.optimization_barrier`` there); values and derivatives are the identity's;
+- `erf_inv` and `normal`: ``lax.erf_inv`` and `jax.random.normal` in float64, the same bits at
+  about half the cost (XLA's erf_inv selects each Horner coefficient among three branches for
+  every element).
 
 Switch: the environment variable ``NANOSAT_JAX_XLA_CPU=0``, read once at import, selects the
-plain jnp versions (``jnp.sin``/``jnp.cos``, ``jnp.arctan2``, the identity). Results agree to
+plain jnp versions (``jnp.sin``/``jnp.cos``, ``jnp.arctan2``, the identity, ``lax.erf_inv``,
+`jax.random.normal`). Results agree to
 ~1e-15 either way (tests/test_xla_cpu.py runs the closed form both ways in two processes): no
 number of the library may depend on the switch or on how XLA fuses the computation.
 """
@@ -27,7 +31,7 @@ from jaxtyping import Array, ArrayLike
 
 from ._numerics import horner_desc, safe_div, safe_sqrt
 
-__all__ = ["ENABLED", "half_angle", "materialize", "sincos"]
+__all__ = ["ENABLED", "erf_inv", "half_angle", "materialize", "normal", "sincos"]
 
 ENABLED: bool = os.environ.get("NANOSAT_JAX_XLA_CPU", "1") != "0"
 """Whether the vectorizable replacements are used (``NANOSAT_JAX_XLA_CPU=0`` at import: plain jnp)."""
@@ -45,6 +49,21 @@ _ATAN_Q = (1.0, 2.485846490142306297962e1, 1.650270098316988542046e2, 4.32881060
            4.853903996359136964868e2, 1.945506571482613964425e2)
 _MOREBITS = 6.123233995736765886130e-17  # π/2 − fl(π/2)
 _TAN_PI8 = 0.41421356237309504880
+# Giles (2010), "Approximating the erfinv function", double precision, the central branch
+# w = −ln(1 − x²) < 6.25 in t = w − 3.125, highest power first: XLA's own f64 erf_inv expansion,
+# whose operations `_erf_inv_central` repeats one for one (so its bits are XLA's).
+_ERFINV_CENTRAL = (
+    -3.6444120640178196996e-21, -1.685059138182016589e-19, 1.2858480715256400167e-18, 1.115787767802518096e-17,
+    -1.333171662854620906e-16, 2.0972767875968561637e-17, 6.6376381343583238325e-15, -4.0545662729752068639e-14,
+    -8.1519341976054721522e-14, 2.6335093153082322977e-12, -1.2975133253453532498e-11, -5.4154120542946279317e-11,
+    1.051212273321532285e-09, -4.1126339803469836976e-09, -2.9070369957882005086e-08, 4.2347877827932403518e-07,
+    -1.3654692000834678645e-06, -1.3882523362786468719e-05, 0.0001867342080340571352, -0.00074070253416626697512,
+    -0.0060336708714301490533, 0.24015818242558961693, 1.6536545626831027356)
+_ERFINV_W_CENTRAL = 6.25
+_NORMAL_LO = float(np.nextafter(-1.0, 0.0))
+"""`jax.random.normal` draws its uniforms on [nextafter(−1, 0), 1)."""
+_NORMAL_ROW = 16
+"""`erf_inv` gathers the elements outside its central branch in rows of this many."""
 
 
 def _materialize_loop(*xs):
@@ -106,3 +125,51 @@ def half_angle(om: ArrayLike, op: ArrayLike) -> Array:
     t = x + x * (z * horner_desc(_ATAN_P, z) / horner_desc(_ATAN_Q, z))
     t = jnp.where(mid, (np.pi / 4 + 0.5 * _MOREBITS) + t, t)
     return 2.0 * jnp.where(swap, (np.pi / 2 - t) + _MOREBITS, t)
+
+
+def _erf_inv_central(x):
+    """(erf⁻¹ x for w = −ln(1 − x²) < 6.25, whether w < 6.25): XLA's operations on that branch."""
+    w = -jnp.log1p(x * -x)
+    t = w + (-3.125)
+    p = jnp.full_like(x, _ERFINV_CENTRAL[0])
+    for c in _ERFINV_CENTRAL[1:]:
+        p = c + p * t
+    return p * x, w < _ERFINV_W_CENTRAL
+
+
+def erf_inv(x: ArrayLike) -> Array:
+    """``lax.erf_inv(x)`` for float64 x ∈ [−1, 1]: the same bits (tests/test_xla_cpu.py).
+
+    Why: XLA's float64 erf_inv evaluates one Horner chain of 23 terms whose every coefficient is
+    selected among its three branches per element: two thirds of the cost of a normal draw on
+    XLA:CPU. The central branch alone holds every x but |x| > 0.99903 (1 in 1000 uniform
+    draws): it is evaluated on its own, and the rows of `_NORMAL_ROW` elements that hold one of
+    the others by ``lax.erf_inv``, gathered (as many trips as needed), so an element's value
+    never depends on the rest of the array.
+    """
+    x = jnp.asarray(x, jnp.float64)
+    if not ENABLED:
+        return jax.lax.erf_inv(x)
+    shape, size = x.shape, x.size
+    rows = -(-size // _NORMAL_ROW)
+    x = jnp.pad(x.reshape(-1), (0, rows * _NORMAL_ROW - size)).reshape(rows, _NORMAL_ROW)
+    value, central = _erf_inv_central(x)
+    k = max(1, min(rows, max(8, rows // 32)))  # ~1.5 % of rows of uniform draws hold a tail one
+
+    def trip(state):
+        value, todo = state
+        (idx,) = jnp.nonzero(todo, size=k, fill_value=0)
+        at = jnp.where(jnp.arange(k) < jnp.sum(todo), idx, rows)  # out of range: dropped
+        value = value.at[at].set(jax.lax.erf_inv(x[idx]), mode="drop")
+        return value, todo.at[at].set(False, mode="drop")
+
+    value, _ = jax.lax.while_loop(lambda s: jnp.any(s[1]), trip, (value, ~jnp.all(central, axis=1)))
+    return value.reshape(-1)[:size].reshape(shape)
+
+
+def normal(key: ArrayLike, shape: tuple[int, ...]) -> Array:
+    """``jax.random.normal(key, shape)`` in float64, the same bits: √2 erf⁻¹(u) of its uniforms
+    u on [nextafter(−1, 0), 1), by `erf_inv`."""
+    if not ENABLED:
+        return jax.random.normal(key, shape, jnp.float64)
+    return np.sqrt(2.0) * erf_inv(jax.random.uniform(key, shape, jnp.float64, _NORMAL_LO, 1.0))

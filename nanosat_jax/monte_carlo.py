@@ -17,6 +17,7 @@ so results depend only on (key, n), not on the chunk size, the device count or a
 from __future__ import annotations
 
 import dataclasses
+import functools
 import json
 import math
 import os
@@ -38,7 +39,7 @@ from ._sharding import AXIS, split_batch
 from ._xla_cpu import materialize
 from .atmosphere import USSA76, Atmosphere
 from .ballistic import BallisticModel, CosSeries, ballistic_model, check_model
-from .closed_form import Oscillation
+from .closed_form import SEPARATION_BLOCK, Oscillation
 from .orbit import circular_velocity, dynamic_pressure, gravity
 from .sampling import SeparationSampler, SeparationStates
 
@@ -215,8 +216,32 @@ def _progress(total: int, enabled: bool, desc: str):
                 dynamic_ncols=True, leave=True)
 
 
+def _in_sub_blocks(run, states, args, size):
+    """``run(states, args)`` evaluated on consecutive sub-blocks of ``size`` rows by a loop.
+
+    Why: a block's model is some sixty kernels, each reading and writing arrays of the whole
+    block; on cache-sized sub-blocks their intermediates stay in cache (as in
+    `closed_form.separation_outputs`). The last sub-block's start is clamped to end at the
+    batch's end: it overlaps its predecessor, whose rows it rewrites with the same values (every
+    block function maps rows independently, and every sub-block has the same shape).
+    """
+    n = jax.tree.leaves(states)[0].shape[0]
+    if n <= size:
+        return run(states, args)
+    rows = lambda start: jax.tree.map(lambda x: jax.lax.dynamic_slice_in_dim(x, start, size), states)  # noqa: E731
+    shapes = jax.eval_shape(lambda s: run(s, args), rows(0))
+
+    def body(i, out):
+        start = jnp.minimum(i * size, n - size)
+        return jax.tree.map(lambda o, r: jax.lax.dynamic_update_slice_in_dim(o, r, start, 0), out, run(rows(start), args))
+
+    init = jax.tree.map(lambda s: jnp.zeros((n,) + s.shape[1:], s.dtype), shapes)
+    return jax.lax.fori_loop(0, -(-n // size), body, init)
+
+
 @eqx.filter_jit
-def _evaluate_block(fn, sampler, key, block, padded, size, args, outputs=None, shard=False, reduce=None, transfer=None):
+def _evaluate_block(fn, sampler, key, block, padded, size, args, outputs=None, shard=False, reduce=None, transfer=None,
+                    sub_block=None):
     # One program per block: the draws of block ``block`` (`sample_block`: BLOCK of them, so a
     # block's draws do not depend on n), their first ``padded`` rows, and ``fn`` on them. The
     # rows past the block's ``size`` are further draws of the same block, evaluated and left out
@@ -229,6 +254,7 @@ def _evaluate_block(fn, sampler, key, block, padded, size, args, outputs=None, s
     # maps samples independently). Returns (the ``transfer`` outputs (None: all), the number of
     # valid rows with a NaN in each floating output, ``reduce(outputs, valid)`` or None): a
     # study that streams its statistics by ``reduce`` moves only what it keeps off the device.
+    # ``sub_block``: ``fn`` runs on sub-blocks of that many rows (`_in_sub_blocks`).
     states = _block_draws(sampler, key, block, padded)
     # The draws are computed as their own fusion (`_xla_cpu.materialize`): fused into ``fn`` they
     # would be vectorized with its per-device shape, and their last bits (erfinv, sin/cos) would
@@ -240,6 +266,8 @@ def _evaluate_block(fn, sampler, key, block, padded, size, args, outputs=None, s
         out = fn(args[0], states, *args[1:])
         return out if outputs is None else {k: v for k, v in out.items() if k in outputs}
 
+    if sub_block is not None:
+        run = functools.partial(_in_sub_blocks, run, size=sub_block)
     out = split_batch(run, states, args) if shard else run(states, args)
     valid = jnp.arange(padded) < size
     nan = {k: jnp.sum(valid & jnp.isnan(v).reshape(padded, -1).any(axis=1))
@@ -305,6 +333,7 @@ def run_chunks(
     min_batch: int = MIN_BATCH,
     reduce: Callable[[dict, jax.Array], Any] | None = None,
     keep: tuple[str, ...] | None = None,
+    sub_block: int | None = None,
 ) -> dict[str, np.ndarray] | None:
     """Evaluate ``fn(args[0], states, *args[1:])`` block by block over n samples; concatenate.
 
@@ -317,7 +346,8 @@ def run_chunks(
     always hold every output). ``reduce``: a function of (a block's outputs, which rows are
     valid) run inside the block's program (an `eqx.Module` or module-level function); its result,
     as numpy, is passed to ``on_block`` as ``on_block(part, reduced)``, and only the outputs named
-    in ``keep`` (None: all) leave the device.
+    in ``keep`` (None: all) leave the device. ``sub_block``: ``fn`` runs on sub-blocks of that
+    many samples inside a block's program (cache-sized; the values are the same).
 
     With ``checkpoint_dir`` each finished block is saved there (atomically, with a checksum) and
     reused on a rerun, so an interrupted study resumes to the identical result. The folder is
@@ -381,7 +411,8 @@ def run_chunks(
                 wanted = None if outputs is None or store is not None else tuple(sorted(outputs))
                 transfer = None if reduce is None or store is not None or keep is None else tuple(sorted(keep))
                 part, nan, reduced = _evaluate_block(fn, sampler, key, jnp.asarray(block, jnp.uint32), padded,
-                                                     jnp.asarray(size), args, wanted, mesh is not None, reduce, transfer)
+                                                     jnp.asarray(size), args, wanted, mesh is not None, reduce, transfer,
+                                                     sub_block)
                 part = jax.tree.map(lambda x: np.asarray(x)[:size], part)
                 for name, count in nan.items():
                     if int(count):
@@ -682,7 +713,8 @@ def separation_study(
     needed = None if keep is None else ("alpha_max", "beta_bar", "stabilized", "converged", *keep)
     samples = run_chunks(fn, args, sampler, key, n, progress, checkpoint_dir, worker=worker, max_samples=max_samples,
                          on_block=_Keep("separation_study", keep, stream), outputs=needed,
-                         min_batch=_min_batch(full), reduce=_SeparationStatistics(alpha.grid, beta.grid, limits), keep=keep)
+                         min_batch=_min_batch(full), reduce=_SeparationStatistics(alpha.grid, beta.grid, limits), keep=keep,
+                         sub_block=SEPARATION_BLOCK if full is None else None)
     if samples is None:
         return None
     kept = lambda name: samples.get(name)  # noqa: E731

@@ -30,7 +30,7 @@ import numpy as np
 from jaxtyping import Array, ArrayLike, Float, PRNGKeyArray
 
 from ._checks import is_concrete
-from ._xla_cpu import materialize
+from ._xla_cpu import materialize, normal
 from .atmosphere import Atmosphere
 from .closed_form import Oscillation
 from .motion import initial_rates
@@ -144,14 +144,14 @@ class NormalRates(AbstractRates):
 
     def sample(self, key: PRNGKeyArray, n: int) -> Float[Array, "n 3"]:
         scale = jnp.stack([self.sigma_x, self.sigma_y, self.sigma_z])
-        return scale * jax.random.normal(key, (n, 3))
+        return scale * normal(key, (n, 3))
 
     def describe(self) -> dict:
         return {"law": "normal", "sigma_rad_s": [float(self.sigma_x), float(self.sigma_y), float(self.sigma_z)]}
 
     def standard_draws(self, key: PRNGKeyArray, n: int) -> Float[Array, "n 3"]:
         """e ~ N(0, 1) (n, 3): the same draws as ``sample`` of the same key, before scaling."""
-        return jax.random.normal(key, (n, 3))
+        return normal(key, (n, 3))
 
     def from_standard(self, e: Float[Array, "n 3"]) -> Float[Array, "n 3"]:
         """ω = σ e (rad/s)."""
@@ -249,7 +249,7 @@ class RayleighRates(AbstractRates):
         u = jax.random.uniform(k_mag, (n,), minval=jnp.finfo(jnp.float64).tiny)
         magnitude = self.sigma_transverse * jnp.sqrt(-2.0 * jnp.log(u))
         theta = jax.random.uniform(k_dir, (n,), maxval=2 * jnp.pi)
-        wx = self.sigma_x * jax.random.normal(k_x, (n,))
+        wx = self.sigma_x * normal(k_x, (n,))
         return jnp.stack([wx, magnitude * jnp.cos(theta), magnitude * jnp.sin(theta)], axis=-1)
 
     def describe(self) -> dict:
@@ -260,7 +260,7 @@ class RayleighRates(AbstractRates):
         ``sample``, which splits its key differently)."""
         kx, ku = jax.random.split(key)
         u = jax.random.uniform(ku, (n, 2), minval=jnp.finfo(jnp.float64).tiny)
-        return jnp.concatenate([jax.random.normal(kx, (n, 1)), u], axis=1)
+        return jnp.concatenate([normal(kx, (n, 1)), u], axis=1)
 
     def from_standard(self, e: Float[Array, "n 3"]) -> Float[Array, "n 3"]:
         """ωx = σx e_x, ω_t = σ_t √(−2 ln e_1) (inverse CDF), θ = 2π e_2 (rad/s)."""

@@ -71,3 +71,38 @@ def test_closed_form_independent_of_the_xla_cpu_workarounds(tmp_path):
         allowed = np.maximum(1e-12 * np.maximum(1.0, np.abs(y[fin])), 64 * np.finfo(float).eps * cond)
         bad = np.abs(x[fin] - y[fin]) > allowed
         assert not bad.any(), (name, np.flatnonzero(bad)[:5], (x[fin] - y[fin])[bad][:5])
+
+
+def test_erf_inv_and_normal_are_xla_bit_for_bit():
+    """`_xla_cpu.erf_inv` is ``lax.erf_inv`` and `_xla_cpu.normal` is `jax.random.normal`, bit for
+    bit: on the central branch, on both tail branches (arrays made mostly of tail values, so that
+    the gathered rows take several trips), at the bounds, and on draws of many keys and shapes."""
+    import jax
+    import jax.numpy as jnp
+
+    import nanosat_jax  # noqa: F401  (float64)
+    from nanosat_jax import _xla_cpu
+
+    def same(x, y):
+        x, y = np.asarray(x), np.asarray(y)
+        assert x.shape == y.shape and x.dtype == y.dtype == np.float64
+        np.testing.assert_array_equal(x.view(np.int64), y.view(np.int64))
+
+    rng = np.random.default_rng(3)
+    lo = np.nextafter(-1.0, 0.0)
+    edge = np.sqrt(-np.expm1(-np.array([6.25, 16.0])))  # |x| where w = −ln(1 − x²) changes branch
+    cases = [
+        rng.uniform(lo, 1.0, 100_003),
+        np.concatenate([edge[:, None] + np.arange(-40, 41) * 2e-16 for _ in (0, 1)]).ravel() * np.repeat([1, -1], 162),
+        rng.choice([1.0, -1.0], 5000) * -np.expm1(-rng.uniform(0, 37, 5000)),  # tails: most rows need the gather
+        np.array([0.0, -0.0, lo, -lo, 1.0, -1.0, 1e-300, -1e-300, 0.5, np.nextafter(1.0, 0.0)]),
+    ]
+    erf_inv = jax.jit(_xla_cpu.erf_inv)
+    for x in cases:
+        x = jnp.asarray(x)
+        same(erf_inv(x), jax.jit(jax.lax.erf_inv)(x))
+    same(erf_inv(jnp.asarray(cases[2]).reshape(50, 100)), jax.lax.erf_inv(jnp.asarray(cases[2]).reshape(50, 100)))
+    assert np.isnan(np.asarray(erf_inv(jnp.array([np.nan, 0.1]))))[0]
+    for seed, shape in enumerate([(1,), (3,), (2, 3), (7, 1), (1000, 3), (65_536, 3), (100_001,)]):
+        for key in (jax.random.PRNGKey(seed), jax.random.key(seed + 100)):
+            same(jax.jit(_xla_cpu.normal, static_argnums=1)(key, shape), jax.random.normal(key, shape))
