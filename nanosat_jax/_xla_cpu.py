@@ -10,6 +10,17 @@ form spends much of its time on those two effects (benchmarks/bench_averaging.py
 - `materialize`: computes arrays once (a fusion barrier XLA:CPU keeps: it drops
   ``lax.optimization_barrier`` there); values and derivatives are the identity's.
 
+XLA:CPU also lets LLVM contract a product and the sum it feeds, a + b·c, into one FMA (one
+rounding instead of two) wherever instruction selection finds the pattern, and whether it does
+depends on the generated code, so on the shape of the arrays: on (n, 3) arrays the scalar loop of
+a small batch contracts every component of ω_rel + n e_N, the vectorized loop of a larger one
+only some. The last bit of a sum of products then depends on the batch it was computed in. So:
+
+- `uncontracted`: arrays rounded on their own (the same barrier) before they are summed;
+- `cross`: a × b with each product rounded before the difference.
+
+These two are not behind the switch: they keep numbers independent of the batch shape.
+
 Switch: the environment variable ``NANOSAT_JAX_XLA_CPU=0``, read once at import, selects the
 plain jnp versions (``jnp.sin``/``jnp.cos``, ``jnp.arctan2``, the identity). Results agree to
 ~1e-15 either way (tests/test_xla_cpu.py runs the closed form both ways in two processes): no
@@ -27,7 +38,7 @@ from jaxtyping import Array, ArrayLike
 
 from ._numerics import horner_desc, safe_div, safe_sqrt
 
-__all__ = ["ENABLED", "half_angle", "materialize", "sincos"]
+__all__ = ["ENABLED", "cross", "half_angle", "materialize", "sincos", "uncontracted"]
 
 ENABLED: bool = os.environ.get("NANOSAT_JAX_XLA_CPU", "1") != "0"
 """Whether the vectorizable replacements are used (``NANOSAT_JAX_XLA_CPU=0`` at import: plain jnp)."""
@@ -59,6 +70,21 @@ def materialize(*xs):
     if not xs:
         return xs
     return _materialize_loop(*xs) if ENABLED else tuple(jnp.asarray(v) for v in xs)
+
+
+def uncontracted(*xs):
+    """The arrays ``xs`` unchanged, each rounded in a kernel of its own (a tuple): a product passed
+    through here is not contracted into an FMA with the sum it feeds, in any batch shape."""
+    return _materialize_loop(*xs) if xs else xs
+
+
+def cross(a: ArrayLike, b: ArrayLike) -> Array:
+    """a × b over the last axis (length 3), every product rounded (`uncontracted`): the same bits
+    as ``jnp.cross`` without FMA, whatever the batch shape."""
+    a1, a2 = jnp.roll(a, -1, -1), jnp.roll(a, -2, -1)  # (a_y, a_z, a_x), (a_z, a_x, a_y)
+    b1, b2 = jnp.roll(b, -1, -1), jnp.roll(b, -2, -1)
+    p, q = uncontracted(a1 * b2, a2 * b1)
+    return p - q
 
 
 @jax.custom_jvp

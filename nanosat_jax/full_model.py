@@ -20,7 +20,9 @@ integrates it in vectorized blocks of `LANES` trajectories of similar length (a 
 steps as its longest member), split across the local devices. So a trajectory's numbers do not
 depend on the other trajectories in its batch, their order, the block size or the device count,
 bit for bit (a block has two lanes at least: `integrate` called on one unbatched trajectory
-compiles to scalar code whose stage sums may round differently in the last bit). Between steps
+compiles to scalar code whose stage sums may round differently in the last bit; the initial states,
+computed on the whole batch, round each product before its sum, as XLA:CPU's FMA contraction
+follows the batch shape: `_xla_cpu.uncontracted`). Between steps
 the extremes of cos α = e_Vx are found on the septic Hermite interpolant of (cos α, its first
 three time derivatives) at both step ends: the derivatives come from the vector field and two
 nested JVPs of it, with an interpolation error of order step⁸.
@@ -46,10 +48,11 @@ from jaxtyping import Array, ArrayLike, Float
 
 from . import _checks, aero
 from ._sharding import split_batch
+from ._xla_cpu import uncontracted
 from .ballistic import BallisticModel, ballistic_model
 from .closed_form import Oscillation
 from .orbit import orbital_rate
-from .rigid_body import RigidBodyModel, jacobi_integral, moment_scale_of, osculating_state
+from .rigid_body import RigidBodyModel, jacobi_integral, moment_scale_of, osculating_state, relative_rates
 
 if TYPE_CHECKING:
     from .atmosphere import Atmosphere
@@ -216,12 +219,15 @@ def rate_bound(model: RigidBodyModel, y0: tuple[Float[ArrayLike, "... 3"], Float
     """
     omega, e_V, e_R = y0
     n = jnp.asarray(model.orbital_rate, dtype=jnp.float64)
-    w = omega - n * jnp.cross(e_R, e_V)
+    w = relative_rates(omega, e_V, e_R, n)
     J = model.inertia
     delta = jnp.abs(jnp.asarray(model.asymmetry, dtype=jnp.float64))
-    gain = 4.0 * jnp.abs(model.a) + 4.0 * n**2 * (1.0 + delta)
-    axisymmetric = w[0] ** 2 + w[1] ** 2 + w[2] ** 2 + gain
-    general = (jnp.sum(J * w**2) + gain) / jnp.min(J)
+    # Products rounded before their sums (no FMA, `_xla_cpu.uncontracted`): the step count, an
+    # integer of this bound, is the same in a block of any shape.
+    w2, Jw2, well = uncontracted(w**2, J * w**2, 4.0 * n**2 * (1.0 + delta))
+    gain = 4.0 * jnp.abs(model.a) + well
+    axisymmetric = w2[0] + w2[1] + w2[2] + gain
+    general = (jnp.sum(Jw2) + gain) / jnp.min(J)
     return jnp.sqrt(jnp.where(delta == 0, axisymmetric, general)) + n
 
 

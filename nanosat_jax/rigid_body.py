@@ -29,6 +29,7 @@ import equinox as eqx
 import jax.numpy as jnp
 from jaxtyping import Array, ArrayLike, Float
 
+from ._xla_cpu import cross, uncontracted
 from .aero import MomentField
 from .atmosphere import Atmosphere
 from .orbit import orbital_rate
@@ -180,23 +181,29 @@ def initial_state(
     ca, sa, cp, sp = jnp.cos(alpha0), jnp.sin(alpha0), jnp.cos(phi0), jnp.sin(phi0)
     e_V = jnp.stack([ca, -sa * sp, sa * cp])
     u = -jnp.stack([-sa, -ca * sp, ca * cp])
-    w = jnp.cross(e_V, u)
-    e_R = jnp.cos(psi0) * u + jnp.sin(psi0) * w
-    return jnp.asarray(omega, dtype=jnp.float64), e_V, e_R
+    # Products rounded before their sums (no FMA, `_xla_cpu.uncontracted`): a state's bits do not
+    # depend on the batch it is computed in.
+    cu, sw = uncontracted(jnp.cos(psi0) * u, jnp.sin(psi0) * cross(e_V, u))
+    return jnp.asarray(omega, dtype=jnp.float64), e_V, cu + sw
+
+
+def _frame_rate(e_V, e_R, n):
+    # n e_N (rad/s), rounded before the sum with ω it enters (no FMA): the same bits in any batch.
+    return uncontracted(jnp.asarray(n)[..., None] * cross(e_R, e_V))[0]
 
 
 def absolute_rates(
     omega_rel: Float[ArrayLike, "... 3"], e_V: Float[ArrayLike, "... 3"], e_R: Float[ArrayLike, "... 3"], n: Float[ArrayLike, "..."]
 ) -> Float[Array, "... 3"]:
     """ω = ω_rel + n e_N (rad/s, body axes), e_N = e_R × e_V, from rates relative to the orbital frame."""
-    return jnp.asarray(omega_rel) + jnp.asarray(n)[..., None] * jnp.cross(e_R, e_V)
+    return jnp.asarray(omega_rel) + _frame_rate(e_V, e_R, n)
 
 
 def relative_rates(
     omega: Float[ArrayLike, "... 3"], e_V: Float[ArrayLike, "... 3"], e_R: Float[ArrayLike, "... 3"], n: Float[ArrayLike, "..."]
 ) -> Float[Array, "... 3"]:
     """ω_rel = ω − n e_N (rad/s, body axes): the inverse of `absolute_rates`."""
-    return jnp.asarray(omega) - jnp.asarray(n)[..., None] * jnp.cross(e_R, e_V)
+    return jnp.asarray(omega) - _frame_rate(e_V, e_R, n)
 
 
 def angle_of_attack(e_V: Float[ArrayLike, "... 3"]) -> Float[Array, "..."]:

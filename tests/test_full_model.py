@@ -173,15 +173,22 @@ def _take(states, index):
     return jax.tree.map(lambda x: x[np.asarray(index)], states)
 
 
-def test_trajectory_numbers_do_not_depend_on_batch_order_or_blocks():
+@pytest.mark.parametrize("sigma_deg, key", [(0.2, 4), (0.2, 1), (0.5, 3)])
+def test_trajectory_numbers_do_not_depend_on_batch_order_or_blocks(sigma_deg, key):
     """`run` sorts by step count and integrates in blocks: a trajectory's numbers are bit for bit
-    the same in any order, any block size, alone or in a batch of two."""
-    st = _states(0.2, 24, key=4)
+    the same in any order, any block size, alone or in batches of two and three (one block of two
+    lanes; a full block and a padded one). Several draws: where the code's last bits follow the
+    batch shape, some states show it and others do not (those of key 4 never did)."""
+    st = _states(sigma_deg, 24, key=key)
     full = np.asarray(_run_table(st, lanes=8))
     assert np.unique(full[:, 3]).size > 8  # the step counts differ: sorting moves trajectories
-    perm = np.random.default_rng(0).permutation(24)
+    rng = np.random.default_rng(key)
+    perm = rng.permutation(24)
     np.testing.assert_array_equal(np.asarray(_run_table(_take(st, perm), lanes=5)), full[perm])
-    np.testing.assert_array_equal(np.asarray(_run_table(_take(st, [17, 5]), lanes=8)), full[[17, 5]])
+    for size, lanes in ((2, 8), (3, 2)):  # every trajectory once in a batch of each size
+        for index in rng.permutation(24).reshape(-1, size):
+            np.testing.assert_array_equal(np.asarray(_run_table(_take(st, index), lanes=lanes)), full[index],
+                                          err_msg=str(index))
     for i in range(24):  # alone (a batch of one compiles its constants differently)
         np.testing.assert_array_equal(np.asarray(_run_table(_take(st, [i]), lanes=8)), full[[i]], err_msg=str(i))
 

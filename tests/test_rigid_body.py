@@ -89,3 +89,19 @@ def test_jacobi_integral_rate_with_a_moment_model():
             power = model.a * model.moment_scale * jnp.dot(fn(e_V) - conservative(e_V), omega - n * jnp.cross(e_R, e_V))
             assert abs(float(power)) > 1e-12 or has_potential
             np.testing.assert_allclose(float(rate), 0.0 if has_potential else float(power), rtol=1e-9, atol=1e-20)
+
+
+def test_frame_rates_round_every_product_in_any_batch_size():
+    """ω_rel ± n e_N, e_N = e_R × e_V, has NumPy's bits (each product rounded, no FMA) in a batch
+    of any size: XLA:CPU contracts a sum of products into an FMA in some loop shapes and not in
+    others, which made a state's last bit depend on its batch (`full_model.run`). Bodies nearly
+    at rest inertially (ω_rel ≈ −n e_N): the sum cancels, and shows the rounding of n e_N."""
+    rng = np.random.default_rng(3)
+    n = 1.1e-3
+    absolute, relative = jax.jit(rigid_body.absolute_rates), jax.jit(rigid_body.relative_rates)
+    for size in (1, 2, 3, 8, 24):
+        e_V, e_R = rng.standard_normal((2, size, 3))
+        e_N = np.cross(e_R, e_V)
+        w = -n * e_N * (1.0 + 1e-3 * rng.standard_normal((size, 3)))
+        np.testing.assert_array_equal(absolute(w, e_V, e_R, np.full(size, n)), w + n * e_N, err_msg=str(size))
+        np.testing.assert_array_equal(relative(-w, e_V, e_R, np.full(size, n)), -w - n * e_N, err_msg=str(size))
