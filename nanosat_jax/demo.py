@@ -118,7 +118,10 @@ def run(
             "alpha_max_deg": {k: sep.summary["alpha_max"][k] for k in ("mean", "std")}
             | {"p90": sep.summary["alpha_max"]["percentiles"]["90"]},
             "beta_bar_mean_m2_kg": sep.summary["beta_bar"]["mean"],
+            # α reaches 180° only on a set of measure zero of 3-D rates: how far the draws swing
+            # from the flow is told by P(α_max > limit).
             "fraction_not_stabilized": sep.summary["fraction_not_stabilized"],
+            "probability_alpha_max_above_deg": sep.summary["probability_alpha_max_above_deg"],
             "validity": sep.summary["validity"],
         },
         "cross_check": {

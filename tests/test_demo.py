@@ -21,6 +21,9 @@ def test_demo_small():
     # At 380 km the full model swings wider on average than the closed form (|a|/n² = 3).
     assert np.mean(samples["alpha_max_full_subsample"]) > np.mean(samples["alpha_max"][:sub])
     assert "warning" in summary["separation"]["validity"]
+    # P(α_max > limit) as counted on the samples the demo writes.
+    above = summary["separation"]["probability_alpha_max_above_deg"]
+    assert 0 < above["30.0"] < 1 and all(p == np.mean(samples["alpha_max"] > np.deg2rad(float(x))) for x, p in above.items())
     # dP/d(Δ/l) against central differences on the same draws.
     sat, atm = presets.samsat_qb50_like(), USSA76()
     sampler = SeparationSampler(NormalRates.article(float(np.deg2rad(0.05))), alpha0=float(np.deg2rad(1.0)))
