@@ -32,6 +32,23 @@ def test_same_key_same_numbers_and_prefix_property():
     assert a.summary["alpha_max"]["count"] == 3000
 
 
+def test_study_rows_are_the_model_on_their_own_draws():
+    """Each row of a study is `separation_outputs` on the same row of `sample_block`'s draws: the
+    study's block runs the model on cache-sized sub-blocks (9000 samples: two full ones and a last
+    one that overlaps its predecessor), every row lands where it belongs."""
+    smp = sampling.SeparationSampler(sampling.NormalRates.article(np.deg2rad(2.0)))
+    key, n = jax.random.PRNGKey(5), 9000
+    study = monte_carlo.separation_study(SAT, smp, key, n, progress=False).samples
+    states = monte_carlo.sample_block(smp, key, 0, n)
+    direct = jax.jit(lambda st: monte_carlo.separation_outputs(SAT, st, 380e3, ATM))(states)
+    for name, value in direct.items():
+        if value.dtype == bool:
+            np.testing.assert_array_equal(study[name], value, err_msg=name)
+        else:  # XLA may round a row's last bit differently in another array shape
+            np.testing.assert_allclose(study[name], value, rtol=1e-12, atol=0, err_msg=name)
+    assert np.unique(study["alpha_max"]).size > 0.99 * n  # distinct rows: a misplaced one would show
+
+
 def test_planar_limit_matches_analytic_rayleigh_cdf():
     """α0 → 0, ωx = 0: P(α_max ≤ α) = 1 − exp(−2|a|(sin²(α/2) − sin²(α0/2))/σ²) (docs/physics.md)."""
     a = float(SAT.restoring_coefficient(380e3, ATM))
