@@ -11,7 +11,9 @@ form spends much of its time on those two effects (benchmarks/bench_averaging.py
   ``lax.optimization_barrier`` there); values and derivatives are the identity's;
 - `erf_inv` and `normal`: ``lax.erf_inv`` and `jax.random.normal` in float64, the same bits at
   about half the cost (XLA's erf_inv selects each Horner coefficient among three branches for
-  every element).
+  every element);
+- `first_true`: ``jnp.nonzero(mask, size=k)`` by ``top_k``, the same indices in a few compiled
+  kernels instead of about twenty (each kernel costs XLA:CPU a fixed ~10–20 ms to compile).
 
 XLA:CPU also lets LLVM contract a product and the sum it feeds, a + b·c, into one FMA (one
 rounding instead of two) wherever instruction selection finds the pattern, and whether it does
@@ -42,7 +44,8 @@ from jaxtyping import Array, ArrayLike
 
 from ._numerics import horner_desc, safe_div, safe_sqrt
 
-__all__ = ["ENABLED", "cross", "erf_inv", "half_angle", "materialize", "normal", "sincos", "uncontracted"]
+__all__ = ["ENABLED", "cross", "erf_inv", "first_true", "half_angle", "materialize", "normal", "sincos",
+           "uncontracted"]
 
 ENABLED: bool = os.environ.get("NANOSAT_JAX_XLA_CPU", "1") != "0"
 """Whether the vectorizable replacements are used (``NANOSAT_JAX_XLA_CPU=0`` at import: plain jnp)."""
@@ -153,6 +156,24 @@ def half_angle(om: ArrayLike, op: ArrayLike) -> Array:
     return 2.0 * jnp.where(swap, (np.pi / 2 - t) + _MOREBITS, t)
 
 
+def first_true(mask: ArrayLike, k: int) -> Array:
+    """Indices of the first ``k`` (static) True elements of the 1-d ``mask``, in order, then 0s:
+    ``jnp.nonzero(mask, size=k, fill_value=0)[0]``, by `jax.lax.top_k` of n − i at the True
+    elements (float32: exact up to n = 2^24, beyond which nonzero itself is used).
+
+    Why: XLA:CPU compiles nonzero's cumulative sum and scatter into about twenty kernels, top_k
+    (a runtime call for float32) into a few, and each kernel costs a fixed ~10–20 ms to compile
+    (the compaction runs inside the loops of `erf_inv` and the descent's constant-action solve).
+    It runs about as fast (a sort would be ~8× slower).
+    """
+    mask = jnp.asarray(mask, bool)
+    n = mask.shape[0]
+    if not ENABLED or n > 2**24:
+        return jnp.nonzero(mask, size=k, fill_value=0)[0]
+    _, order = jax.lax.top_k(jnp.where(mask, jnp.arange(n, 0, -1, dtype=jnp.float32), 0.0), k)
+    return jnp.where(jnp.arange(k) < jnp.sum(mask), order, 0)
+
+
 def _erf_inv_central(x):
     """(erf⁻¹ x for w = −ln(1 − x²) < 6.25, whether w < 6.25): XLA's operations on that branch."""
     w = -jnp.log1p(x * -x)
@@ -184,7 +205,7 @@ def erf_inv(x: ArrayLike) -> Array:
 
     def trip(state):
         value, todo = state
-        (idx,) = jnp.nonzero(todo, size=k, fill_value=0)
+        idx = first_true(todo, k)
         at = jnp.where(jnp.arange(k) < jnp.sum(todo), idx, rows)  # out of range: dropped
         value = value.at[at].set(jax.lax.erf_inv(x[idx]), mode="drop")
         return value, todo.at[at].set(False, mode="drop")

@@ -40,7 +40,7 @@ import numpy as np
 from jaxtyping import Array, ArrayLike, Bool, Float
 
 from ._numerics import bracketed_root, nan_if_any, safe_div, safe_sqrt
-from ._xla_cpu import sincos
+from ._xla_cpu import first_true, sincos
 from .ballistic import BallisticModel, check_model
 from .closed_form import Oscillation
 from .elliptic import k_e_series
@@ -183,7 +183,7 @@ def _on_subsets(fn, todo, k, init, *args):
 
     def trip(_, state):
         out, todo = state
-        (idx,) = jnp.nonzero(todo, size=k, fill_value=0)
+        idx = first_true(todo, k)
         at = jnp.where(jnp.arange(k) < jnp.sum(todo), idx, size)  # out of range: dropped
         res = fn(*(x[idx] for x in args))
         out = tuple(o.at[at].set(r, mode="drop") for o, r in zip(out, res))
@@ -261,10 +261,8 @@ def alpha_max_path(
         # The bracketed constant-action solve, from the RK4 result where it is usable, else from
         # eq. (8) on the interval's start; it stops once every sample of the subset has converged.
         guess = jnp.where(from_rk4, guess, alpha_max_eq8(jnp.minimum(start, hi_al), a0, a1, variant="series"))
-        osc = Oscillation.from_alpha_max(start, R, G, a0)
-        new, ok = at_altitude(osc, a1, n_iter=n_iter, alpha_max_guess=guess, action=J1, xtol=_SOLVE_XTOL,
-                              return_converged=True)
-        return jnp.clip(new.alpha_max, 0.0, hi_al), ok
+        root = _action_root(R, G, a1, J1, guess, n_iter=n_iter, xtol=_SOLVE_XTOL)
+        return nan_if_any(root.value, R, G, a1, J1), root.converged
 
     n_all = al0.size
     k_solve = max(1, min(n_all, max(64, n_all // 8)))
@@ -387,28 +385,33 @@ def at_altitude(
     a_s = jnp.where(ok, a_new, -1.0)
     hi_al = ALPHA_MAX_CEILING
     Rs, Gs, a_ss, J0s = jax.lax.stop_gradient((R, G, a_s, J0))
-
-    def resid_and_slope(al):
-        return _action_residual(al, Rs, Gs, a_ss, J0s)
-
     if alpha_max_guess is None:
         guess = alpha_max_eq8(jnp.minimum(al0, hi_al), a0, a_s, variant="series")
     else:
         guess = jnp.broadcast_to(jnp.asarray(alpha_max_guess, jnp.float64), a_s.shape)
-    # p ≤ 0 moves lo: below the steady-coning angle J is flat at 0, so J0 = 0 converges to that
-    # angle (the zero-amplitude libration) rather than to α_max = 0.
-    x0 = jnp.clip(jax.lax.stop_gradient(guess), 1e-300, hi_al)
-    # Trip 0 probes the ceiling: J0 above the action of every libration at a_new leaves the
-    # root at the ceiling exactly (tumbling), with no evaluation of J beyond the search's own.
-    root = bracketed_root(resid_and_slope, x0, jnp.zeros_like(x0), jnp.full_like(x0, hi_al), n_iter=n_iter + 2,
-                          xtol=xtol, rising_lo=lambda p: p <= 0, probe_hi=True, early_exit=xtol > 0,
-                          report_xtol=max(xtol, CONVERGED_XTOL))
+    root = _action_root(Rs, Gs, a_ss, J0s, guess, n_iter=n_iter, xtol=xtol)
     tumbling = root.value >= hi_al
     x = _on_root(root.value, R, G, a_s, J0)
     new = Oscillation.from_alpha_max(x, R, G, a_s)
     stab = new.stabilized & ok & ~tumbling & osc.restoring
     new = eqx.tree_at(lambda o: (o.restoring, o.stabilized), new, (ok & osc.restoring, stab))
     return (new, root.converged | ~(ok & osc.restoring)) if return_converged else new
+
+
+def _action_root(R, G, a1, J1, guess, *, n_iter, xtol):
+    """The bracketed Newton search of J(α_max; R, G, a1) = J1 in [0, `ALPHA_MAX_CEILING`] from
+    ``guess`` (rad), ``n_iter`` + 2 trips at most (`_numerics.Root`, no gradient; converged: last
+    step within max(xtol, `CONVERGED_XTOL`)). The value is the ceiling exactly where J1 exceeds
+    the action of every libration at a1 (tumbling). Inputs must carry no gradient."""
+    hi_al = ALPHA_MAX_CEILING
+    # p ≤ 0 moves lo: below the steady-coning angle J is flat at 0, so J1 = 0 converges to that
+    # angle (the zero-amplitude libration) rather than to α_max = 0.
+    x0 = jnp.clip(jax.lax.stop_gradient(guess), 1e-300, hi_al)
+    # Trip 0 probes the ceiling: J1 above the action of every libration at a1 leaves the root at
+    # the ceiling exactly (tumbling), with no evaluation of J beyond the search's own.
+    return bracketed_root(lambda al: _action_residual(al, R, G, a1, J1), x0, jnp.zeros_like(x0),
+                          jnp.full_like(x0, hi_al), n_iter=n_iter + 2, xtol=xtol, rising_lo=lambda p: p <= 0,
+                          probe_hi=True, early_exit=xtol > 0, report_xtol=max(xtol, CONVERGED_XTOL))
 
 
 @jax.custom_jvp

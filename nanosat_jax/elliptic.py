@@ -30,7 +30,7 @@ import jax
 import jax.numpy as jnp
 from jaxtyping import Array, ArrayLike, Float
 
-from ._numerics import horner_desc
+from ._numerics import horner_desc, safe_sqrt
 
 __all__ = [
     "elliprf",
@@ -174,7 +174,11 @@ def elliprj(
 
     def step(j, carry):
         x, y, z, p, a, rj_sum, scale = carry
-        sx, sy, sz = jnp.sqrt(x), jnp.sqrt(y), jnp.sqrt(z)
+        # √ with a zero derivative at 0: an argument that is a constant 0 (x of the complete
+        # integrals) enters the loop carry with a zero tangent, which √'s infinite slope would
+        # turn into NaN. The loop then holds every step (a step before it, on the constant, would
+        # be a second copy of the step for XLA to compile).
+        sx, sy, sz = safe_sqrt(x), safe_sqrt(y), safe_sqrt(z)
         lam = sx * sy + sy * sz + sz * sx
         # Carlson's (1979) R_C(alpha, beta) term, alpha = root², beta = p (p + λ)²: both are sums of
         # positive terms, so beta/alpha keeps full precision even where it is ~1e-30 (p far below
@@ -185,8 +189,8 @@ def elliprj(
         quarter = lambda v: (v + lam) / 4
         return quarter(x), quarter(y), quarter(z), quarter(p), quarter(a), rj_sum, scale / 4
 
-    carry = step(0, (x, y, z, p, a, jnp.zeros_like(x), jnp.ones_like(x)))
-    _, _, _, _, a, rj_sum, scale = jax.lax.fori_loop(1, _N_DUPLICATION, step, carry)
+    carry = (x, y, z, p, a, jnp.zeros_like(x), jnp.ones_like(x))
+    _, _, _, _, a, rj_sum, scale = jax.lax.fori_loop(0, _N_DUPLICATION, step, carry)
     X, Y, Z = scale * dx / a, scale * dy / a, scale * dz / a
     P = -(X + Y + Z) / 2
     return 3 * rj_sum + scale * _rd_tail(X, Y, Z, P) / (a * jnp.sqrt(a))

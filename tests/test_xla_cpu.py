@@ -106,3 +106,20 @@ def test_erf_inv_and_normal_are_xla_bit_for_bit():
     for seed, shape in enumerate([(1,), (3,), (2, 3), (7, 1), (1000, 3), (65_536, 3), (100_001,)]):
         for key in (jax.random.PRNGKey(seed), jax.random.key(seed + 100)):
             same(jax.jit(_xla_cpu.normal, static_argnums=1)(key, shape), jax.random.normal(key, shape))
+
+
+def test_first_true_is_nonzero():
+    """`_xla_cpu.first_true(mask, k)` gives ``jnp.nonzero(mask, size=k, fill_value=0)[0]``: the
+    first k True indices in order, then 0s, for empty, sparse, dense and full masks."""
+    import jax
+    import jax.numpy as jnp
+
+    from nanosat_jax import _xla_cpu
+
+    rng = np.random.default_rng(5)
+    first_true = jax.jit(_xla_cpu.first_true, static_argnums=1)
+    for n in (1, 7, 1024, 10_240):
+        for p in (0.0, 0.01, 0.3, 1.0):
+            mask = jnp.asarray(rng.random(n) < p)
+            for k in sorted({1, max(1, n // 8), n}):
+                np.testing.assert_array_equal(first_true(mask, k), jnp.nonzero(mask, size=k, fill_value=0)[0])

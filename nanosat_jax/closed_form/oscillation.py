@@ -119,7 +119,9 @@ class Oscillation(eqx.Module):
         # False only for a real a ≥ 0 or a real 1 + x1 ≤ 0 (over the top): NaN is not tumbling.
         stabilized = a_ok & ~(w1 <= 0)
         x1, x2, m, m1, gamma = materialize(x1, x2, m, m1, gamma)
-        rf, rd = k_e_series(m1)
+        # K and R_D computed once: their ~80 multiply-adds would otherwise be fused again into
+        # every kernel that reads them (the period, the moments, the action and its slope).
+        rf, rd = materialize(*k_e_series(m1))
         return cls(R, G, a, x1, x2, w0 - 1.0, amp, v2, w1, d10, w0, m, m1, eta, gamma, rf, rd, a_ok, stabilized,
                    converged & ~nan_in)
 
