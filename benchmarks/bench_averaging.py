@@ -25,6 +25,7 @@ import time
 import types
 from pathlib import Path
 
+import _path  # noqa: F401  (this checkout's nanosat_jax, not the installed one)
 import jax
 
 # One CPU device per core (before anything initializes the backend): the mesh of

@@ -17,6 +17,7 @@ import argparse
 import os
 import time
 
+import _path  # noqa: F401  (this checkout's nanosat_jax, not the installed one)
 import equinox as eqx
 import jax
 import numpy as np

@@ -19,6 +19,7 @@ import sys
 import time
 from pathlib import Path
 
+import _path  # noqa: F401  (this checkout's nanosat_jax, not the installed one)
 import jax
 import numpy as np
 

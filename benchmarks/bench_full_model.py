@@ -51,6 +51,8 @@ _devices_flag(sys.argv[1:])
 import argparse  # noqa: E402
 import time  # noqa: E402
 
+import _path  # noqa: E402, F401  (this checkout's nanosat_jax, not the installed one)
+
 import jax  # noqa: E402
 import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402

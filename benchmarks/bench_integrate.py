@@ -10,6 +10,7 @@ the full batch. Writes benchmarks/results/bench_integrate.json.
 import argparse
 import time
 
+import _path  # noqa: F401  (this checkout's nanosat_jax, not the installed one)
 import jax
 import jax.numpy as jnp
 import numpy as np

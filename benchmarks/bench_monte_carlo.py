@@ -39,6 +39,7 @@ import itertools
 import os
 import time
 
+import _path  # noqa: F401  (this checkout's nanosat_jax, not the installed one)
 import jax
 import jax.numpy as jnp
 import numpy as np

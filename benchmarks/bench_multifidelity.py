@@ -16,6 +16,7 @@ import argparse
 import math
 import os
 
+import _path  # noqa: F401  (this checkout's nanosat_jax, not the installed one)
 import jax
 import numpy as np
 
