@@ -35,6 +35,7 @@ number of the library may depend on the switch or on how XLA fuses the computati
 
 from __future__ import annotations
 
+import functools
 import os
 
 import jax
@@ -184,6 +185,7 @@ def _erf_inv_central(x):
     return p * x, w < _ERFINV_W_CENTRAL
 
 
+@jax.jit
 def erf_inv(x: ArrayLike) -> Array:
     """``lax.erf_inv(x)`` for float64 x ∈ [−1, 1]: the same bits (tests/test_xla_cpu.py).
 
@@ -192,7 +194,9 @@ def erf_inv(x: ArrayLike) -> Array:
     XLA:CPU. The central branch alone holds every x but |x| > 0.99903 (1 in 1000 uniform
     draws): it is evaluated on its own, and the rows of `_NORMAL_ROW` elements that hold one of
     the others by ``lax.erf_inv``, gathered (as many trips as needed), so an element's value
-    never depends on the rest of the array.
+    never depends on the rest of the array. Compiled by itself, as ``lax.erf_inv`` is one fused
+    operation: run op by op, the Horner chain would round each product apart where the fused
+    kernel contracts some of them into FMAs (1 ulp in ~7 % of the draws).
     """
     x = jnp.asarray(x, jnp.float64)
     if not ENABLED:
@@ -214,9 +218,10 @@ def erf_inv(x: ArrayLike) -> Array:
     return value.reshape(-1)[:size].reshape(shape)
 
 
+@functools.partial(jax.jit, static_argnums=1)
 def normal(key: ArrayLike, shape: tuple[int, ...]) -> Array:
     """``jax.random.normal(key, shape)`` in float64, the same bits: √2 erf⁻¹(u) of its uniforms
-    u on [nextafter(−1, 0), 1), by `erf_inv`."""
+    u on [nextafter(−1, 0), 1), by `erf_inv`; compiled by itself, as jax.random.normal is."""
     if not ENABLED:
         return jax.random.normal(key, shape, jnp.float64)
     return np.sqrt(2.0) * erf_inv(jax.random.uniform(key, shape, jnp.float64, _NORMAL_LO, 1.0))

@@ -101,11 +101,13 @@ def test_erf_inv_and_normal_are_xla_bit_for_bit():
     for x in cases:
         x = jnp.asarray(x)
         same(erf_inv(x), jax.jit(jax.lax.erf_inv)(x))
+        same(_xla_cpu.erf_inv(x), jax.lax.erf_inv(x))  # called outside jit
     same(erf_inv(jnp.asarray(cases[2]).reshape(50, 100)), jax.lax.erf_inv(jnp.asarray(cases[2]).reshape(50, 100)))
     assert np.isnan(np.asarray(erf_inv(jnp.array([np.nan, 0.1]))))[0]
     for seed, shape in enumerate([(1,), (3,), (2, 3), (7, 1), (1000, 3), (65_536, 3), (100_001,)]):
         for key in (jax.random.PRNGKey(seed), jax.random.key(seed + 100)):
             same(jax.jit(_xla_cpu.normal, static_argnums=1)(key, shape), jax.random.normal(key, shape))
+            same(_xla_cpu.normal(key, shape), jax.random.normal(key, shape))  # called outside jit
 
 
 def test_first_true_is_nonzero():
