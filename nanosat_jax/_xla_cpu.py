@@ -77,7 +77,7 @@ _ERFINV_CENTRAL = (
 _ERFINV_W_CENTRAL = 6.25
 _NORMAL_LO = float(np.nextafter(-1.0, 0.0))
 """`jax.random.normal` draws its uniforms on [nextafter(−1, 0), 1)."""
-_NORMAL_ROW = 16
+_ERFINV_ROW = 16
 """`erf_inv` gathers the elements outside its central branch in rows of this many."""
 
 
@@ -192,7 +192,7 @@ def erf_inv(x: ArrayLike) -> Array:
     Why: XLA's float64 erf_inv evaluates one Horner chain of 23 terms whose every coefficient is
     selected among its three branches per element: two thirds of the cost of a normal draw on
     XLA:CPU. The central branch alone holds every x but |x| > 0.99903 (1 in 1000 uniform
-    draws): it is evaluated on its own, and the rows of `_NORMAL_ROW` elements that hold one of
+    draws): it is evaluated on its own, and the rows of `_ERFINV_ROW` elements that hold one of
     the others by ``lax.erf_inv``, gathered (as many trips as needed), so an element's value
     never depends on the rest of the array. Compiled by itself, as ``lax.erf_inv`` is one fused
     operation: run op by op, the Horner chain would round each product apart where the fused
@@ -202,8 +202,8 @@ def erf_inv(x: ArrayLike) -> Array:
     if not ENABLED:
         return jax.lax.erf_inv(x)
     shape, size = x.shape, x.size
-    rows = -(-size // _NORMAL_ROW)
-    x = jnp.pad(x.reshape(-1), (0, rows * _NORMAL_ROW - size)).reshape(rows, _NORMAL_ROW)
+    rows = -(-size // _ERFINV_ROW)
+    x = jnp.pad(x.reshape(-1), (0, rows * _ERFINV_ROW - size)).reshape(rows, _ERFINV_ROW)
     value, central = _erf_inv_central(x)
     k = max(1, min(rows, max(8, rows // 32)))  # ~1.5 % of rows of uniform draws hold a tail one
 
