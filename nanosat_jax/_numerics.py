@@ -16,7 +16,7 @@ whose derivative costs several evaluations (a whole descent path under forward-m
 from __future__ import annotations
 
 from collections.abc import Sequence
-from typing import Callable, NamedTuple
+from typing import Any, Callable, NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -90,10 +90,13 @@ class Root(NamedTuple):
         value: the root (the last iterate), same shape as the bracket.
         converged: True where the last step moved the iterate by at most ``report_xtol``
             (default ``xtol``; a Newton or Halley step, not a bisection) or the bracket shrank to it.
+        aux: with ``has_aux``, the residual's auxiliary output at the last iterate it evaluated
+            (a converged root's last step, at most ``xtol``, after it); else None.
     """
 
     value: Float[Array, "..."]
     converged: Bool[Array, "..."]
+    aux: Any = None
 
 
 def bisect(below: Callable[[Array], Array], lo: Float[ArrayLike, "..."], hi: Float[ArrayLike, "..."], *,
@@ -128,6 +131,7 @@ def bracketed_root(
     probe_hi: bool = False,
     early_exit: bool = False,
     report_xtol: float | None = None,
+    has_aux: bool = False,
 ) -> Root:
     """A root of an increasing residual in [lo, hi] by safeguarded Newton/Halley and bisection.
 
@@ -166,9 +170,12 @@ def bracketed_root(
             it only reports, nothing stops on it. With ``xtol`` = 0 (no freezing: the value is
             every trip's) a converged Newton iterate still moves by rounding, so a flag needs a
             tolerance of its own.
+        has_aux: ``residual(x)`` returns ``((p, dp, …), aux)``; `Root.aux` keeps the aux of the
+            last evaluation (e.g. what a root's derivative needs, computed with the residual
+            rather than by another evaluation after the search).
 
     Returns:
-        `Root` (value, converged): the value carries no gradient.
+        `Root` (value, converged, aux): nothing carries a gradient.
     """
     below_fn = (lambda p: p < 0) if rising_lo is None else rising_lo
     x, lo, hi = (_SG(jnp.asarray(v, jnp.float64)) for v in jnp.broadcast_arrays(x0, lo, hi))
@@ -178,10 +185,10 @@ def bracketed_root(
     flag_tol = xtol if report_xtol is None else report_xtol
 
     def body(i, state):
-        x, lo, hi, done, flag = state
+        x, lo, hi, done, flag, _ = state
         if probe_hi:
             x = jnp.where(i == 0, hi, x)
-        out = residual(x)
+        out, aux = residual(x) if has_aux else (residual(x), None)
         p, dp = out[0], out[1]
         below = below_fn(p)
         lo = jnp.where(below, x, lo)
@@ -207,10 +214,12 @@ def bracketed_root(
             x_new = jnp.where(done, x, x_new)
             flag = flag | done
             converged = converged | done
-        return x_new, lo, hi, converged, flag
+        return x_new, lo, hi, converged, flag, aux
 
     zeros = jnp.zeros(x.shape, bool)
-    state = (x, lo, hi, zeros, zeros)
+    # The aux's structure and dtypes from an abstract evaluation (no residual is computed for it).
+    aux0 = jax.tree.map(lambda s: jnp.zeros(s.shape, s.dtype), jax.eval_shape(residual, x)[1]) if has_aux else None
+    state = (x, lo, hi, zeros, zeros, aux0)
     if early_exit:
         if not freeze or unroll:
             raise ValueError("bracketed_root: early_exit needs xtol > 0 and unroll=False")
@@ -221,7 +230,7 @@ def bracketed_root(
             state = body(i, state)
     else:
         state = jax.lax.fori_loop(0, n_iter, body, state)
-    return Root(state[0], state[4])
+    return Root(state[0], state[4], state[5])
 
 
 def bracketed_secant(

@@ -43,6 +43,7 @@ from ._numerics import bracketed_root, nan_if_any, safe_div, safe_sqrt
 from ._xla_cpu import first_true, sincos
 from .ballistic import BallisticModel, check_model
 from .closed_form import Oscillation
+from .closed_form.action import action_and_partials
 from .elliptic import k_e_series
 
 __all__ = [
@@ -132,43 +133,46 @@ def _rates(al, L, R, G, coupling, ballistic):
     return drift_rate(osc, mu), dJ
 
 
-@functools.partial(jax.checkpoint, prevent_cse=False)  # as `_rates`: pullbacks recompute the action
 def _action_residual(al, R, G, a1, J1):
-    """J(α_max = al; R, G, a1) − J1 (rad/s) and its slope dJ/dα_max at fixed (R, G, a1)."""
+    """((J(α_max = al; R, G, a1) − J1 (rad/s), its slope dJ/dα_max), the action's partials
+    `Oscillation.action_partials`) at fixed (R, G, a1): the partials for the root's implicit
+    derivative come with the search's own action evaluation (no second copy of the action)."""
     # ∂J/∂E = T/2 at fixed (R, G, a), and f(x1; E) = 0 gives dE/dx1 = −f′(x1)/(2 sin²α_max)
     # with f′(x1) = 2|a| A (x1 − x0); so dJ/dα_max = K |a| A (x1 − x0)/(γ sin α_max) ≥ 0.
     osc = Oscillation.from_alpha_max(al, R, G, a1)
     slope = safe_div(-osc.rf * a1 * osc.amp * osc.d10, osc.gamma * sincos(al)[0])
-    return osc.action() - J1, slope
+    J, partials = action_and_partials(osc)
+    return (J - J1, slope), partials
+
+
+def _implicit_tangent(partials, dR, dG, da1, dJ1):
+    """dα_max = (dJ1 − ∂J/∂(R, G, a1)·d(R, G, a1)) / (∂J/∂α_max) on J(α_max; R, G, a1) = J1, from
+    the closed-form ``partials`` (∂J/∂α_max, ∂J/∂R, ∂J/∂G, ∂J/∂a1) of `Oscillation.action_partials`
+    at the root. The action's own tangent is never formed: under reverse mode it was most of the
+    derivative's compiled code, and near G = R its rounding reached 1e-7 relative (the closed
+    forms agree with mpmath to ~1e-16)."""
+    j_al, j_R, j_G, j_a = jax.lax.stop_gradient(partials)
+    return safe_div(dJ1 - j_R * dR - j_G * dG - j_a * da1, j_al)
 
 
 @jax.custom_jvp
-def _on_action(al, fixed, R, G, a1, J1):
+def _on_action(al, fixed, partials, R, G, a1, J1):
     """``fixed`` (the action-corrected α_max, rad) in place of the RK4 result ``al``.
 
-    Derivative: where the correction moved the value, the implicit one of J(α_max; R, G, a1) = J1,
-    dα_max = (dJ1 − ∂J/∂(R, G, a1)·d(R, G, a1)) / (∂J/∂α_max), i.e. that of the value returned;
-    elsewhere the RK4 path's. Only derivatives evaluate the action's tangent, and only when
-    some sample was moved.
+    Derivative: where the correction moved the value, the implicit one of J(α_max; R, G, a1) = J1
+    (`_implicit_tangent`, from the ``partials`` the solve returned with ``fixed``), i.e. that of
+    the value returned; elsewhere the RK4 path's.
     """
     return al + (fixed - al)
 
 
 @_on_action.defjvp
 def _on_action_jvp(primals, tangents):
-    al, fixed, R, G, a1, J1 = primals
-    dal, _, dR, dG, da1, dJ1 = tangents
-    fixed = jax.lax.stop_gradient(fixed)
-    moved = fixed != al
-
-    def implicit(dal, dR, dG, da1, dJ1):
-        # The residual's tangent at fixed α_max: (∂J/∂θ) dθ − dJ1.
-        (_, slope), (dr, _) = jax.jvp(lambda R, G, a1, J1: _action_residual(fixed, R, G, a1, J1),
-                                      (R, G, a1, J1), (dR, dG, da1, dJ1))
-        return jnp.where(moved, -safe_div(dr, slope), dal)
-
-    d = jax.lax.cond(jnp.any(moved), implicit, lambda dal, *_: dal, dal, dR, dG, da1, dJ1)
-    return _on_action(al, fixed, R, G, a1, J1), d
+    al, fixed, partials, R, G, a1, J1 = primals
+    dal, _, _, dR, dG, da1, dJ1 = tangents
+    moved = jax.lax.stop_gradient(fixed) != al
+    d = jnp.where(moved, _implicit_tangent(partials, dR, dG, da1, dJ1), dal)
+    return _on_action(al, fixed, partials, R, G, a1, J1), d
 
 
 def _on_subsets(fn, todo, k, init, *args):
@@ -262,7 +266,7 @@ def alpha_max_path(
         # eq. (8) on the interval's start; it stops once every sample of the subset has converged.
         guess = jnp.where(from_rk4, guess, alpha_max_eq8(jnp.minimum(start, hi_al), a0, a1, variant="series"))
         root = _action_root(R, G, a1, J1, guess, n_iter=n_iter, xtol=_SOLVE_XTOL)
-        return nan_if_any(root.value, R, G, a1, J1), root.converged
+        return nan_if_any(root.value, R, G, a1, J1), root.converged, *root.aux
 
     n_all = al0.size
     k_solve = max(1, min(n_all, max(64, n_all // 8)))
@@ -305,9 +309,10 @@ def alpha_max_path(
             # over this one interval (and always for a sample over the top: no drift).
             lost = (al_s <= 0.0) | (al_s >= hi_al) | top
             J = jnp.where(lost, J_start, J)
-            fixed, ok = _on_subsets(solve, near | lost, k_solve, (al_s, jnp.ones(al_s.shape, bool)),
-                                    *jax.lax.stop_gradient((~lost, al_s, start, Rs, Gs, -jnp.exp(L0), a_s, J)))
-            al = _on_action(al, fixed, R, G, a_end, J)
+            zero = jnp.zeros(al_s.shape)
+            fixed, ok, *partials = _on_subsets(solve, near | lost, k_solve, (al_s, jnp.ones(al_s.shape, bool)) + (zero,) * 4,
+                                               *jax.lax.stop_gradient((~lost, al_s, start, Rs, Gs, -jnp.exp(L0), a_s, J)))
+            al = _on_action(al, fixed, tuple(partials), R, G, a_end, J)
             # π for a sample still over the top (J above every libration's action at a_end).
             out = jnp.where(top & (fixed >= hi_al), jnp.pi, al)
             return (al, J), (out, ok)
@@ -391,7 +396,7 @@ def at_altitude(
         guess = jnp.broadcast_to(jnp.asarray(alpha_max_guess, jnp.float64), a_s.shape)
     root = _action_root(Rs, Gs, a_ss, J0s, guess, n_iter=n_iter, xtol=xtol)
     tumbling = root.value >= hi_al
-    x = _on_root(root.value, R, G, a_s, J0)
+    x = _on_root(root.value, root.aux, R, G, a_s, J0)
     new = Oscillation.from_alpha_max(x, R, G, a_s)
     stab = new.stabilized & ok & ~tumbling & osc.restoring
     new = eqx.tree_at(lambda o: (o.restoring, o.stabilized), new, (ok & osc.restoring, stab))
@@ -401,8 +406,9 @@ def at_altitude(
 def _action_root(R, G, a1, J1, guess, *, n_iter, xtol):
     """The bracketed Newton search of J(α_max; R, G, a1) = J1 in [0, `ALPHA_MAX_CEILING`] from
     ``guess`` (rad), ``n_iter`` + 2 trips at most (`_numerics.Root`, no gradient; converged: last
-    step within max(xtol, `CONVERGED_XTOL`)). The value is the ceiling exactly where J1 exceeds
-    the action of every libration at a1 (tumbling). Inputs must carry no gradient."""
+    step within max(xtol, `CONVERGED_XTOL`); aux: `Oscillation.action_partials` at the last
+    iterate evaluated). The value is the ceiling exactly where J1 exceeds the action of every
+    libration at a1 (tumbling). Inputs must carry no gradient."""
     hi_al = ALPHA_MAX_CEILING
     # p ≤ 0 moves lo: below the steady-coning angle J is flat at 0, so J1 = 0 converges to that
     # angle (the zero-amplitude libration) rather than to α_max = 0.
@@ -411,25 +417,21 @@ def _action_root(R, G, a1, J1, guess, *, n_iter, xtol):
     # the ceiling exactly (tumbling), with no evaluation of J beyond the search's own.
     return bracketed_root(lambda al: _action_residual(al, R, G, a1, J1), x0, jnp.zeros_like(x0),
                           jnp.full_like(x0, hi_al), n_iter=n_iter + 2, xtol=xtol, rising_lo=lambda p: p <= 0,
-                          probe_hi=True, early_exit=xtol > 0, report_xtol=max(xtol, CONVERGED_XTOL))
+                          probe_hi=True, early_exit=xtol > 0, report_xtol=max(xtol, CONVERGED_XTOL), has_aux=True)
 
 
 @jax.custom_jvp
-def _on_root(x, R, G, a1, J1):
+def _on_root(x, partials, R, G, a1, J1):
     """The root x (rad) of J(x; R, G, a1) = J1, found without gradients, with the implicit
-    derivative dx = (dJ1 − ∂J/∂(R, G, a1)·d(R, G, a1)) / (∂J/∂x): only a derivative evaluates
-    the action again (the value needs no copy of it beyond the search's)."""
+    derivative `_implicit_tangent` from the search's ``partials`` at x."""
     return x
 
 
 @_on_root.defjvp
 def _on_root_jvp(primals, tangents):
-    x, R, G, a1, J1 = primals
-    _, dR, dG, da1, dJ1 = tangents
-    x = jax.lax.stop_gradient(x)
-    (_, slope), (dr, _) = jax.jvp(lambda R, G, a1, J1: _action_residual(x, R, G, a1, J1), (R, G, a1, J1),
-                                  (dR, dG, da1, dJ1))
-    return x, -safe_div(dr, slope)
+    x, partials, R, G, a1, J1 = primals
+    _, _, dR, dG, da1, dJ1 = tangents
+    return _on_root(x, partials, R, G, a1, J1), _implicit_tangent(partials, dR, dG, da1, dJ1)
 
 
 def alpha_max_at_altitude(

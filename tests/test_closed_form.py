@@ -17,7 +17,7 @@ from scipy.optimize import brentq
 from nanosat_jax import closed_form as av, descent
 from nanosat_jax.closed_form import Oscillation, action as cf_action
 from nanosat_jax.elliptic import ellippi_article
-from mp_reference import polyroots, polyval
+from mp_reference import action as mp_action, polyroots, polyval
 
 
 # ----------------------------------------------------------------------------- reference
@@ -162,6 +162,79 @@ def test_action_planar_limit_and_kink():
     h = 1e-5
     left, right = (f(0.4) - f(0.4 - h)) / h, (f(0.4 + h) - f(0.4)) / h
     assert abs((left - right) - np.pi) < 1e-3
+
+
+# ----------------------------------------------------------------------------- action derivatives
+def _mp_central(fn, x, k, rel=1e-10):
+    """Central difference of the mpmath function ``fn`` in its k-th argument, step rel·max(|x_k|, 1e-3)."""
+    import mpmath as mp
+
+    h = mp.mpf(rel) * max(abs(x[k]), mp.mpf("1e-3"))
+    up, dn = list(x), list(x)
+    up[k] += h
+    dn[k] -= h
+    return (fn(*up) - fn(*dn)) / (2 * h)
+
+
+@pytest.mark.parametrize(
+    "state",
+    [(1.0, 0.3, 0.5, -1.0), (2.0, 0.5, 0.5 + 1e-7, -2.0), (2.9, 0.2, -0.19, -1.0), (0.05, 1e-3, 1e-3 + 1e-6, -1.0),
+     (3.1, 1e-3, 1.2e-3, -1.0), (1.5, 2.0, 1.0, -0.5), (0.3, 0.0, 0.0, -1.0)],
+    ids=["libration", "near G=R", "near G=-R", "small amplitude", "near separatrix", "large R", "planar"],
+)
+def test_action_partials_against_mpmath(state):
+    """∂J/∂(α_max, R, G, a) at fixed α_max in closed form (`Oscillation.action_partials`: the
+    period averages of ∂f/∂λ, third-kind integrals) against central differences of an mpmath
+    quadrature of eq. 7 at 30 digits. (Differentiating the action's code instead missed by up
+    to 7e-8 relative near G = R.)"""
+    import mpmath as mp
+
+    got = [float(v) for v in Oscillation.from_alpha_max(*state).action_partials()]
+
+    def J(al, R, G, a):
+        x1 = mp.cos(al)
+        E = a * x1 + (R**2 + G**2 - 2 * R * G * x1) / (2 * (1 - x1**2))
+        return mp_action(R, G, a, E, x1 + mp.mpf("1e-15"))
+
+    with mp.workdps(30):
+        x = [mp.mpf(v) for v in state]
+        for k in range(4):
+            fd = float(_mp_central(J, x, k))
+            assert abs(got[k] - fd) <= 1e-12 * abs(fd) + 1e-15, (k, got[k], fd)
+
+
+@pytest.mark.parametrize(
+    "state",
+    [(0.4, 0.3, 0.2, 0.1, -1.0), (0.01, 1e-3, 1e-3, 1e-3, -1.0), (2.5, 0.4, -0.3, 0.2, -1.0),
+     (0.1, 2.3, 0.0, 0.0, -1.0), (0.5, 2.5, -0.3 * (1 + np.cos(0.5)) / np.sin(0.5), 0.3, -1.0)],
+    ids=["libration", "small amplitude", "large swing", "planar rotation over the top", "over the top with G=-R"],
+)
+def test_action_derivative_from_the_initial_state_against_mpmath(state):
+    """The forward derivative of J (closed form, through the roots of `Oscillation.from_initial_state`)
+    against central differences of the mpmath quadrature of eq. 7 from (α0, α̇0, ω⊥0, R, a). Over the
+    top (1 + x1 = 0, G = −R) J has a kink in R and ω⊥0; the central difference gives the mean of its
+    one-sided slopes, as the closed form does."""
+    import mpmath as mp
+
+    osc_J = lambda *s: Oscillation.from_initial_state(*s).action()  # noqa: E731
+    x64 = [jnp.float64(v) for v in state]
+    got = [float(jax.jvp(osc_J, x64, [jnp.float64(i == k) for i in range(5)])[1]) for k in range(5)]
+    over = state[3] != 0.0 and state[1] > 2.0
+
+    def J(al, ad, wp, R, a):
+        u0, s0 = mp.cos(al), mp.sin(al)
+        G = R * u0 + wp * s0
+        E = (ad**2 + wp**2 + R**2) / 2 + a * u0
+        return mp_action(R, G, a, E, u0)
+
+    with mp.workdps(30):
+        x = [mp.mpf(float(v)) for v in state]
+        if over:  # on the kink exactly (in float64 G + R is ~1e-17, a central difference would see that)
+            x[2] = -x[3] * (1 + mp.cos(x[0])) / mp.sin(x[0])
+        assert bool(Oscillation.from_initial_state(*state).stabilized) == (state[1] < 2.0)
+        for k in range(5):
+            fd = float(_mp_central(J, x, k))
+            assert abs(got[k] - fd) <= 1e-9 * abs(fd) + 1e-12, (k, got[k], fd, over)
 
 
 # ----------------------------------------------------------------------------- eq. 5, T, N_i

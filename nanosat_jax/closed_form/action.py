@@ -22,7 +22,7 @@ from ..elliptic import elliprj
 if TYPE_CHECKING:
     from .oscillation import Oscillation
 
-__all__ = ["A_QUAD", "N_GAUSS", "action"]
+__all__ = ["A_QUAD", "N_GAUSS", "action", "action_and_partials", "action_partials"]
 
 _SG = jax.lax.stop_gradient
 
@@ -39,7 +39,7 @@ _COS2 = np.cos(_THETA) ** 2
 
 
 def _pi_terms(osc: "Oscillation", rf):
-    """(Π_article(n1, k), λ Π_article(n2, k)), each from one R_J.
+    """(Π_article(n1, k), λ Π_article(n2, k), R_J₁, λ R_J₂): the Π's each from one R_J.
 
     n1 = A/(1 − x2) (possibly ∞): "+n" convention, n → m/n for n1 > 1, so R_J's fourth argument
     is 1 + n1 or 1 + m/n1. n2 = −A/(1 + x2), λ = 1 + n2 = (1 + x1)/(1 + x2) (λΠ2 → 0 as √λ).
@@ -70,7 +70,7 @@ def _pi_terms(osc: "Oscillation", rf):
     pi1 = jnp.where(big, large, small)
     lam_rj = jnp.where(tiny, lam_s * rj2 * jnp.sqrt(lam / lam_s) * jnp.sqrt(m1_s / m1), lam * rj2)
     n2 = -safe_div(osc.amp, w2)
-    return pi1, jnp.where(ok, lam * rf - (n2 / 3.0) * lam_rj, 0.0)
+    return pi1, jnp.where(ok, lam * rf - (n2 / 3.0) * lam_rj, 0.0), rj1, jnp.where(ok, lam_rj, 0.0)
 
 
 def _small_amplitude(osc: "Oscillation", pi1, lam_pi2) -> Array:
@@ -98,13 +98,66 @@ def _small_amplitude(osc: "Oscillation", pi1, lam_pi2) -> Array:
     return safe_div(jnp.sum(wt * g, axis=-1) + extra, osc.gamma)
 
 
+@jax.custom_jvp
 def action(osc: "Oscillation") -> Array:
-    """J = ∫_{x1}^{x2} √f/(1 − u²) du (eq. 7), s⁻¹; 0 where a ≥ 0."""
+    """J = ∫_{x1}^{x2} √f/(1 − u²) du (eq. 7), s⁻¹; 0 where a ≥ 0.
+
+    Derivative in closed form (`action_partials`, from the tangents of the oscillation's
+    constants and roots): dJ = ∂J/∂α_max dα_max + ∂J/∂(R, G, a)·d(R, G, a) for a libration; for a
+    motion over the top (1 + x1 = 0, which needs G = −R) dJ = (T/2)(dE + ⟨g_R⟩ dR + ⟨g_G⟩ dG −
+    ⟨u⟩ da) at E = a(x0 + x1 + x2) (the sum of the roots), the G = −R kink's term at its mean.
+    No derivative of the elliptic integrals is formed.
+    """
+    return _action(osc, _pi_terms(osc, osc.rf))
+
+
+@action.defjvp
+def _action_jvp(primals, tangents):
+    (osc,), (d,) = primals, tangents
+    pi = _pi_terms(osc, osc.rf)
+    j_al, j_R, j_G, j_a = _partials(osc, pi)
+    A, v2, w1, rf = osc.amp, osc.v2, osc.w1, osc.rf
+    v1 = A + v2
+    # x1 = cos α_max: dα_max = −dx1/sin α_max, dx1 = d(1 + x1).
+    libration = j_al * -safe_div(d.w1, safe_sqrt(v1 * w1)) + j_R * d.R + j_G * d.G + j_a * d.a
+    # Over the top: f(x) = 2a Π(x − x_i), so E = a(x0 + x1 + x2); ⟨g_G⟩ = −⟨g_R⟩ = ((R − G)/2)⟨1/(1 − u)⟩
+    # with K⟨1/(1 − u)⟩ = Π(n1)/(1 − x2); ⟨u⟩ = x1 + A⟨y⟩.
+    pi1 = pi[0]
+    dE = osc.a * (d.w0 + d.w1 - d.v2) + (osc.x0 + osc.x1 + osc.x2) * d.a
+    over = (rf * dE + 0.5 * (osc.R - osc.G) * safe_div(pi1, v2) * (d.G - d.R)
+            - (rf * osc.x1 + A * (rf - osc.rd / 3.0)) * d.a)
+    over = safe_div(over, osc.gamma)
+    dJ = jnp.where(osc.stabilized, libration, over)
+    return _action(osc, pi), jnp.where(osc.restoring, dJ, 0.0)
+
+
+def action_partials(osc: "Oscillation") -> tuple[Array, Array, Array, Array]:
+    """(∂J/∂α_max, ∂J/∂R, ∂J/∂G, ∂J/∂a) at fixed α_max, R, G, a, in s⁻¹ per unit of each
+    (rad, s⁻¹, s⁻¹, s⁻²); zeros where a ≥ 0. Closed forms, no derivative of `action` taken.
+
+    At fixed E, ∂J/∂λ = ∫ (∂f/∂λ)/(2√f (1 − u²)) du = (T/2)⟨g_λ⟩ with g_λ = (∂f/∂λ)/(2(1 − u²));
+    holding f(x1) = 0 moves E by −g_λ(x1), so at fixed α_max ∂J/∂λ = (T/2)(⟨g_λ⟩ − g_λ(x1)), with
+    g_a = −u, g_R = (G u − R)/(1 − u²), g_G = (R u − G)/(1 − u²). In partial fractions these need
+    K⟨(u − x1)/(1 ∓ u)⟩, the third-kind integrals of `action` (the R_J of `_pi_terms`), written
+    without the cancellation of Π against K at small n. At G = R (the kink −(π/2)|G − R| of J)
+    ∂J/∂G and ∂J/∂R are the mean of their one-sided values. ∂J/∂α_max = K|a| A (x1 − x0)/(γ sin α_max)
+    (∂J/∂E = T/2 and dE/dx1 from f(x1) = 0).
+    """
+    return _partials(osc, _pi_terms(osc, osc.rf))
+
+
+def action_and_partials(osc: "Oscillation") -> tuple[Array, tuple[Array, Array, Array, Array]]:
+    """(`action`, `action_partials`) from one evaluation of their third-kind integrals."""
+    pi = _pi_terms(osc, osc.rf)
+    return _action(osc, pi), _partials(osc, pi)
+
+
+def _action(osc, pi):
     A, v2, w1, w0, eta, m = osc.amp, osc.v2, osc.w1, osc.w0, osc.eta, osc.m
     v1, w2 = A + v2, A + w1
     rf = osc.rf
     ee = rf - (m / 3.0) * osc.rd  # E(m) in Carlson form
-    pi1, lam_pi2 = _pi_terms(osc, rf)
+    pi1, lam_pi2, _, _ = pi
     # a14 Π2 = (w1 w0/η) Π2 = w2 w0/η · λΠ2.
     inner = (
         -2.0 * safe_div(osc.x1 + osc.x2, eta) * rf
@@ -119,3 +172,28 @@ def action(osc: "Oscillation") -> Array:
     quad = jax.lax.cond(jnp.any(small), lambda: _small_amplitude(osc, pi1, lam_pi2), lambda: jnp.zeros_like(closed))
     J = jnp.where(small, quad, closed)
     return jnp.where(osc.restoring, J, 0.0)
+
+
+def _partials(osc, pi):
+    A, v2, w1, d10, m = osc.amp, osc.v2, osc.w1, osc.d10, osc.m
+    v1, w2 = A + v2, A + w1
+    rf, absa = osc.rf, -osc.a
+    _, _, rj1, lam_rj = pi
+    rmg, rpg = osc.R - osc.G, osc.R + osc.G
+    big = A > v2
+    # (R − G) K⟨(u − x1)/(1 − u)⟩, n1 = A/v2 = 1/r. For n1 ≤ 1: n1 (K − (1 + n1) R_J/3). For n1 > 1
+    # the term (π/2)√((1 + r)/(r(1 + m r))) diverges as G → R; (R − G)² = 2|a| v1 v2 (1 − x0)
+    # (f(1) = −(R − G)²) gives its product with R − G in finite form.
+    n1 = safe_div(A, jnp.where(big, 1.0, v2))
+    r = safe_div(v2, jnp.where(big, A, 1.0))
+    t1_small = rmg * n1 * (rf - (1.0 + n1) * rj1 / 3.0)
+    t1_big = (jnp.sign(rmg) * (0.5 * jnp.pi) * safe_sqrt(2.0 * absa * A * v1 * (v1 + d10) * safe_div(1.0 + r, 1.0 + m * r))
+              + rmg * (m * (1.0 + r) * rj1 / 3.0 - rf))
+    t1 = jnp.where(big, t1_big, t1_small)
+    # (R + G) K⟨(u − x1)/(1 + u)⟩ = (R + G)(A/(1 + x2))(K − λ R_J₂/3).
+    t2 = rpg * safe_div(A, w2) * (rf - lam_rj / 3.0)
+    dG = 0.5 * (safe_div(t1, v1) + safe_div(t2, w1))
+    dR = 0.5 * (safe_div(t2, w1) - safe_div(t1, v1))
+    da = -A * (rf - osc.rd / 3.0)  # K⟨u − x1⟩ = A (E − m1 K)/m = A (R_F − R_D/3)
+    dal = safe_div(rf * absa * A * d10, safe_sqrt(v1 * w1))
+    return tuple(jnp.where(osc.restoring, safe_div(x, osc.gamma), 0.0) for x in (dal, dR, dG, da))

@@ -302,3 +302,8 @@ class Oscillation(eqx.Module):
     def action(self) -> Float[Array, "..."]:
         """Action J = ∫_{α_min}^{α_max} α̇ dα (eq. 7), s⁻¹; 0 where a ≥ 0 (`action.action`)."""
         return _action.action(self)
+
+    def action_partials(self) -> tuple[Array, Array, Array, Array]:
+        """(∂J/∂α_max, ∂J/∂R, ∂J/∂G, ∂J/∂a) at fixed α_max (s⁻¹ per rad, s⁻¹, s⁻¹, s⁻²), in
+        closed form (`action.action_partials`): the implicit derivative of a constant-action solve."""
+        return _action.action_partials(self)
