@@ -148,9 +148,9 @@ def _action_residual(al, R, G, a1, J1):
 def _implicit_tangent(partials, dR, dG, da1, dJ1):
     """dα_max = (dJ1 − ∂J/∂(R, G, a1)·d(R, G, a1)) / (∂J/∂α_max) on J(α_max; R, G, a1) = J1, from
     the closed-form ``partials`` (∂J/∂α_max, ∂J/∂R, ∂J/∂G, ∂J/∂a1) of `Oscillation.action_partials`
-    at the root. The action's own tangent is never formed: under reverse mode it was most of the
-    derivative's compiled code, and near G = R its rounding reached 1e-7 relative (the closed
-    forms agree with mpmath to ~1e-16)."""
+    at the root. The action's own tangent is never formed: under reverse mode it would be most of
+    the derivative's compiled code, and near G = R its rounding reaches 1e-7 relative, where the
+    closed forms agree with mpmath to ~1e-16."""
     j_al, j_R, j_G, j_a = jax.lax.stop_gradient(partials)
     return safe_div(dJ1 - j_R * dR - j_G * dG - j_a * da1, j_al)
 
@@ -423,7 +423,8 @@ def _action_root(R, G, a1, J1, guess, *, n_iter, xtol):
 @jax.custom_jvp
 def _on_root(x, partials, R, G, a1, J1):
     """The root x (rad) of J(x; R, G, a1) = J1, found without gradients, with the implicit
-    derivative `_implicit_tangent` from the search's ``partials`` at x."""
+    derivative `_implicit_tangent` from the search's ``partials`` (at its last evaluation: x to
+    within the final Newton step)."""
     return x
 
 
