@@ -378,7 +378,8 @@ def at_altitude(
     the implicit one of J(α_max; a_new, R, G) = J0 (no differentiation through the trips). If
     J0 exceeds the action of every libration at a_new (tumbling over 180°), α_max = π and
     ``stabilized`` is False. The search, its ceiling test included, is the only action
-    evaluation in the compiled value (one copy of J; the derivative adds one).
+    evaluation compiled (one copy of J; the derivative uses the partials that search computed
+    with its last evaluation, `Oscillation.action_partials`).
     ``return_converged``: also return whether the search converged (its last Newton step within
     `CONVERGED_XTOL`, or the tumbling test; True where there is nothing to solve, a_new ≥ 0).
     """
