@@ -125,33 +125,41 @@ def test_checkpoints_are_reused_on_resume(tmp_path):
     assert np.all(again["beta_bar"][: monte_carlo.BLOCK] == -1.0)
 
 
+def _sharded_studies():
+    """The studies `test_sharded_over_four_host_devices_equals_unsharded` runs on each device count."""
+    smp = sampling.SeparationSampler(sampling.NormalRates.article(np.deg2rad(0.2)))
+    res = monte_carlo.separation_study(SAT, smp, jax.random.PRNGKey(5), 3001, progress=False)
+    desc = monte_carlo.descent_study(SAT, smp, jax.random.PRNGKey(6), 1001, H0=380e3, H_end=340e3,
+                                     report_heights=(380e3, 340e3), progress=False)
+    full = monte_carlo.separation_study(SAT, smp, jax.random.PRNGKey(7), 37, progress=False, model="full", orbits=0.2)
+    return {"sep": np.stack([res.samples["alpha_max"], res.samples["beta_bar"]]),
+            "desc": np.stack([desc.samples["alpha_max"], desc.samples["beta_bar"]]),
+            "full": np.stack([full.samples["alpha_max"], full.samples["beta_bar"]])}
+
+
 def test_sharded_over_four_host_devices_equals_unsharded(tmp_path):
     """Each device runs the block function on its share (shard_map): the studies' numbers do not
     depend on the device count beyond rounding; the full model's are bitwise the same."""
     script = textwrap.dedent(
         """
         import sys, jax, numpy as np
-        import nanosat_jax as nj
-        from nanosat_jax import monte_carlo, sampling
-        from nanosat_jax.presets import samsat_qb50_like
-        sat = samsat_qb50_like()
-        smp = sampling.SeparationSampler(sampling.NormalRates.article(np.deg2rad(0.2)))
-        res = monte_carlo.separation_study(sat, smp, jax.random.PRNGKey(5), 3001, progress=False)
-        desc = monte_carlo.descent_study(sat, smp, jax.random.PRNGKey(6), 1001, H0=380e3, H_end=340e3,
-                                         report_heights=(380e3, 340e3), progress=False)
-        full = monte_carlo.separation_study(sat, smp, jax.random.PRNGKey(7), 37, progress=False, model="full", orbits=0.2)
-        np.savez(sys.argv[1], sep=np.stack([res.samples["alpha_max"], res.samples["beta_bar"]]),
-                 desc=np.stack([desc.samples["alpha_max"], desc.samples["beta_bar"]]),
-                 full=np.stack([full.samples["alpha_max"], full.samples["beta_bar"]]))
+        sys.path.insert(0, sys.argv[2])
+        import test_monte_carlo as t
+        np.savez(sys.argv[1], **t._sharded_studies())
         print(len(jax.devices()))
         """
     )
     outputs = {}
-    for count in (1, 4):
+    # One device: in this process when it has one (the usual case; it then reuses what the other
+    # tests of this module compiled), else in a subprocess as the four.
+    counts = (4,) if len(jax.devices()) == 1 else (1, 4)
+    if len(jax.devices()) == 1:
+        outputs[1] = _sharded_studies()
+    for count in counts:
         env = {**os.environ, "XLA_FLAGS": f"{os.environ.get('XLA_FLAGS', '')} --xla_force_host_platform_device_count={count}"}
         path = tmp_path / f"out{count}.npz"
-        run = subprocess.run([sys.executable, "-W", "ignore", "-c", script, str(path)], env=env, capture_output=True,
-                             text=True, timeout=600)
+        run = subprocess.run([sys.executable, "-W", "ignore", "-c", script, str(path), os.path.dirname(__file__)], env=env,
+                             capture_output=True, text=True, timeout=600)
         assert run.returncode == 0, run.stderr
         assert run.stdout.strip().splitlines()[-1] == str(count)
         outputs[count] = dict(np.load(path))
@@ -231,8 +239,12 @@ def test_averaged_descent_matches_direct_integration_of_eqs_1_and_2():
     assert article_error > 0.25
 
 
-def test_multihost_workers_and_merge_equal_a_single_run(tmp_path):
-    """The examples/ script: two worker processes write disjoint blocks; a merge assembles them."""
+def test_multihost_workers_and_merge_equal_a_single_run(tmp_path, monkeypatch, capsys):
+    """The examples/ script: two workers write disjoint blocks; a merge assembles them. Worker 0
+    runs as its own process (the script as a user starts it); worker 1 and the merge run the same
+    script in this process (`runpy`, as ``__main__``), so its study compiles once for them and for
+    the single run it is compared with."""
+    import runpy
     from pathlib import Path
 
     root = Path(__file__).parent.parent
@@ -241,13 +253,20 @@ def test_multihost_workers_and_merge_equal_a_single_run(tmp_path):
     env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(root), os.environ.get("PYTHONPATH", "")])}
     n = str(2 * monte_carlo.BLOCK + 10)
     ckpt = str(tmp_path / "ckpt")
-    for pid in ("0", "1"):
-        run = subprocess.run([sys.executable, str(script), "--num-processes", "2", "--process-id", pid, "--n", n, "--checkpoint", ckpt],
-                             capture_output=True, text=True, timeout=300, env=env)
-        assert run.returncode == 0, run.stderr
-    assert len(list((tmp_path / "ckpt").glob("block_*.npz"))) == 3
-    run = subprocess.run([sys.executable, str(script), "--merge", "--n", n, "--checkpoint", ckpt], capture_output=True, text=True, timeout=300, env=env)
+
+    def in_process(*args):
+        monkeypatch.setattr(sys, "argv", [str(script), *args])
+        runpy.run_path(str(script), run_name="__main__")
+        return capsys.readouterr().out
+
+    run = subprocess.run([sys.executable, str(script), "--num-processes", "2", "--process-id", "0", "--n", n, "--checkpoint", ckpt],
+                         capture_output=True, text=True, timeout=300, env=env)
     assert run.returncode == 0, run.stderr
+    assert "process 0 of 2" in run.stdout
+    assert len(list((tmp_path / "ckpt").glob("block_*.npz"))) == 2  # blocks 0 and 2
+    assert "process 1 of 2" in in_process("--num-processes", "2", "--process-id", "1", "--n", n, "--checkpoint", ckpt)
+    assert len(list((tmp_path / "ckpt").glob("block_*.npz"))) == 3
+    assert "E[β̄]" in in_process("--merge", "--n", n, "--checkpoint", ckpt)
     merged = np.load(tmp_path / "ckpt" / "beta_bar.npy")
     smp = sampling.SeparationSampler(sampling.NormalRates.article(np.deg2rad(0.2)))
     single = monte_carlo.separation_study(SAT, smp, jax.random.PRNGKey(0), int(n), progress=False)
