@@ -20,6 +20,22 @@ settings.register_profile("derandomized", derandomize=True)
 settings.register_profile("random", derandomize=False)
 settings.load_profile(os.environ.get("NANOSAT_JAX_HYPOTHESIS", "derandomized"))
 
+# The files that take longest (XLA compilation), longest first, measured on a fresh cache with 2
+# workers. `--dist loadfile` hands whole files to the workers in collection order (pyproject:
+# `--no-loadscope-reorder`, else xdist orders them by their number of tests, which put the
+# notebooks and the three-test files last): starting the long ones first keeps one worker from
+# running a long file alone at the end. Order only; every test still runs.
+LONGEST_FIRST = (
+    "test_probability_descent.py", "test_full_model_aero.py", "test_descent.py", "test_monte_carlo.py",
+    "test_full_model.py", "test_validity.py", "test_optimise.py", "test_closed_form.py", "test_xla_cpu.py",
+    "test_notebooks.py", "test_integrate.py", "test_ballistic.py", "test_demo.py", "test_multifidelity.py",
+)
+
+
+def pytest_collection_modifyitems(items):
+    rank = {name: i for i, name in enumerate(LONGEST_FIRST)}
+    items.sort(key=lambda item: rank.get(item.path.name, len(rank)))  # stable: a file's own order is kept
+
 
 @pytest.fixture
 def file_size_limit():
