@@ -2,7 +2,7 @@
 
 A requirement "α_max ≤ α* at H* with probability ≥ p* for these separation rates" is met at least
 cost (drag, stabilizer mass or restoring-torque margin) by the augmented-Lagrangian optimiser of
-`nanosat_jax.optimise` (optax L-BFGS inner solves), on the differentiable estimators of
+`nanosat_jax.optimise` (L-BFGS inner solves), on the differentiable estimators of
 `nanosat_jax.probability`; this module holds the design objects, the quantities and `confirm`.
 
 **Parametrization.** `CubeSatDesign` holds the design variables as pytree leaves — centre-of-mass

@@ -8,14 +8,14 @@ constraints enter the Powell–Hestenes–Rockafellar augmented Lagrangian
 
     L_ρ(z; λ) = f(x(z)) + (ρ/2) Σ_i [max(0, g_i(x(z)) + λ_i/ρ)² − (λ_i/ρ)²],
 
-minimised over z by optax L-BFGS (zoom line search) for fixed (λ, ρ); the outer loop updates
+minimised over z by L-BFGS (optax's preconditioner, a weak Wolfe line search: `_lbfgs`) for fixed
+(λ, ρ); the outer loop updates
 λ_i ← max(0, λ_i + ρ g_i) and grows ρ while the constraints are violated.
 
 **Gradients** (``grad_mode``). ``"reverse"`` (default): ``jax.value_and_grad`` of L_ρ, one
 pullback whatever the number of variables. ``"forward"``: the gradient is ``jax.jacfwd`` of L_ρ
 over the *free* coordinates only (those the bounds leave free, ``bounds.free()``), one tangent per
-free variable, wrapped as a custom VJP so that L-BFGS and its line search see an ordinary
-gradient. Use it when the objective or a constraint contains a computation that reverse mode
+free variable; nothing is transposed. Use it when the objective or a constraint contains a computation that reverse mode
 cannot traverse — the full model (`full_model`: its step loop is a ``while_loop``), e.g.
 `design.full_model_probability` — and when the free variables are few: a value and gradient
 costs about 1 + k forward passes for k free variables. Both modes give the same gradient to
@@ -29,7 +29,7 @@ reverse or forward mode.
 from __future__ import annotations
 
 import dataclasses
-from typing import Any, Callable, Protocol, Sequence
+from typing import Any, Callable, NamedTuple, Protocol, Sequence
 
 import equinox as eqx
 import jax
@@ -37,7 +37,7 @@ import jax.flatten_util
 import jax.numpy as jnp
 import numpy as np
 import optax
-from jaxtyping import Array
+from jaxtyping import Array, Float
 
 from . import _checks
 
@@ -58,6 +58,8 @@ SENSITIVITY_MODES = ("reverse", "forward")
 """The differentiation modes of `sensitivities`."""
 
 _GRAD_TOL = 1e-10  # inner solve stops once the gradient norm in the unbounded coordinates is below this
+_C1, _C2 = 1e-4, 0.9  # the weak Wolfe conditions' sufficient-decrease and curvature constants
+_MAX_TRIALS = 30  # trial steps of one line search before the inner solve stops
 _FEASIBLE = 1e-6  # a constraint value g ≤ this counts as met (`OptimisationResult.feasible`)
 _ACTIVE = 1e-8  # the penalty grows while max g exceeds this
 
@@ -93,61 +95,112 @@ class OptimisationResult:
         return bool(np.all(self.constraints <= _FEASIBLE))
 
 
-def _forward_differentiated(fun: Callable, free: tuple[str, ...]) -> Callable:
-    """``fun(z, lam, rho)`` whose reverse-mode gradient in z is computed by `jax.jacfwd` over the
-    ``free`` keys of z (zero for the others): reverse-mode callers (optax's L-BFGS and line
-    search) then never transpose ``fun``, so it may hold forward-only computations."""
+class _Search(NamedTuple):
+    """The state of `_lbfgs` between loop trips (flat float64 vectors x, g, p of the n coordinates)."""
 
-    @jax.custom_vjp
-    def f(z, lam, rho):
-        return fun(z, lam, rho)
+    x: Float[Array, " n"]  # the last accepted point,
+    f: Float[Array, ""]  # its value,
+    g: Float[Array, " n"]  # its gradient
+    aux: Any  # and auxiliary outputs
+    p: Float[Array, " n"]  # search direction from x
+    t: Float[Array, ""]  # next trial step along p
+    lo: Float[Array, ""]  # the bracket [lo, hi] of steps meeting the weak Wolfe conditions
+    hi: Float[Array, ""]
+    memory: optax.ScaleByLBFGSState
+    accepted: Array  # accepted points so far (the start included)
+    trials: Array  # trial points of the current line search
+    done: Array
 
-    def fwd(z, lam, rho):
+
+def _lbfgs(value_and_grad: Callable, x0: Float[Array, " n"], steps: int, aux0: Any):
+    """Up to ``steps`` L-BFGS steps from x0; returns (x, f, g, aux) at the last accepted point.
+
+    ``value_and_grad(x) -> ((f, aux), ∇f)``. The direction is optax's L-BFGS preconditioner
+    (`optax.scale_by_lbfgs`, memory 10, the first step scaled by min(1, 1/‖∇f‖)); the step length
+    a bisection line search for the weak Wolfe conditions (Lewis & Overton 2013): f(x + t p) ≤
+    f + c₁ t ∇f·p, else shrink; ∇f(x + t p)·p ≥ c₂ ∇f·p, else grow. Each loop trip evaluates
+    ``value_and_grad`` once, at the start (accepted unconditionally) or at a trial point, so it is
+    compiled once (`optax.lbfgs` compiles it in its first-step branch and again in its zoom line
+    search: twice the compile time for design problems, whose compile dominates). Accepted steps satisfy the curvature condition, so ∇f·p < 0 always. Stops at
+    ‖∇f‖ ≤ `_GRAD_TOL`, after ``steps`` steps, or when a line search has failed `_MAX_TRIALS` times.
+    A non-finite trial value counts as too long a step.
+    """
+    preconditioner = optax.scale_by_lbfgs()
+    zero = jnp.zeros((), x0.dtype)
+    start = _Search(x0, jnp.asarray(jnp.inf, x0.dtype), jnp.zeros_like(x0), aux0, jnp.zeros_like(x0), zero + 1.0,
+                    zero, jnp.asarray(jnp.inf, x0.dtype), preconditioner.init(x0), 0, 0, jnp.asarray(False))
+
+    def trip(s: _Search) -> _Search:
+        x = s.x + s.t * s.p
+        (f, aux), g = value_and_grad(x)
+        slope = s.g @ s.p  # 0 at the start: the start meets both conditions
+        finite = jnp.isfinite(f) & jnp.all(jnp.isfinite(g))
+        sufficient = finite & (f <= s.f + _C1 * s.t * slope)
+        curved = g @ s.p >= _C2 * slope
+        accept = sufficient & curved
+        # Accepted: the next direction from the updated memory, a unit first trial.
+        d, memory = preconditioner.update(g, s.memory, x)
+        p = jnp.where(g @ d > 0.0, -d, -g)  # ∇f·d > 0 holds after a Wolfe step: a guard only
+        # Rejected: bisect the bracket, or double the step while no upper end is known.
+        hi = jnp.where(sufficient, s.hi, s.t)
+        lo = jnp.where(sufficient & ~curved, s.t, s.lo)
+        t = jnp.where(jnp.isfinite(hi), 0.5 * (lo + hi), 2.0 * s.t)
+        pick = lambda new, old: jax.tree.map(lambda u, v: jnp.where(accept, u, v), new, old)  # noqa: E731
+        accepted = s.accepted + accept
+        trials = jnp.where(accept, 0, s.trials + 1)
+        done = (accept & (jnp.linalg.norm(g) <= _GRAD_TOL)) | (accepted > steps) | (trials >= _MAX_TRIALS)
+        return _Search(
+            *pick((x, f, g, aux, p, zero + 1.0, zero, jnp.asarray(jnp.inf, x0.dtype), memory),
+                  (s.x, s.f, s.g, s.aux, s.p, t, lo, hi, s.memory)),
+            accepted, trials, done,
+        )
+
+    s = jax.lax.while_loop(lambda s: ~s.done, trip, start)
+    return s.x, s.f, s.g, s.aux
+
+
+def _value_and_grad_forward(fun: Callable, free: tuple[str, ...]) -> Callable:
+    """``z -> ((fun(z), aux), ∇_z fun)`` for ``fun(z) -> (value, aux)``, the gradient by `jax.jacfwd`
+    over the ``free`` keys of z (zero for the others): nothing of ``fun`` is transposed, so it may
+    hold forward-only computations."""
+
+    def value_and_grad(z):
         def of_free(x):
-            value = fun({**z, **x}, lam, rho)
-            return value, value
+            out = fun({**z, **x})
+            return out[0], out
 
         if free:
-            grad, value = jax.jacfwd(of_free, has_aux=True)({k: z[k] for k in free})
+            grad, out = jax.jacfwd(of_free, has_aux=True)({k: z[k] for k in free})
         else:  # every variable fixed: nothing to differentiate
-            grad, value = {}, fun(z, lam, rho)
-        zeros = {k: jnp.zeros_like(v) for k, v in z.items() if k not in free}
-        return value, (grad, zeros, lam, rho)
+            grad, out = {}, fun(z)
+        return out, {k: grad[k] if k in grad else jnp.zeros_like(v) for k, v in z.items()}
 
-    def bwd(res, cotangent):
-        grad, zeros, lam, rho = res
-        dz = {**zeros, **{k: cotangent * g for k, g in grad.items()}}
-        return dz, jnp.zeros_like(lam), jnp.zeros_like(rho)
-
-    f.defvjp(fwd, bwd)
-    return f
+    return value_and_grad
 
 
 @eqx.filter_jit
 def _inner_solve(objective, constraints, bounds, inner, z, lam, rho, grad_mode, free):
-    """Up to ``inner`` optax L-BFGS steps on the PHR augmented Lagrangian (compiled once per problem:
-    the callables, ``grad_mode`` and ``free`` are static, the multipliers and the penalty traced)."""
-    solver = optax.lbfgs()
+    """Up to ``inner`` L-BFGS steps (`_lbfgs`) on the PHR augmented Lagrangian (compiled once per
+    problem: the callables, ``grad_mode`` and ``free`` are static, the multipliers and the penalty
+    traced). Returns the coordinates, the objective and the constraint values there."""
 
-    def lagrangian(z, lam, rho):
+    def lagrangian(z):
         d = bounds.to_design(z)
-        shifted = jnp.maximum(0.0, constraints(d) + lam / rho)
-        return objective(d) + 0.5 * rho * jnp.sum(shifted**2 - (lam / rho) ** 2)
+        f, g = objective(d), constraints(d)
+        shifted = jnp.maximum(0.0, g + lam / rho)
+        return f + 0.5 * rho * jnp.sum(shifted**2 - (lam / rho) ** 2), (f, g)
 
-    augmented = lagrangian if grad_mode == "reverse" else _forward_differentiated(lagrangian, free)
-    fun = lambda z: augmented(z, lam, rho)  # noqa: E731
-    vg = optax.value_and_grad_from_state(fun)
+    flat, unravel = jax.flatten_util.ravel_pytree(z)
+    value_and_grad = (jax.value_and_grad(lagrangian, has_aux=True) if grad_mode == "reverse"
+                      else _value_and_grad_forward(lagrangian, free))
 
-    def step(carry):
-        z, state, k, _ = carry
-        value, grad = vg(z, state=state)
-        updates, state = solver.update(grad, state, z, value=value, grad=grad, value_fn=fun)
-        return optax.apply_updates(z, updates), state, k + 1, optax.tree_utils.tree_norm(grad)
+    def flat_value_and_grad(x):
+        out, grad = value_and_grad(unravel(x))
+        return out, jax.flatten_util.ravel_pytree(grad)[0]
 
-    cond = lambda c: (c[2] < inner) & (c[3] > _GRAD_TOL)  # noqa: E731
-    z, *_ = jax.lax.while_loop(cond, step, (z, solver.init(z), 0, jnp.asarray(jnp.inf)))
-    d = bounds.to_design(z)
-    return z, objective(d), constraints(d)
+    aux0 = jax.tree.map(lambda v: jnp.zeros(v.shape, v.dtype), jax.eval_shape(lagrangian, z)[1])
+    x, _, _, (f, g) = _lbfgs(flat_value_and_grad, flat, inner, aux0)
+    return unravel(x), f, g
 
 
 def optimise(
@@ -166,7 +219,7 @@ def optimise(
     """Minimise ``objective(design)`` subject to ``constraints(design) ≤ 0`` (a vector), within bounds.
 
     Augmented Lagrangian (PHR) outer loop of at most ``outer`` iterations; each inner problem is
-    solved by up to ``inner`` optax L-BFGS steps (zoom line search) in the unbounded coordinates
+    solved by up to ``inner`` L-BFGS steps (weak Wolfe line search) in the unbounded coordinates
     of ``bounds`` (`design.Bounds` for a `design.CubeSatDesign`). ``rho``: the initial penalty,
     multiplied by ``rho_growth`` after every outer iteration that ends infeasible. Scale the
     objective and the constraints to O(1). Stops when the multipliers change by less than ``tol``

@@ -61,6 +61,40 @@ def test_quadratic_programme_with_one_active_constraint(grad_mode):
         assert float(got[k]) == pytest.approx(float(start[k])), k
 
 
+@pytest.mark.parametrize("grad_mode", O.GRAD_MODES)
+def test_inner_solve_on_rosenbrock_and_next_to_a_nan_region(grad_mode):
+    """No active constraint, so the L-BFGS inner solves alone: Rosenbrock's valley in two scaled
+    design variables from its classic start (−1.2, 1) reaches the minimum (1, 1); and a barrier
+    objective −log(1 − ((u − 1)/1.5)²), NaN for |u − 1| ≥ 1.5, from next to its wall, where the
+    first trial step lands in the NaN region: the line search shrinks it and still finds u = 1."""
+    base = D.CubeSatDesign(cm_x=0.02, feather_length=0.1, feather_cant=0.3, num=31)
+    bounds = D.Bounds(base.replace(cm_x=-0.02, feather_length=0.05), base.replace(cm_x=0.10, feather_length=0.30))
+    uv = lambda d: ((d.cm_x - 0.02) / 0.02, (d.feather_length - 0.1) / 0.05)  # noqa: E731
+    never = lambda d: jnp.atleast_1d(-1.0 + 0.0 * d.cm_x)  # noqa: E731
+
+    def rosenbrock(d):
+        u, v = uv(d)
+        return (1 - u) ** 2 + 100 * (v - u * u) ** 2
+
+    r = O.optimise(rosenbrock, never, base.replace(cm_x=0.02 - 1.2 * 0.02, feather_length=0.15), bounds,
+                   grad_mode=grad_mode)
+    np.testing.assert_allclose([float(c) for c in uv(r.design)], [1.0, 1.0], atol=1e-8)
+    assert r.objective < 1e-16
+    non_finite = []
+
+    def barrier(d):
+        u, v = uv(d)
+        f = -jnp.log(1 - ((u - 1) / 1.5) ** 2) + (v - 1) ** 2
+        jax.debug.callback(lambda x: non_finite.append(not np.isfinite(x)), f)
+        return f
+
+    r = O.optimise(barrier, never, base.replace(cm_x=0.02 + 2.45 * 0.02, feather_length=0.29), bounds,
+                   grad_mode=grad_mode)
+    assert any(non_finite)
+    np.testing.assert_allclose([float(c) for c in uv(r.design)], [1.0, 1.0], atol=1e-8)
+    assert np.isfinite(r.objective)
+
+
 @pytest.mark.parametrize(
     "kwargs, field",
     [({"grad_mode": "jvp"}, "grad_mode"), ({"outer": 0}, "outer"), ({"inner": 1.5}, "inner"),
