@@ -48,17 +48,18 @@ def _git(*args) -> str | None:
     return out.stdout.strip() if out.returncode == 0 else None
 
 
-def _project_root() -> Path | None:
-    """The git work tree of this package's own project, or None.
+def _checkout() -> tuple[Path, str] | None:
+    """(work tree, HEAD commit) of this package's own git checkout, or None (one git call).
 
     A package installed inside some other repository (a virtualenv in a user's project) must not
     report that repository's commit: the top level must hold the pyproject.toml of nanosat_jax
     and this package directory.
     """
-    top = _git("rev-parse", "--show-toplevel")
-    if not top:
+    out = _git("rev-parse", "--show-toplevel", "HEAD")
+    lines = out.splitlines() if out else []
+    if len(lines) != 2:
         return None
-    root = Path(top).resolve()
+    root = Path(lines[0]).resolve()
     try:
         with open(root / "pyproject.toml", "rb") as f:
             name = tomllib.load(f).get("project", {}).get("name")
@@ -66,22 +67,23 @@ def _project_root() -> Path | None:
         return None
     if name != "nanosat_jax" or _PACKAGE_DIR != root / "nanosat_jax":
         return None
-    return root
+    return root, lines[1]
 
 
 def git_commit() -> str | None:
     """The commit of the nanosat_jax checkout this package runs from, or None (not a checkout)."""
-    if _project_root() is None:
-        return None
-    return _git("rev-parse", "HEAD") or None
+    checkout = _checkout()
+    return None if checkout is None else checkout[1]
+
+
+def _dirty() -> bool | None:
+    status = _git("status", "--porcelain", "--untracked-files=no")
+    return None if status is None else bool(status)
 
 
 def git_dirty() -> bool | None:
     """True if the checkout has uncommitted changes to tracked files, None outside a checkout."""
-    if _project_root() is None:
-        return None
-    status = _git("status", "--porcelain", "--untracked-files=no")
-    return None if status is None else bool(status)
+    return None if _checkout() is None else _dirty()
 
 
 def record(**inputs) -> dict:
@@ -89,11 +91,12 @@ def record(**inputs) -> dict:
     was modified), command line, machine and time."""
     from . import __version__
 
+    checkout = _checkout()  # two git calls in all: a record is written by every study
     return {
         "inputs": inputs,
         "nanosat_jax": __version__,
-        "git_commit": git_commit(),
-        "git_dirty": git_dirty(),
+        "git_commit": None if checkout is None else checkout[1],
+        "git_dirty": None if checkout is None else _dirty(),
         "jax": jax.__version__,
         "numpy": np.__version__,
         "versions": versions(),
