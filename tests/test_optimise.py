@@ -95,6 +95,26 @@ def test_inner_solve_on_rosenbrock_and_next_to_a_nan_region(grad_mode):
     assert np.isfinite(r.objective)
 
 
+def test_a_gradient_that_does_not_descend_leaves_the_start():
+    """A gradient of the wrong sign: every trial step along −∇f raises f, so no step meets the
+    sufficient-decrease condition; each line search gives up after its trials and the design
+    stays at the start, finite (no step is taken on a failed search)."""
+    base = D.CubeSatDesign(cm_x=0.03, feather_count=0, num=31)
+    bounds = D.Bounds(base.replace(cm_x=0.001), base.replace(cm_x=0.07))
+
+    @jax.custom_jvp
+    def misleading(x):
+        return (x - 0.05) ** 2
+
+    misleading.defjvp(lambda p, t: (misleading(p[0]), -2.0 * (p[0] - 0.05) * t[0]))
+    r = O.optimise(lambda d: misleading(d.cm_x), lambda d: jnp.atleast_1d(-1.0 + 0.0 * d.cm_x), base, bounds)
+    assert float(r.design.cm_x) == pytest.approx(0.03, rel=1e-12)
+    assert r.objective == pytest.approx((0.03 - 0.05) ** 2, rel=1e-12)
+    # The same objective with its true gradient reaches the minimum.
+    r = O.optimise(lambda d: (d.cm_x - 0.05) ** 2 / 1e-4, lambda d: jnp.atleast_1d(-1.0 + 0.0 * d.cm_x), base, bounds)
+    assert float(r.design.cm_x) == pytest.approx(0.05, abs=1e-9)
+
+
 @pytest.mark.parametrize(
     "kwargs, field",
     [({"grad_mode": "jvp"}, "grad_mode"), ({"outer": 0}, "outer"), ({"inner": 1.5}, "inner"),
