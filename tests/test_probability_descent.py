@@ -3,7 +3,6 @@ P(α_max(H*) ≤ α*) by conditional MC through the adiabatic descent, E[β̄](H
 percentiles at H* on the descended draws; their H* = H limits, their gradients against finite
 differences, the descent only helping, and a design requirement at H* confirmed by plain MC."""
 
-import functools
 import warnings
 
 import equinox as eqx
@@ -38,8 +37,15 @@ def _quantities(x, H_star):
 
 @jax.jit
 def _value_and_jacobian(x, H_star):
-    f = lambda x: jnp.mean(_quantities(x, H_star))  # noqa: E731
-    return f(x), jax.jacfwd(f)(x), _quantities(x, H_star)
+    """(P, dP/dx, the per-draw samples): value and samples are the primal of the forward-mode
+    pass, so the estimator is compiled once rather than three times."""
+
+    def f(x):
+        samples = _quantities(x, H_star)
+        return jnp.mean(samples), (jnp.mean(samples), samples)
+
+    jac, (value, samples) = jax.jacfwd(f, has_aux=True)(x)
+    return value, jac, samples
 
 
 X0 = jnp.array([float(SAT.m0), 1.0])
@@ -55,8 +61,10 @@ def plain_mc():
 FEW = P.RateNoise.draw(SAMPLER, jax.random.key(5), 256)
 
 
-@functools.partial(jax.jit, static_argnums=0)
+@jax.jit
 def _threshold(n_iter):
+    """`descent_threshold` on FEW after ``n_iter`` secant trips, traced: one compilation serves
+    every trip count (the search loop runs a traced number of times)."""
     th = P.descent_threshold(SAT, FEW, NormalRates(*SIGMA), ALPHA_STAR, H, H_STAR, ATM, n_iter=n_iter)
     return th.w_star, th.regular, th.converged, th.residual
 
