@@ -15,6 +15,7 @@
   residual swirl (exactly so with the fit's potential part).
 """
 
+import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -121,8 +122,11 @@ def _states(n, sigma_deg=0.1, key=3):
     return monte_carlo.sample_block(sampler, jax.random.key(key), 0, n)
 
 
+@eqx.filter_jit
 def _outputs(sat, model, states):
-    return jax.jit(lambda st: fm.separation_outputs(sat, st, H, ATM, None, model))(states)
+    """`full_model.separation_outputs` at H, the satellite and the model's moment field traced:
+    one compilation per model structure serves every satellite and field of the same degree."""
+    return fm.separation_outputs(sat, states, H, ATM, None, model)
 
 
 def test_exact_axisymmetric_field_reproduces_the_default_model():
@@ -130,7 +134,8 @@ def test_exact_axisymmetric_field_reproduces_the_default_model():
     state and Jacobi integral to rounding over two orbits with flow rotation and gravity gradient."""
     sat = presets.samsat_qb50_like()
     st = _states(12)
-    field = aero.axisymmetric_moment_field(sat.m0, sat.S, sat.l, degree=2)
+    # Exact at any degree; the faceted sphere's degree, so that both tests run one compiled model.
+    field = aero.axisymmetric_moment_field(sat.m0, sat.S, sat.l, degree=6)
     base = _outputs(sat, fm.FullModel(orbits=2.0), st)
     panels = _outputs(sat, fm.FullModel(orbits=2.0, aerodynamics="panels", moment=field), st)
     np.testing.assert_allclose(panels["alpha_max"], base["alpha_max"], rtol=0, atol=1e-12)
