@@ -102,6 +102,31 @@ def test_estimators_surface_unconverged_draws():
     assert (float(b_f), float(b_se_f)) == (float(b), float(b_se))
 
 
+
+def test_near_separatrix_roots_converge_inside_the_estimator_as_alone():
+    """Draws separating just inside the separatrix (π − α_max < 1e-3 rad at H: 1 + x1 ~ 1e-8 and
+    R + G, the pole's constant term, a small difference) pass the roots' residual test inside the
+    H* estimator's compiled program as they do alone. Each root must be tested against the copy
+    of the cubic it was found on: a copy of R + G rounded in another kernel (another FMA
+    contraction) is thousands of ulps of that residual away, and the flag would then depend on how
+    XLA fuses the program around the roots. The draws come from another rate law, rescaled onto
+    this file's σ (one compilation with the test above)."""
+    rates = NormalRates(*SIGMA)
+    other = SeparationSampler(NormalRates.article(4e-3), alpha0_range=(0.0, 10 * DEG))
+    pool = P.RateNoise.draw(other, jax.random.key(0), 10_000)
+    osc = P.oscillations(SAT, pool, other.rates, H, ATM)
+    near = np.flatnonzero(np.pi - np.asarray(osc.alpha_max) < 1e-3)
+    assert 3 <= near.size <= 64 and np.asarray(osc.converged)[near].all()
+    r = other.rates
+    scale = np.array([r.sigma_x, r.sigma_y, r.sigma_z]) / np.array(SIGMA)
+    k = near.size
+    d = P.RateNoise(jnp.concatenate([pool.noise[near] * scale, FEW.noise[k:]]),
+                    jnp.concatenate([pool.alpha0[near], FEW.alpha0[k:]]), jnp.concatenate([pool.phi0[near], FEW.phi0[k:]]))
+    alone = P.oscillations(SAT, d, rates, H, ATM)
+    np.testing.assert_allclose(np.asarray(alone.alpha_max)[:k], np.asarray(osc.alpha_max)[near], rtol=1e-12)
+    _, _, ok = P.expected_beta(SAT, d, rates, H, ATM, H_star=H_STAR, return_converged=True)
+    assert np.asarray(alone.converged).all() and np.asarray(ok).all()
+
 def test_descent_estimate_matches_plain_monte_carlo_and_separation_limit(plain_mc):
     p_star_h, jac, samples = _value_and_jacobian(X0, H_STAR)
     se = float(jnp.std(samples) / np.sqrt(samples.size))

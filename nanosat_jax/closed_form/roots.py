@@ -21,7 +21,7 @@ import jax.numpy as jnp
 from jaxtyping import Array, ArrayLike, Bool, Float
 
 from .._numerics import NONE, bracketed_root, implicit_step, safe_div, safe_sqrt
-from .._xla_cpu import materialize
+from .._xla_cpu import materialize, uncontracted
 
 __all__ = ["N_ROOT_ITER", "ROOT_RESIDUAL", "libration_roots", "roots_from_alpha_max"]
 
@@ -151,11 +151,12 @@ def libration_roots(
     cv1 = 4.0 * Ep - 2.0 * R * G if cv1 is None else cv1
     cw1 = 4.0 * Em + 2.0 * R * G if cw1 is None else cw1
     # One copy of the coefficients for the searches, the polish and the convergence test: XLA
-    # may otherwise recompute them inside each consumer's kernel, rounding each copy its own way
+    # otherwise recomputes them inside each consumer's kernel, rounding each copy its own way
     # (with or without FMA), and a root would be tested against a cubic a few (or, where a
-    # coefficient is a difference, hundreds of) ulps away from the one it was found on.
-    a, Ep, Em, cdn, onemc, onepc, rmg, rpg, cv1, cw1 = jax.lax.optimization_barrier(
-        (a, Ep, Em, list(cdn), onemc, onepc, rmg, rpg, cv1, cw1))
+    # coefficient is a difference such as R + G, thousands of) ulps away from the one it was
+    # found on: whether a draw converged would depend on the fusion around the call.
+    # `uncontracted`, not `lax.optimization_barrier`, which XLA:CPU drops before fusion.
+    a, Ep, Em, onemc, onepc, rmg, rpg, cv1, cw1, *cdn = uncontracted(a, Ep, Em, onemc, onepc, rmg, rpg, cv1, cw1, *cdn)
     # Expansions about u = +1 (v = 1 − u) and u = −1 (w = 1 + u): exact constant terms.
     cv = [-(rmg**2), cv1, 4.0 * a - 2.0 * Ep, -2.0 * a]
     cw = [-(rpg**2), cw1, -4.0 * a - 2.0 * Em, 2.0 * a]
