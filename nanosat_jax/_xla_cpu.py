@@ -81,11 +81,16 @@ _ERFINV_ROW = 16
 """`erf_inv` gathers the elements outside its central branch in rows of this many."""
 
 
+def _identity_trip(i, c):
+    # A select on the trip index: XLA cannot prove the body to be the identity. One function for
+    # every call, so that an eager (unjitted) call finds its loop in JAX's caches instead of
+    # tracing and compiling a new one each time.
+    return tuple(jnp.where(i >= 0, v, -v) for v in c)
+
+
 def _materialize_loop(*xs):
-    # A loop's results are materialized: ``xs`` pass through two trips of a loop whose body XLA
-    # cannot prove to be the identity (a select on the trip index).
-    body = lambda i, c: tuple(jnp.where(i >= 0, v, -v) for v in c)  # noqa: E731
-    return jax.lax.fori_loop(0, 2, body, tuple(jnp.asarray(v) for v in xs))
+    # A loop's results are materialized: ``xs`` pass through two trips of `_identity_trip`.
+    return jax.lax.fori_loop(0, 2, _identity_trip, tuple(jnp.asarray(v) for v in xs))
 
 
 def materialize(*xs):

@@ -124,6 +124,17 @@ def elliprd(
     return _rf_rd(*_as_float_arrays(x, y, z))[1]
 
 
+def _rf_rd_step(j, carry):
+    """One duplication step of `_rf_rd` (at module level, as the other loop bodies: an unjitted call
+    finds its loop in JAX's caches instead of compiling it again)."""
+    x, y, z, a_f, a_d, rd_sum, scale = carry
+    sx, sy, sz = jnp.sqrt(x), jnp.sqrt(y), jnp.sqrt(z)
+    lam = sx * sy + sy * sz + sz * sx
+    rd_sum = rd_sum + scale / (sz * (z + lam))
+    quarter = lambda v: (v + lam) / 4  # the duplication theorem, DLMF 19.26.18
+    return quarter(x), quarter(y), quarter(z), quarter(a_f), quarter(a_d), rd_sum, scale / 4
+
+
 def _rf_rd(x, y, z):
     """R_F(x, y, z) and R_D(x, y, z) from one duplication sequence (both use the same steps).
 
@@ -137,16 +148,8 @@ def _rf_rd(x, y, z):
     dx_f, dy_f = a_f - x, a_f - y
     dx_d, dy_d = a_d - x, a_d - y
 
-    def step(j, carry):
-        x, y, z, a_f, a_d, rd_sum, scale = carry
-        sx, sy, sz = jnp.sqrt(x), jnp.sqrt(y), jnp.sqrt(z)
-        lam = sx * sy + sy * sz + sz * sx
-        rd_sum = rd_sum + scale / (sz * (z + lam))
-        quarter = lambda v: (v + lam) / 4  # the duplication theorem, DLMF 19.26.18
-        return quarter(x), quarter(y), quarter(z), quarter(a_f), quarter(a_d), rd_sum, scale / 4
-
-    carry = step(0, (x, y, z, a_f, a_d, jnp.zeros_like(x), jnp.ones_like(x)))
-    _, _, _, a_f, a_d, rd_sum, scale = jax.lax.fori_loop(1, _N_DUPLICATION, step, carry)
+    carry = _rf_rd_step(0, (x, y, z, a_f, a_d, jnp.zeros_like(x), jnp.ones_like(x)))
+    _, _, _, a_f, a_d, rd_sum, scale = jax.lax.fori_loop(1, _N_DUPLICATION, _rf_rd_step, carry)
     X, Y = scale * dx_f / a_f, scale * dy_f / a_f
     Z = -(X + Y)
     e2, e3 = X * Y - Z**2, X * Y * Z
@@ -155,6 +158,25 @@ def _rf_rd(x, y, z):
     Z = -(X + Y) / 3
     rd = 3 * rd_sum + scale * _rd_tail(X, Y, Z, Z) / (a_d * jnp.sqrt(a_d))
     return rf, rd
+
+
+def _rj_step(j, carry):
+    """One duplication step of `elliprj`."""
+    x, y, z, p, a, rj_sum, scale = carry
+    # √ with a zero derivative at 0: an argument that is a constant 0 (x of the complete
+    # integrals) enters the loop carry with a zero tangent, which √'s infinite slope would
+    # turn into NaN. The loop then holds every step (a step before it, on the constant, would
+    # be a second copy of the step for XLA to compile).
+    sx, sy, sz = safe_sqrt(x), safe_sqrt(y), safe_sqrt(z)
+    lam = sx * sy + sy * sz + sz * sx
+    # Carlson's (1979) R_C(alpha, beta) term, alpha = root², beta = p (p + λ)²: both are sums of
+    # positive terms, so beta/alpha keeps full precision even where it is ~1e-30 (p far below
+    # x, y, z), and working with root = √alpha avoids underflow down to p ~ 1e-300.
+    root = p * (sx + sy + sz) + sx * sy * sz
+    ratio = (jnp.sqrt(p) * (p + lam) / root) ** 2
+    rj_sum = rj_sum + scale * _rc_one(ratio) / root
+    quarter = lambda v: (v + lam) / 4
+    return quarter(x), quarter(y), quarter(z), quarter(p), quarter(a), rj_sum, scale / 4
 
 
 def elliprj(
@@ -172,25 +194,8 @@ def elliprj(
     a = (x + y + z + 2 * p) / 5
     dx, dy, dz = a - x, a - y, a - z
 
-    def step(j, carry):
-        x, y, z, p, a, rj_sum, scale = carry
-        # √ with a zero derivative at 0: an argument that is a constant 0 (x of the complete
-        # integrals) enters the loop carry with a zero tangent, which √'s infinite slope would
-        # turn into NaN. The loop then holds every step (a step before it, on the constant, would
-        # be a second copy of the step for XLA to compile).
-        sx, sy, sz = safe_sqrt(x), safe_sqrt(y), safe_sqrt(z)
-        lam = sx * sy + sy * sz + sz * sx
-        # Carlson's (1979) R_C(alpha, beta) term, alpha = root², beta = p (p + λ)²: both are sums of
-        # positive terms, so beta/alpha keeps full precision even where it is ~1e-30 (p far below
-        # x, y, z), and working with root = √alpha avoids underflow down to p ~ 1e-300.
-        root = p * (sx + sy + sz) + sx * sy * sz
-        ratio = (jnp.sqrt(p) * (p + lam) / root) ** 2
-        rj_sum = rj_sum + scale * _rc_one(ratio) / root
-        quarter = lambda v: (v + lam) / 4
-        return quarter(x), quarter(y), quarter(z), quarter(p), quarter(a), rj_sum, scale / 4
-
     carry = (x, y, z, p, a, jnp.zeros_like(x), jnp.ones_like(x))
-    _, _, _, _, a, rj_sum, scale = jax.lax.fori_loop(0, _N_DUPLICATION, step, carry)
+    _, _, _, _, a, rj_sum, scale = jax.lax.fori_loop(0, _N_DUPLICATION, _rj_step, carry)
     X, Y, Z = scale * dx / a, scale * dy / a, scale * dz / a
     P = -(X + Y + Z) / 2
     return 3 * rj_sum + scale * _rd_tail(X, Y, Z, P) / (a * jnp.sqrt(a))
@@ -407,6 +412,14 @@ def ellippi_article(
     return ellippi(-jnp.asarray(n, dtype=jnp.float64), m, m1)
 
 
+def _landen_descend(carry, _):
+    """One descending Landen step of `ellipj`: (a, b, c)_n → (a, b, c)_{n+1}, with (a_n, c_n/a_n, b_n/a_n)."""
+    a, b, c = carry
+    a_next = (a + b) / 2
+    # c_{n+1} = (a_n − b_n)/2 = c_n²/(4 a_{n+1}); (c_n/a_n)² + (b_n/a_n)² = 1 exactly.
+    return (a_next, jnp.sqrt(a * b), c**2 / (4 * a_next)), (a, c / a, b / a)
+
+
 def _landen_ascend(phi, modulus):
     """φ_{n−1} = (φ_n + arcsin(r sin φ_n))/2 (DLMF 22.20.2), r = c_n/a_n, s = b_n/a_n = √(1 − r²).
 
@@ -445,13 +458,7 @@ def ellipj(
     # a₁, b₁, c₁ from a₀ = 1, b₀ = √m1; c₁ = (1 − √m1)/2 written without cancellation at small m.
     a, b, c = (1 + b) / 2, jnp.sqrt(b), m / (2 * (1 + b))
 
-    def descend(carry, _):
-        a, b, c = carry
-        a_next = (a + b) / 2
-        # c_{n+1} = (a_n − b_n)/2 = c_n²/(4 a_{n+1}); (c_n/a_n)² + (b_n/a_n)² = 1 exactly.
-        return (a_next, jnp.sqrt(a * b), c**2 / (4 * a_next)), (a, c / a, b / a)
-
-    _, (means, cosines, sines) = jax.lax.scan(descend, (a, b, c), None, length=_N_LANDEN)
+    _, (means, cosines, sines) = jax.lax.scan(_landen_descend, (a, b, c), None, length=_N_LANDEN)
     # At level N the modulus c_N/a_N is ~0, where am(v) = v with v = 2^N a_N u.
     phi = 2.0**_N_LANDEN * means[-1] * u
     am, _ = jax.lax.scan(_landen_ascend, phi, (cosines, sines), reverse=True)

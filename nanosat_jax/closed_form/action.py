@@ -169,9 +169,15 @@ def _action(osc, pi):
     small = (A < A_QUAD) & (m < 0.5)
     # The quadrature only when some sample needs it: the descent's corrections evaluate the
     # action on samples near a separatrix (m > ½) only, where it would be 32 nodes of waste.
-    quad = jax.lax.cond(jnp.any(small), lambda: _small_amplitude(osc, pi1, lam_pi2), lambda: jnp.zeros_like(closed))
+    quad = jax.lax.cond(jnp.any(small), _small_amplitude, _no_quadrature, osc, pi1, lam_pi2)
     J = jnp.where(small, quad, closed)
     return jnp.where(osc.restoring, J, 0.0)
+
+
+def _no_quadrature(osc: "Oscillation", pi1, lam_pi2) -> Array:
+    """`_small_amplitude`'s other branch: zeros (no sample needs the quadrature). Both branches are
+    module functions taking the operands, so an unjitted call finds the cond in JAX's caches."""
+    return jnp.zeros(jnp.shape(pi1), jnp.result_type(pi1))
 
 
 def _partials(osc, pi):
