@@ -705,3 +705,25 @@ def test_separation_outputs_on_a_mesh_of_two_cpu_devices():
     run = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=300)
     assert run.returncode == 0, run.stderr
     assert run.stdout.strip().splitlines()[-1] == "ok"
+
+
+def test_an_unjitted_second_call_compiles_nothing(caplog):
+    """The closed form and the elliptic integrals called without jit, as at a prompt: the second
+    call finds every loop and branch in JAX's caches (a loop body made afresh by each call is a new
+    loop to trace and compile, ~0.05 s each, seven for one oscillation)."""
+    import logging
+
+    from nanosat_jax import elliptic
+
+    def calls():
+        osc = Oscillation.from_initial_state(jnp.array([0.1, 0.3]), 0.01, 0.002, 0.001, -2e-5)
+        return (osc.alpha_max, osc.period, osc.action(), osc.mean_ballistic_coefficient(jnp.array([1.0, 0.2, -0.1])),
+                elliptic.elliprf(0.1, 0.2, 0.3), elliptic.elliprj(0.1, 0.2, 0.3, 0.4), elliptic.ellipj(0.3, 0.5)[0],
+                elliptic.ellippi(0.3, 0.5))
+
+    jax.block_until_ready(calls())
+    with jax.log_compiles(True), caplog.at_level(logging.WARNING, logger="jax"):
+        caplog.clear()
+        jax.block_until_ready(calls())
+    compiled = [r.getMessage() for r in caplog.records if "Finished XLA compilation" in r.getMessage()]
+    assert compiled == []
