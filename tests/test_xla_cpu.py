@@ -39,7 +39,7 @@ SCRIPT = textwrap.dedent(
 
     x = [jnp.asarray(v) for v in (al, ad, wp, R, a)]
     out = {k: np.asarray(v) for k, v in jax.jit(outputs)(*x).items()}
-    if sys.argv[3] == "0":  # the reference run: the comparison reads the condition of one run only
+    if sys.argv[2] == "0":  # without the workarounds: the comparison reads the condition of the other run
         np.savez(sys.argv[1], **out)
         sys.exit()
     # Condition: the change of each output under a relative perturbation ε of each input,
@@ -56,16 +56,16 @@ SCRIPT = textwrap.dedent(
 )
 
 
-def _run(path, enabled, condition):
+def _run(path, enabled):
     env = dict(os.environ, NANOSAT_JAX_XLA_CPU=enabled)
-    subprocess.run([sys.executable, "-c", SCRIPT, str(path), enabled, condition], check=True, env=env, timeout=900)
+    subprocess.run([sys.executable, "-c", SCRIPT, str(path), enabled], check=True, env=env, timeout=900)
     return np.load(path)
 
 
 def test_closed_form_independent_of_the_xla_cpu_workarounds(tmp_path):
     # The allowance uses the condition computed with the workarounds on; the run without them
     # skips its own (compiling the forward derivative is most of a run's time).
-    on, off = _run(tmp_path / "on.npz", "1", "1"), _run(tmp_path / "off.npz", "0", "0")
+    on, off = _run(tmp_path / "on.npz", "1"), _run(tmp_path / "off.npz", "0")
     assert not any(n.startswith("cond_") for n in off.files)
     for name in (n for n in on.files if not n.startswith("cond_")):
         x, y = on[name], off[name]
