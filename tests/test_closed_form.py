@@ -1,5 +1,6 @@
 """Tests of nanosat_jax.closed_form against docs/physics.md values, quadrature and a rigid-body reference."""
 
+import logging
 import subprocess
 import sys
 import textwrap
@@ -14,7 +15,7 @@ from hypothesis import example, given, settings, strategies as st
 from scipy.integrate import quad, solve_ivp
 from scipy.optimize import brentq
 
-from nanosat_jax import closed_form as av, descent
+from nanosat_jax import closed_form as av, descent, elliptic
 from nanosat_jax.closed_form import Oscillation, action as cf_action
 from nanosat_jax.elliptic import ellippi_article
 from mp_reference import action as mp_action, polyroots, polyval
@@ -711,9 +712,6 @@ def test_an_unjitted_second_call_compiles_nothing(caplog):
     """The closed form and the elliptic integrals called without jit, as at a prompt: the second
     call finds every loop and branch in JAX's caches (a loop body made afresh by each call is a new
     loop to trace and compile, ~0.05 s each, seven for one oscillation)."""
-    import logging
-
-    from nanosat_jax import elliptic
 
     def calls():
         osc = Oscillation.from_initial_state(jnp.array([0.1, 0.3]), 0.01, 0.002, 0.001, -2e-5)

@@ -42,7 +42,8 @@ def _value_and_jacobian(x, H_star):
 
     def f(x):
         samples = _quantities(x, H_star)
-        return jnp.mean(samples), (jnp.mean(samples), samples)
+        p = jnp.mean(samples)
+        return p, (p, samples)
 
     jac, (value, samples) = jax.jacfwd(f, has_aux=True)(x)
     return value, jac, samples
@@ -102,7 +103,6 @@ def test_estimators_surface_unconverged_draws():
     assert (float(b_f), float(b_se_f)) == (float(b), float(b_se))
 
 
-
 def test_near_separatrix_roots_converge_inside_the_estimator_as_alone():
     """Draws separating just inside the separatrix (π − α_max < 1e-3 rad at H: 1 + x1 ~ 1e-8 and
     R + G, the pole's constant term, a small difference) pass the roots' residual test inside the
@@ -126,6 +126,7 @@ def test_near_separatrix_roots_converge_inside_the_estimator_as_alone():
     np.testing.assert_allclose(np.asarray(alone.alpha_max)[:k], np.asarray(osc.alpha_max)[near], rtol=1e-12)
     _, _, ok = P.expected_beta(SAT, d, rates, H, ATM, H_star=H_STAR, return_converged=True)
     assert np.asarray(alone.converged).all() and np.asarray(ok).all()
+
 
 def test_descent_estimate_matches_plain_monte_carlo_and_separation_limit(plain_mc):
     p_star_h, jac, samples = _value_and_jacobian(X0, H_STAR)
