@@ -37,6 +37,13 @@ def _run(d, sigma=0.2, **kw):
     return monte_carlo.run_chunks(monte_carlo.separation_outputs, ARGS, _sampler(sigma), KEY, N, progress=False, checkpoint_dir=d, **kw)
 
 
+def _result(sigma):
+    """A `StudyResult` of the module's block function at σ (deg/s), without checkpoints: the
+    program `_run` compiles, not a study's (the result files do not depend on what made them)."""
+    samples = monte_carlo.run_chunks(monte_carlo.separation_outputs, ARGS, _sampler(sigma), KEY, N, progress=False)
+    return monte_carlo.StudyResult(samples, {"count": N}, {"inputs": {"sigma_deg_s": sigma}})
+
+
 @pytest.fixture(scope="module")
 def reference():
     with pytest.MonkeyPatch.context() as mp:
@@ -171,10 +178,10 @@ def test_disk_full_while_checkpointing_keeps_previous_blocks(tmp_path, reference
 
 
 def test_study_result_save_disk_full_leaves_previous_result(tmp_path, file_size_limit):
-    res = monte_carlo.separation_study(SAT, _sampler(0.2), KEY, 300, progress=False)
+    res = _result(0.2)
     res.save(tmp_path)
     before = {p.name: p.read_bytes() for p in tmp_path.iterdir()}
-    res2 = monte_carlo.separation_study(SAT, _sampler(0.1), KEY, 300, progress=False)
+    res2 = _result(0.1)
     file_size_limit(FULL)
     with pytest.raises(OSError) as err:
         res2.save(tmp_path, force=True)
@@ -195,7 +202,7 @@ def test_study_result_save_disk_full_leaves_previous_result(tmp_path, file_size_
 
 
 def test_save_never_overwrites_a_users_file_without_force(tmp_path):
-    res = monte_carlo.separation_study(SAT, _sampler(0.2), KEY, 300, progress=False)
+    res = _result(0.2)
     mine = tmp_path / "samples.npz"
     mine.write_bytes(b"the user's own data")
     with pytest.raises(FileExistsError, match="not written by nanosat_jax"):

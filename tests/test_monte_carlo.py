@@ -55,7 +55,8 @@ def test_planar_limit_matches_analytic_rayleigh_cdf():
     sigma = 0.5 * np.sqrt(-a)  # most samples librate; a few pass over 180°
     alpha0 = 1e-4
     smp = sampling.SeparationSampler(sampling.RayleighRates(sigma, 0.0), alpha0=alpha0)
-    res = monte_carlo.separation_study(SAT, smp, jax.random.PRNGKey(0), 100_000, progress=False)
+    # Two whole blocks: both run the one program compiled for a full block.
+    res = monte_carlo.separation_study(SAT, smp, jax.random.PRNGKey(0), 2 * monte_carlo.BLOCK, progress=False)
     x = res.samples["alpha_max"]
 
     def cdf(alpha):
@@ -73,7 +74,9 @@ def test_planar_limit_matches_analytic_rayleigh_cdf():
 def test_separation_alpha_max_and_beta_bar_match_direct_integration():
     smp = sampling.SeparationSampler(sampling.NormalRates.article(np.deg2rad(0.05)))
     states = monte_carlo.sample_block(smp, jax.random.PRNGKey(3), 0, 12)
-    closed = monte_carlo.separation_outputs(SAT, states, 380e3, ATM)
+    # The study's rows are `separation_outputs` on these draws (test_study_rows_are_the_model_on_their_own_draws),
+    # and its program is that of the module's other small separation studies.
+    closed = monte_carlo.separation_study(SAT, smp, jax.random.PRNGKey(3), 12, progress=False).samples
     T = float(np.max(closed["period"]))
     ts = jnp.linspace(0.0, T, 4001)
     series = integrate.simulate_separation(SAT, states.omega, states.alpha0, states.phi0, 380e3, T, ATM, integrate.SaveSeries(ts), rtol=1e-11, atol=1e-13)
@@ -106,13 +109,18 @@ def test_study_result_save_refuses_overwrite(tmp_path):
 def test_checkpoints_are_reused_on_resume(tmp_path):
     smp = sampling.SeparationSampler(sampling.NormalRates.article(np.deg2rad(0.1)))
     n = monte_carlo.BLOCK + 500
-    fn, args = monte_carlo.separation_outputs, (SAT, jnp.asarray(380e3), ATM, None)
-    full = monte_carlo.run_chunks(fn, args, smp, jax.random.PRNGKey(1), n, progress=False, checkpoint_dir=tmp_path)
+
+    # Through the study: its block programs are those of the module's other separation studies.
+    def study():
+        return monte_carlo.separation_study(SAT, smp, jax.random.PRNGKey(1), n, progress=False, checkpoint_dir=tmp_path).samples
+
+    full = study()
     blocks = sorted(tmp_path.glob("block_*.npz"))
     assert len(blocks) == 2
     # An interrupted run lost its last block; the rerun recomputes it and equals the full run.
     blocks[1].unlink()
-    resumed = monte_carlo.run_chunks(fn, args, smp, jax.random.PRNGKey(1), n, progress=False, checkpoint_dir=tmp_path)
+    resumed = study()
+    assert resumed.resumed_blocks == 1
     for k in full:
         np.testing.assert_array_equal(full[k], resumed[k])
     # The first block really is read back, not recomputed: a marked checkpoint shows through.
@@ -121,7 +129,7 @@ def test_checkpoints_are_reused_on_resume(tmp_path):
     marked = store.load(0, monte_carlo.BLOCK)
     marked["beta_bar"] = marked["beta_bar"] * 0 - 1.0
     store.save(0, monte_carlo.BLOCK, marked)
-    again = monte_carlo.run_chunks(fn, args, smp, jax.random.PRNGKey(1), n, progress=False, checkpoint_dir=tmp_path)
+    again = study()
     assert np.all(again["beta_bar"][: monte_carlo.BLOCK] == -1.0)
 
 
@@ -129,8 +137,9 @@ def _sharded_studies():
     """The studies `test_sharded_over_four_host_devices_equals_unsharded` runs on each device count."""
     smp = sampling.SeparationSampler(sampling.NormalRates.article(np.deg2rad(0.2)))
     res = monte_carlo.separation_study(SAT, smp, jax.random.PRNGKey(5), 3001, progress=False)
-    desc = monte_carlo.descent_study(SAT, smp, jax.random.PRNGKey(6), 1001, H0=380e3, H_end=340e3,
-                                     report_heights=(380e3, 340e3), progress=False)
+    # 31 heights, as in test_averaged_descent_matches_direct_integration_of_eqs_1_and_2: one program.
+    desc = monte_carlo.descent_study(SAT, smp, jax.random.PRNGKey(6), 1001, H0=380e3, H_end=320e3,
+                                     report_heights=(380e3, 320e3), progress=False)
     full = monte_carlo.separation_study(SAT, smp, jax.random.PRNGKey(7), 37, progress=False, model="full", orbits=0.2)
     return {"sep": np.stack([res.samples["alpha_max"], res.samples["beta_bar"]]),
             "desc": np.stack([desc.samples["alpha_max"], desc.samples["beta_bar"]]),
@@ -167,7 +176,7 @@ def test_sharded_over_four_host_devices_equals_unsharded(tmp_path):
     # Same samples, same per-sample arithmetic; XLA vectorizes the per-device shape differently,
     # which moves the last bit of a transcendental here and there: agreement is to rounding.
     np.testing.assert_allclose(one["sep"], four["sep"], rtol=1e-13, atol=0)
-    # The descent accumulates such bits over its 20 steps and its action solves.
+    # The descent accumulates such bits over its 30 steps and its action solves.
     np.testing.assert_allclose(one["desc"][0], four["desc"][0], rtol=0, atol=1e-12)
     np.testing.assert_allclose(one["desc"][1], four["desc"][1], rtol=1e-12, atol=0)
     assert np.ptp(one["desc"][0][:, -1]) > 0.5  # a spread of amplitudes, near-separatrix solves included
@@ -199,10 +208,14 @@ def test_cli_separation_writes_outputs_refuses_overwrite_and_rejects_typos(tmp_p
 def test_averaged_descent_matches_direct_integration_of_eqs_1_and_2():
     """α_max(H) within 0.1°, β̄(H) within 0.5 %, time to height within 1 % (250 → 235 km)."""
     smp = sampling.SeparationSampler(sampling.NormalRates.article(np.deg2rad(0.15)))
-    states = monte_carlo.sample_block(smp, jax.random.PRNGKey(11), 0, 4)
-    heights = jnp.asarray(250e3 - 0.5e3 * np.arange(31))
-    avg = jax.jit(lambda s: monte_carlo.descent_outputs(SAT, s, heights, ATM))(states)
-    article = jax.jit(lambda s: monte_carlo.descent_outputs(SAT, s, heights, ATM, coupling="article"))(states)
+    key = jax.random.PRNGKey(11)
+    states = monte_carlo.sample_block(smp, key, 0, 4)
+    # The studies' rows are `descent_outputs` on these draws at these heights; the drag-coupled
+    # one shares its program with `_sharded_studies`.
+    grid = dict(H0=250e3, H_end=235e3, dH=0.5e3, report_heights=(250e3,), progress=False)
+    avg = monte_carlo.descent_study(SAT, smp, key, 4, **grid).samples
+    article = monte_carlo.descent_study(SAT, smp, key, 4, coupling="article", **grid).samples
+    heights = avg["heights"]
     article_error = 0.0
     alpha_dot0, omega_perp0 = motion.initial_rates(states.omega, states.phi0)
     R = SAT.Jx * states.omega[:, 0] / SAT.Jn

@@ -66,6 +66,18 @@ def replace_field(lines, date, column, value):
     return out
 
 
+@eqx.filter_jit
+def _weights(table, f107, f107a, ap):
+    """``table.weights(f107, f107a, ap)`` as one compiled program (not an eager dispatch per operation)."""
+    return table.weights(f107, f107a, ap)
+
+
+@eqx.filter_jit
+def _density(table, f107, f107a, ap, H):
+    """``table.at(f107, f107a, ap).density(H)`` (kg/m³, H in m) as one compiled program."""
+    return table.at(f107, f107a, ap).density(H)
+
+
 @pytest.fixture(scope="module")
 def sw():
     return SpaceWeather.from_csv(SAMPLE)
@@ -175,7 +187,7 @@ def test_table_weights_are_the_not_a_knot_spline(k):
     nodes = np.log(table.node_values[0])
     y = np.random.default_rng(10 + k).normal(size=k)
     f107 = np.exp(np.linspace(nodes[0], nodes[-1], 41))
-    got = table.weights(f107, f107, np.full(41, 12.0)) @ y  # the other two axes: one node each
+    got = np.asarray(_weights(table, f107, f107, np.full(41, 12.0))) @ y  # the other two axes: one node each
     x = np.log(f107)
     expected = np.interp(x, nodes, y) if k == 2 else CubicSpline(nodes, y, bc_type="not-a-knot")(x)
     np.testing.assert_allclose(got, expected, rtol=0, atol=1e-12)
@@ -189,7 +201,7 @@ def test_lognormal_table_default_nodes_vs_direct_pymsis():
     f107 = np.array([61.3, 97.2, 140.0, 171.9, 255.5, 372.1])
     assert np.all((f107 > law.f107_range[0]) & (f107 < law.f107_range[1]))
     alts_km = np.array([250.0, 320.5, 400.0])
-    got = np.log(table.at(f107, f107, np.full(6, 12.0)).density(alts_km[:, None] * 1e3))
+    got = np.log(_density(table, f107, f107, np.full(6, 12.0), alts_km[:, None] * 1e3))
     expected = np.stack([direct_global_log_rho(template.date, alts_km, f, f, 12.0) for f in f107], axis=1)
     # Default spacing 0.2 in ln F10.7a: measured 5.6e-4 here, 9e-4 at worst over the support.
     np.testing.assert_allclose(got, expected, rtol=0, atol=1e-3)
@@ -208,26 +220,30 @@ def test_history_table_off_grid_vs_direct_pymsis(history_table):
     rng = np.random.default_rng(3)
     f107, f107a, ap = (rng.uniform(*support[k], 8) for k in ("f107", "f107a", "ap"))
     alts_km = np.array([300.0, 350.0, 400.0])
-    got = np.log(table.at(f107, f107a, ap).density(alts_km[:, None] * 1e3))
+    # A node of the table as a ninth sample and 312 km as a fourth height: one call, one program.
+    a, f, p = (v[1] for v in table.node_values)
+    rho = np.asarray(_density(table, np.append(f107, f), np.append(f107a, a), np.append(ap, p),
+                              np.append(alts_km, 312.0)[:, None] * 1e3))
     expected = np.stack([direct_global_log_rho("2000-07-15", alts_km, *v) for v in zip(f107, f107a, ap)], axis=1)
     # 3 × 5 × 5 nodes over the file's support (F10.7a 173-196 sfu, F10.7 127-315 sfu, Ap 2-164):
     # measured 9e-4 in log ρ at such points (1.5e-3 at the file's own extreme days; with the
     # default 3 × 6 × 7 nodes 1.7e-4 and 2e-4).
-    np.testing.assert_allclose(got, expected, rtol=0, atol=1.5e-3)
+    np.testing.assert_allclose(np.log(rho[:3, :8]), expected, rtol=0, atol=1.5e-3)
     # At a node the interpolant is the node's own NRLMSIS profile.
-    a, f, p = (v[1] for v in table.node_values)
     node = NRLMSIS(f, a, p, "2000-07-15", h_min=300e3, h_max=400e3)
-    np.testing.assert_allclose(table.at(f, a, p).density(np.array([[312e3]]))[0, 0], node.density(312e3), rtol=1e-12)
+    np.testing.assert_allclose(rho[3, 8], node.density(312e3), rtol=1e-12)
 
 
 def test_density_gradient_in_indices_vs_central_differences(history_table):
     _, table = history_table
-    x0 = jnp.array([200.0, 185.0, 30.0])
+    x0 = np.array([200.0, 185.0, 30.0])
     log_rho = lambda x: jnp.log(table.at(x[0], x[1], x[2]).density(jnp.array([[350e3]]))[0, 0])  # noqa: E731
-    grad = jax.grad(log_rho)(x0)
+    # Value and gradient from one compiled program (the differences take its values).
+    value_and_grad = jax.jit(jax.value_and_grad(log_rho))
+    grad = value_and_grad(x0)[1]
     for j, h in enumerate([0.05, 0.05, 0.01]):
-        e = jnp.zeros(3).at[j].set(h)
-        fd = (log_rho(x0 + e) - log_rho(x0 - e)) / (2 * h)
+        e = h * np.eye(3)[j]
+        fd = (value_and_grad(x0 + e)[0] - value_and_grad(x0 - e)[0]) / (2 * h)
         np.testing.assert_allclose(grad[j], fd, rtol=1e-5, atol=1e-9)
 
 
@@ -238,10 +254,15 @@ def test_table_rejects_indices_outside(history_table):
     # Traced (inside a study's compiled block): NaN density and NaN derivative there, the
     # in-range sample untouched.
     H = jnp.asarray(300e3)
-    rho = jax.jit(lambda f: table.at(f, f, jnp.full(2, 10.0)).density(H))(jnp.asarray([150.0, 180.0]))
+
+    def total(f):
+        rho = table.at(f, f, jnp.full(2, 10.0)).density(H)
+        return rho.sum(), rho
+
+    # Density and derivative from one compiled program.
+    (_, rho), d = jax.jit(jax.value_and_grad(total, has_aux=True))(jnp.asarray([150.0, 180.0]))
     assert np.isnan(np.asarray(rho)[..., 0]).all() and np.isfinite(np.asarray(rho)[..., 1]).all()
-    d = jax.jit(jax.grad(lambda f: table.at(f, f, 10.0).density(H).sum()))(jnp.asarray([150.0]))
-    assert np.isnan(np.asarray(d)).all()
+    assert np.isnan(np.asarray(d)[0]) and np.isfinite(np.asarray(d)[1])
 
 
 # --- the random laws --------------------------------------------------------------------------
@@ -276,11 +297,13 @@ def test_lognormal_draws_differentiable_in_median_and_sigma():
         f107, f107a, ap = drawn.sample(key, 64)
         return jnp.mean(jnp.log(table.at(f107, f107a, ap).density(jnp.array([[350e3]]))))
 
-    theta = jnp.array([140.0, 0.25])
-    grad = jax.grad(mean_log_rho)(theta)
+    # Value and gradient from one compiled program (the differences take its values).
+    value_and_grad = jax.jit(jax.value_and_grad(mean_log_rho))
+    theta = np.array([140.0, 0.25])
+    grad = value_and_grad(theta)[1]
     for j, h in enumerate([1e-3, 1e-6]):
-        e = jnp.zeros(2).at[j].set(h)
-        fd = (mean_log_rho(theta + e) - mean_log_rho(theta - e)) / (2 * h)
+        e = h * np.eye(2)[j]
+        fd = (value_and_grad(theta + e)[0] - value_and_grad(theta - e)[0]) / (2 * h)
         np.testing.assert_allclose(grad[j], fd, rtol=1e-6)
     assert grad[0] > 0
 
@@ -358,11 +381,15 @@ def test_degenerate_law_study_equals_fixed_nrlmsis_study(tmp_path):
 def test_higher_f107_gives_shorter_lifetime():
     law = SolarActivity.lognormal(median_f107=150.0, sigma_log=0.3, ap=15.0)
     table = DensityTable(law, NRLMSIS(100.0, 100.0, 0.0, date="2000-05-01"), h_min=300e3, h_max=380e3)
-    f107 = jnp.array([75.0, 100.0, 130.0, 170.0, 220.0, 300.0])
-    state = SAMPLER.sample(jax.random.PRNGKey(0), 1)
-    states = jax.tree.map(lambda x: jnp.repeat(x, f107.size, axis=0), state)
-    heights = jnp.arange(380e3, 299e3, -4e3)
-    out = eqx.filter_jit(monte_carlo.descent_outputs)(SAT, states, heights, table.at(f107, f107, jnp.full(6, 15.0)))
+    f107 = np.array([75.0, 100.0, 130.0, 170.0, 220.0, 300.0])
+    # One separation state for all: the first of 100 draws, the batch test_same_key_same_draws_and_states_unchanged
+    # draws too (one compiled sampler for both).
+    state = SAMPLER.sample(jax.random.PRNGKey(0), 100)
+    states = jax.tree.map(lambda x: np.repeat(np.asarray(x)[:1], f107.size, axis=0), state)
+    heights = np.arange(380e3, 299e3, -4e3)
+    drawn = space_weather.DrawnStates(states, f107, f107, np.full(6, 15.0))
+    # The study's block function with the drawn indices: table.at inside the compiled program.
+    out = eqx.filter_jit(space_weather.descent_outputs_drawn)(SAT, drawn, heights, table)
     lifetime = np.asarray(out["time"][:, -1])
     assert np.all(np.diff(lifetime) < 0)
     assert lifetime[0] > 3 * lifetime[-1]

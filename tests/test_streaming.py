@@ -182,9 +182,10 @@ def test_bad_keep_lists_and_the_sample_bound(small_blocks):
     assert monte_carlo.separation_study(SAT, SMP, key, 20, progress=False, max_samples=10, keep=()).summary["alpha_max"]["count"] == 20
 
 
-def test_cli_no_samples_writes_only_the_streamed_summary(tmp_path):
+def test_cli_no_samples_writes_only_the_streamed_summary(tmp_path, small_blocks):
     cfg = tmp_path / "c.toml"
-    cfg.write_text("[study]\nn = 300\n")
+    # SMP and small blocks: the keep=() study of the tests above, so they share one compiled program.
+    cfg.write_text("[study]\nn = 300\n[sampler]\nsigma_deg_s = 0.2\nalpha0_range_deg = [0.0, 20.0]\n")
     out = tmp_path / "out"
     assert cli.main(["separation", "--config", str(cfg), "--out", str(out), "--quiet", "--no-samples"]) == 0
     assert {p.name for p in out.iterdir() if p.is_file() and not p.name.startswith(".")} == {"summary.json"}

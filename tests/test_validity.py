@@ -52,11 +52,12 @@ def test_warnings_appear_where_the_map_says(small_map):
         said = [w for w in caught if "|a|/n²" in str(w.message)]
         assert bool(said) == expect and ("warning" in res.summary["validity"]) == expect
         assert res.summary["validity"]["abs_a_over_n2"] == pytest.approx(validity.ratio(SAT, H, ATM))
-    # The full model never warns.
+    # The full model never warns. (The study of test_cli_separation_full_model: key, n and model
+    # as the CLI's, so the two share one compiled program.)
     with warnings.catch_warnings():
         warnings.simplefilter("error")
-        res = nj.separation_study(SAT, sampler, jax.random.key(0), n=8, H=380e3, progress=False,
-                                  model=full_model.FullModel(orbits=0.5, step=0.3))
+        res = nj.separation_study(SAT, sampler, jax.random.PRNGKey(0), n=8, H=380e3, progress=False,
+                                  model=full_model.FullModel(orbits=0.5))
     assert "warning" not in res.summary["validity"]
 
 
@@ -71,7 +72,8 @@ def test_map_figure_and_save(small_map, tmp_path):
 
 def test_cli_validity(tmp_path, capsys):
     out = tmp_path / "v"
-    rc = cli.main(["validity", "--out", str(out), "--n", "8", "--orbits", "0.5", "--heights-km", "380", "250",
+    # n as small_map's: the closed form's program is shared with it.
+    rc = cli.main(["validity", "--out", str(out), "--n", "48", "--orbits", "0.5", "--heights-km", "380", "250",
                    "--sigmas-deg", "0.05", "--quiet"])
     assert rc == 0
     data = json.loads((out / "summary.json").read_text())
