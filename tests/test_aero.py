@@ -11,6 +11,7 @@ from nanosat_jax import Satellite, aero, geometry, presets
 
 WIDTH, LENGTH, MASS, DELTA = 0.1, 0.34, 2.0, 0.034
 BOX = geometry.box(length=LENGTH, width=WIDTH, mass=MASS, cm_offset=DELTA)
+BOX_DIRECTIONS = 51  # flow directions per call on a box: one compiled shape
 # Reduced but still converged-enough settings for the shuttlecock tests (runtime).
 FAST = aero.FlowModel(shadowing=aero.Shadowing(samples=3), roll=aero.RollQuadrature(8, 4))
 SMOOTH = aero.FlowModel(shadowing=aero.Shadowing(samples=3, width=2e-3), roll=aero.RollQuadrature(8, 4))
@@ -28,13 +29,16 @@ def shuttlecock(length=0.2, cant=0.35, cm_x=None):
 
 def test_box_panels_match_projected_area_and_pure_drag():
     rng = np.random.default_rng(0)
-    alpha, phi = rng.uniform(0, np.pi, 50), rng.uniform(-np.pi, np.pi, 50)
+    n = BOX_DIRECTIONS - 1
+    alpha, phi = rng.uniform(0, np.pi, n), rng.uniform(-np.pi, np.pi, n)
+    # Head-on flow rides along as the last direction: one call, one compiled shape.
+    alpha, phi = np.append(alpha, 0.0), np.append(phi, 0.3)
     out = aero.coefficients(BOX, alpha, phi)
     s_p = aero.box_projected_area(alpha, phi, WIDTH, LENGTH)
     # Inelastic drag = 2 q × projected area, and the force is along −e_V (no lift).
     np.testing.assert_allclose(out.drag, 2 * s_p / WIDTH**2, rtol=1e-12)
     np.testing.assert_allclose(out.force, -out.drag[:, None] * aero.flow_direction(alpha, phi), atol=1e-13)
-    np.testing.assert_allclose(aero.coefficients(BOX, 0.0, 0.3).drag, 2.0, rtol=1e-15)
+    np.testing.assert_allclose(np.asarray(out.drag)[-1], 2.0, rtol=1e-15)
 
 
 def test_box_roll_average_4_over_pi_and_restoring_moment_exact():
@@ -49,7 +53,8 @@ def test_box_roll_average_4_over_pi_and_restoring_moment_exact():
 def test_box_moment_vanishes_with_cm_at_centre_of_pressure():
     centred = geometry.box(length=LENGTH, width=WIDTH, mass=MASS, cm_offset=0.0)
     rng = np.random.default_rng(1)
-    out = aero.coefficients(centred, rng.uniform(0, np.pi, 40), rng.uniform(-np.pi, np.pi, 40))
+    n = BOX_DIRECTIONS  # the compiled shape of the box above
+    out = aero.coefficients(centred, rng.uniform(0, np.pi, n), rng.uniform(-np.pi, np.pi, n))
     assert np.max(np.abs(out.moment)) < 1e-14
 
 
@@ -156,7 +161,8 @@ def test_shadowing_hard_and_smooth():
     # The smoothed indicator tends to the hard one away from edges and is differentiable.
     smooth = aero.FlowModel(shadowing=aero.Shadowing(samples=4, width=1e-5))
     np.testing.assert_allclose(aero.coefficients(hidden, 0.0, 0.0, smooth).drag, 2.0, rtol=1e-6)
-    grad = jax.grad(lambda w: aero.coefficients(_box_with_plate(w), 0.3, 0.0, smooth).drag)(1.5 * WIDTH)
+    drag_at = lambda w: aero.coefficients(_box_with_plate(w), 0.3, 0.0, smooth).drag  # noqa: E731
+    grad = jax.jit(jax.grad(drag_at))(1.5 * WIDTH)  # jit: one program (forward and backward pass)
     assert np.isfinite(grad)
 
 
@@ -227,7 +233,9 @@ def test_sentman_high_speed_ratio_limit_is_inelastic_plus_reemission():
     np.testing.assert_allclose(c * p + (1 - c**2) * tau, 2 * c + np.sqrt(np.pi) * 0.3 * c**2, rtol=1e-11)
     # The box with the diffuse model tends to the inelastic one as O(1/s) (grazing faces).
     alpha = np.array([0.0, 0.4, 1.3])
-    inelastic = aero.roll_averaged(BOX, alpha)[0]
+    # The flow passed as restoring_slope passes it (filter_jit keys on the arguments given): the
+    # call compiled for the box's slope above serves it.
+    inelastic = aero.roll_averaged(BOX, alpha, aero.FlowModel())[0]
     errors = [
         np.max(np.abs(aero.roll_averaged(BOX, alpha, aero.FlowModel(surface=aero.Diffuse(s, 0.0)))[0] - inelastic))
         for s in (1e2, 1e3)

@@ -30,6 +30,15 @@ def _alpha_max_of(satellite, states):
     return states.oscillation(satellite, H, ATM).alpha_max
 
 
+@jax.jit
+def _point_mass_probability(alpha_star, alpha0, psi, wx, w):
+    """Closed-form P(α_max ≤ α*) per draw with a point mass at its own ω_t as conditional law."""
+    wt = jnp.hypot(w[:, 1], w[:, 2])
+    R = SAT.Jx * wx / SAT.Jn
+    a = SAT.restoring_coefficient(H, ATM)
+    return P.conditional_probability(alpha_star, alpha0, psi, R, a, lambda r: (wt <= r).astype(float))
+
+
 def _amax(states):
     """Closed-form α_max of separation states (rad), in blocks of N (the compiled shape)."""
     out = []
@@ -52,13 +61,9 @@ def test_conditional_law_is_exact_per_draw(rates, alpha0_range):
     sampler = SeparationSampler(rates, alpha0=5 * DEG, alpha0_range=alpha0_range)
     draws = P.RateNoise.draw(sampler, jax.random.key(3), N)
     amax = _amax(draws.states(rates))
-    w = draws.omega(rates)
-    wt = jnp.hypot(w[:, 1], w[:, 2])
     wx, th, _ = draws.direction(rates)
-    R = SAT.Jx * wx / SAT.Jn
-    a = SAT.restoring_coefficient(H, ATM)
     for alpha_star in (20 * DEG, 60 * DEG, 120 * DEG, 175 * DEG):
-        p = P.conditional_probability(alpha_star, draws.alpha0, th - draws.phi0, R, a, lambda r: (wt <= r).astype(float))
+        p = _point_mass_probability(alpha_star, draws.alpha0, th - draws.phi0, wx, draws.omega(rates))
         assert np.sum(np.asarray(p) != (amax <= alpha_star)) == 0
 
 
@@ -135,8 +140,11 @@ def test_probability_gradient_matches_plain_mc_differences():
     small = P.RateNoise.draw(sampler, jax.random.key(5), 20_000)
     big = P.RateNoise.draw(sampler, jax.random.key(6), 4 * N)
     rates_at = lambda s: NormalRates(2e-3 * s, 6e-3 * s, 6e-3 * s)  # noqa: E731
-    est = jax.jit(lambda s: P.stabilization_probability(SAT, small, rates_at(s), alpha_star, H, ATM)[0])
-    g = float(jax.grad(est)(1.0))
+    estimate = lambda s: P.stabilization_probability(SAT, small, rates_at(s), alpha_star, H, ATM)[0]  # noqa: E731
+    # One program gives the estimate and its derivative, at s = 1 and at the shifted s.
+    value_and_grad = jax.jit(jax.value_and_grad(estimate))
+    est = lambda s: value_and_grad(s)[0]  # noqa: E731
+    g = float(value_and_grad(1.0)[1])
     h = 0.05
     up = (_amax(big.states(rates_at(1 + h))) <= alpha_star).astype(float)
     dn = (_amax(big.states(rates_at(1 - h))) <= alpha_star).astype(float)
@@ -163,12 +171,17 @@ def test_quantile_matches_empirical_percentile():
 
 def test_design_parametrization_is_consistent():
     d = D.CubeSatDesign(cm_x=0.02, deployed_units=0.5, feather_length=0.15, feather_cant=0.4, num=31)
-    sat, summary = d.evaluate()
+
+    def along_length(L):
+        """The design's (satellite, summary) at feather length L and their tangents along it."""
+        return jax.jvp(lambda L: d.replace(feather_length=L).evaluate(), (L,), (jnp.ones_like(L),))
+
+    # One program (run eagerly, the chain compiles dozens of small programs and summarize twice).
+    (sat, summary), (jac, _) = jax.jit(along_length)(jnp.asarray(0.15))
     assert float(sat.mass) == pytest.approx(2.6 + 0.5 * 0.3 + 4 * 2.5 * 0.15 * 0.1)
     assert float(sat.l) == pytest.approx(3.5 * 0.1135)
     assert float(summary.margin) > 0 and float(sat.m0) < 0
     # One variable moves the whole chain: feather length → mass, m0, β series and inertia.
-    jac = jax.jvp(lambda L: d.replace(feather_length=L).satellite(), (jnp.asarray(0.15),), (jnp.asarray(1.0),))[1]
     for name in ("mass", "Jx", "Jn", "m0"):
         assert abs(float(getattr(jac, name))) > 0, name
     assert np.all(np.abs(np.asarray(jac.ballistic_coeffs)) > 0)

@@ -13,6 +13,13 @@ from nanosat_jax.presets import samsat_qb50_like
 
 A = -1.0  # s⁻²: time in units of the aerodynamic time scale, period ≈ 2π s at small amplitude
 
+# eqx.filter_jit makes Python floats and ints static: every new α0, ι, rtol, atol, dt, step budget
+# or series length would compile the integrator again. So the inputs go in as float64 arrays, the
+# solver options as arrays with one step budget (never reached), and every series has SERIES times.
+MAX_STEPS = 1_000_000
+SERIES = 6001
+BATCH = 16  # lanes of the batched solves
+
 # (ω, α0, φ0, inertia ratio): the regimes the G formula has to survive.
 CASES = {
     "near_planar": ((0.0, 0.35, 2e-3), 0.3, 0.0, 0.5),
@@ -30,6 +37,40 @@ def reduced_state(omega, alpha0, phi0, iota):
     return R, G, alpha_dot0, omega_perp0
 
 
+def adaptive(rtol=1e-10, atol=1e-12):
+    """Options of an adaptive solve: traced tolerances (the library's defaults) and MAX_STEPS."""
+    return dict(rtol=jnp.asarray(rtol), atol=jnp.asarray(atol), max_steps=MAX_STEPS)
+
+
+def fixed(dt):
+    """Options of a fixed-step solve: a traced step dt and MAX_STEPS."""
+    return dict(dt=jnp.asarray(dt), max_steps=MAX_STEPS)
+
+
+TIGHT = adaptive(1e-12, 1e-14)
+FINAL = integrate.SaveFinal()
+
+
+def series(t1, n=SERIES):
+    """`SaveSeries` of SERIES equally spaced times on [0, t1], and the stride that keeps n of them."""
+    stride, rest = divmod(SERIES - 1, n - 1)
+    assert rest == 0
+    return integrate.SaveSeries(np.linspace(0.0, t1, SERIES)), stride
+
+
+def eq1(R, G, alpha0, alpha_dot0, t1, save=FINAL, **options):
+    """`integrate.simulate_angle_of_attack` at a = A, the inputs as float64 arrays."""
+    R, G, alpha0, alpha_dot0 = (np.asarray(x, np.float64) for x in (R, G, alpha0, alpha_dot0))
+    return integrate.simulate_angle_of_attack(R, G, A, alpha0, alpha_dot0, t1, save, **options)
+
+
+def rigid(omega, alpha0, phi0, iota, t1, save, **options):
+    """`integrate.simulate_rigid_body` from (ω, α0, φ0) at a = A and ι = iota, as float64 arrays."""
+    model = rigid_body.RigidBodyModel(A, np.float64(iota))
+    y0 = rigid_body.initial_state(np.asarray(omega, np.float64), np.float64(alpha0), np.float64(phi0))
+    return model, integrate.simulate_rigid_body(model, *y0, t1, save, **options)
+
+
 def measured_period(ts, alpha):
     """Mean spacing of the maxima of a sampled α(t) (parabolic peak interpolation)."""
     i = np.where((alpha[1:-1] > alpha[:-2]) & (alpha[1:-1] >= alpha[2:]))[0] + 1
@@ -42,17 +83,15 @@ def measured_period(ts, alpha):
 def test_eq1_reproduces_rigid_body_over_20_periods(name):
     omega, alpha0, phi0, iota = CASES[name]
     R, G, alpha_dot0, _ = reduced_state(omega, alpha0, phi0, iota)
-    y0 = rigid_body.initial_state(jnp.asarray(omega), alpha0, phi0)
-    model = rigid_body.RigidBodyModel(A, iota)
     # A first pass finds the α period, then both models run over 20 of them.
-    probe = integrate.simulate_angle_of_attack(R, G, A, alpha0, alpha_dot0, 60.0, integrate.SaveSeries(jnp.linspace(0, 60, 6001)), rtol=1e-12, atol=1e-14)
-    period = measured_period(np.linspace(0, 60, 6001), np.abs(np.asarray(probe[0])))
-    ts = jnp.linspace(0.0, 20 * period, 4001)
-    opts = dict(rtol=1e-12, atol=1e-14, max_steps=400_000)
-    rb = integrate.simulate_rigid_body(model, y0[0], y0[1], y0[2], ts[-1], integrate.SaveSeries(ts), **opts)
-    eq1 = integrate.simulate_angle_of_attack(R, G, A, alpha0, alpha_dot0, ts[-1], integrate.SaveSeries(ts), **opts)
+    probe_at, _ = series(60.0)
+    probe = eq1(R, G, alpha0, alpha_dot0, 60.0, probe_at, **TIGHT)
+    period = measured_period(np.asarray(probe_at.ts), np.abs(np.asarray(probe[0])))
+    save, _ = series(20 * period)
+    model, rb = rigid(omega, alpha0, phi0, iota, 20 * period, save, **TIGHT)
+    reduced = eq1(R, G, alpha0, alpha_dot0, 20 * period, save, **TIGHT)
     alpha_rb = np.asarray(rigid_body.angle_of_attack(rb[1]))
-    alpha_eq1 = np.abs(np.asarray(eq1[0]))
+    alpha_eq1 = np.abs(np.asarray(reduced[0]))
     assert np.ptp(alpha_rb) > 1e-2  # it really oscillates
     np.testing.assert_allclose(alpha_eq1, alpha_rb, rtol=0, atol=1e-7)
     # R, G, E are conserved by the rigid body: the reduced model's constants are the right ones.
@@ -66,11 +105,11 @@ def test_article_printed_G_fails_the_same_check():
     R, _, alpha_dot0, _ = reduced_state(omega, alpha0, phi0, iota)
     wy, wz = omega[1], omega[2]
     G_printed = R * np.cos(alpha0) + (-wy * np.cos(phi0) + wz * np.sin(phi0)) * np.sin(alpha0)
-    y0 = rigid_body.initial_state(jnp.asarray(omega), alpha0, phi0)
-    ts = jnp.linspace(0.0, 20.0, 201)
-    rb = integrate.simulate_rigid_body(rigid_body.RigidBodyModel(A, iota), y0[0], y0[1], y0[2], 20.0, integrate.SaveSeries(ts))
-    eq1 = integrate.simulate_angle_of_attack(R, G_printed, A, alpha0, alpha_dot0, 20.0, integrate.SaveSeries(ts))
-    assert np.max(np.abs(np.abs(eq1[0]) - rigid_body.angle_of_attack(rb[1]))) > 1e-2
+    save, k = series(20.0, 201)
+    _, rb = rigid(omega, alpha0, phi0, iota, 20.0, save, **adaptive())
+    printed = eq1(R, G_printed, alpha0, alpha_dot0, 20.0, save, **adaptive())
+    alpha_rb = rigid_body.angle_of_attack(np.asarray(rb[1])[::k])
+    assert np.max(np.abs(np.abs(np.asarray(printed[0])[::k]) - alpha_rb)) > 1e-2
 
 
 def test_planar_motion_through_zero_matches_rigid_body():
@@ -78,17 +117,16 @@ def test_planar_motion_through_zero_matches_rigid_body():
     omega, alpha0, phi0, iota = (0.0, 0.6, 0.0), 0.4, 0.0, 0.5
     R, G, alpha_dot0, _ = reduced_state(omega, alpha0, phi0, iota)
     assert float(G) == float(R) == 0.0
-    ts = jnp.linspace(0.0, 30.0, 601)
-    eq1 = integrate.simulate_angle_of_attack(R, G, A, alpha0, alpha_dot0, 30.0, integrate.SaveSeries(ts), rtol=1e-12, atol=1e-14)
-    y0 = rigid_body.initial_state(jnp.asarray(omega), alpha0, phi0)
-    rb = integrate.simulate_rigid_body(rigid_body.RigidBodyModel(A, iota), y0[0], y0[1], y0[2], 30.0, integrate.SaveSeries(ts), rtol=1e-12, atol=1e-14)
-    assert np.all(np.isfinite(eq1[0])) and np.min(eq1[0]) < -0.3  # passed through zero
-    np.testing.assert_allclose(np.abs(eq1[0]), rigid_body.angle_of_attack(rb[1]), atol=1e-8)
+    save, k = series(30.0, 601)
+    alpha = np.asarray(eq1(R, G, alpha0, alpha_dot0, 30.0, save, **TIGHT)[0])[::k]
+    _, rb = rigid(omega, alpha0, phi0, iota, 30.0, save, **TIGHT)
+    assert np.all(np.isfinite(alpha)) and np.min(alpha) < -0.3  # passed through zero
+    np.testing.assert_allclose(np.abs(alpha), rigid_body.angle_of_attack(np.asarray(rb[1])[::k]), atol=1e-8)
 
 
 def test_energy_conserved_over_100_periods_on_mixed_batch():
     rng = np.random.default_rng(0)
-    n = 16
+    n = BATCH
     alpha0 = rng.uniform(0.05, 3.0, n)
     alpha_dot0 = rng.normal(0, 0.5, n)
     R = rng.normal(0, 0.8, n)
@@ -96,7 +134,7 @@ def test_energy_conserved_over_100_periods_on_mixed_batch():
     E0 = motion.energy(alpha0, alpha_dot0, R, G, A)
     assert np.min(np.abs(E0)) > 1e-2
     t1 = 100 * 2 * np.pi * 1.5  # ≥ 100 periods for all members (periods ≤ 1.5 × 2π here)
-    out = integrate.simulate_angle_of_attack(R, G, A, alpha0, alpha_dot0, t1, integrate.SaveFinal(), rtol=1e-13, atol=1e-15, max_steps=1_000_000)
+    out = eq1(R, G, alpha0, alpha_dot0, t1, **adaptive(1e-13, 1e-15))
     E1 = motion.energy(out[0], out[1], R, G, A)
     np.testing.assert_array_less(np.abs(E1 - E0) / np.abs(E0), 1e-9)
 
@@ -106,13 +144,15 @@ def test_vmapped_batch_equals_single_solves():
     cases = [c for name, c in CASES.items() if name != "near_planar"]
     omega, alpha0, phi0, iota = (np.array(x) for x in zip(*cases))
     R, G, alpha_dot0, _ = jax.vmap(reduced_state)(omega, alpha0, phi0, iota)
+    # The batch repeats the three cases to the BATCH lanes of the energy test: one compiled shape.
+    lanes = [np.resize(np.asarray(x), BATCH) for x in (R, G, alpha0, alpha_dot0)]
     # Fixed step: the same arithmetic per lane, so the batch reproduces single solves to rounding.
     # Adaptive: XLA's vectorised sin/cos differ from the scalar ones in the last bit, which can
     # flip a step acceptance, so lanes agree to the solver tolerance rather than to rounding.
-    for opts, tol in ((dict(dt=0.01), 1e-12), (dict(rtol=1e-12, atol=1e-14), 1e-9)):
-        batch = integrate.simulate_angle_of_attack(R, G, A, alpha0, alpha_dot0, 25.0, **opts)
+    for opts, tol in ((fixed(0.01), 1e-12), (TIGHT, 1e-9)):
+        batch = [np.asarray(x) for x in eq1(*lanes, 25.0, **opts)]
         for i in range(len(alpha0)):
-            single = integrate.simulate_angle_of_attack(R[i], G[i], A, alpha0[i], alpha_dot0[i], 25.0, **opts)
+            single = eq1(R[i], G[i], alpha0[i], alpha_dot0[i], 25.0, **opts)
             np.testing.assert_allclose(batch[0][i], single[0], rtol=tol)
             np.testing.assert_allclose(batch[1][i], single[1], rtol=tol)
 
@@ -126,9 +166,10 @@ def test_eq1_matches_scipy_dop853(name):
         al, ad = y
         return [ad, A * np.sin(al) - (G - R * np.cos(al)) * (R - G * np.cos(al)) / np.sin(al) ** 3]
 
-    ts = np.linspace(0, 30.0, 31)
+    save, k = series(30.0, 31)
+    ts = np.asarray(save.ts)[::k]
     ref = solve_ivp(rhs, (0, 30.0), [alpha0, alpha_dot0], method="DOP853", rtol=1e-11, atol=1e-13, t_eval=ts)
-    ours = integrate.simulate_angle_of_attack(R, G, A, alpha0, alpha_dot0, 30.0, integrate.SaveSeries(ts), rtol=1e-12, atol=1e-14)
+    ours = [np.asarray(x)[::k] for x in eq1(R, G, alpha0, alpha_dot0, 30.0, save, **TIGHT)]
     np.testing.assert_allclose(ours[0], ref.y[0], atol=1e-8)
     np.testing.assert_allclose(ours[1], ref.y[1], atol=1e-8)
 
@@ -136,11 +177,11 @@ def test_eq1_matches_scipy_dop853(name):
 def test_fixed_step_converges_to_adaptive():
     omega, alpha0, phi0, iota = CASES["strongly_spatial"]
     R, G, alpha_dot0, _ = reduced_state(omega, alpha0, phi0, iota)
-    ref = integrate.simulate_angle_of_attack(R, G, A, alpha0, alpha_dot0, 10.0, rtol=1e-13, atol=1e-15)
+    ref = eq1(R, G, alpha0, alpha_dot0, 10.0, **adaptive(1e-13, 1e-15))
     errors = []
     for dt in (0.1, 0.05):
-        fixed = integrate.simulate_angle_of_attack(R, G, A, alpha0, alpha_dot0, 10.0, dt=dt)
-        errors.append(abs(float(fixed[0] - ref[0])))
+        stepped = eq1(R, G, alpha0, alpha_dot0, 10.0, **fixed(dt))
+        errors.append(abs(float(stepped[0]) - float(ref[0])))
     assert errors[1] < 1e-7
     assert errors[0] / errors[1] > 2**6  # 8th-order method: halving dt gains ~2⁸
 
@@ -148,13 +189,13 @@ def test_fixed_step_converges_to_adaptive():
 def test_extremes_match_dense_series():
     omega, alpha0, phi0, iota = CASES["strongly_spatial"]
     R, G, alpha_dot0, _ = reduced_state(omega, alpha0, phi0, iota)
-    ts = jnp.linspace(0, 40.0, 200_001)
-    dense = np.abs(np.asarray(integrate.simulate_angle_of_attack(R, G, A, alpha0, alpha_dot0, 40.0, integrate.SaveSeries(ts), rtol=1e-12, atol=1e-14, max_steps=400_000)[0]))
-    ext = integrate.simulate_angle_of_attack(R, G, A, alpha0, alpha_dot0, 40.0, integrate.SaveExtremes(num=1024), rtol=1e-12, atol=1e-14)
+    ts = np.linspace(0, 40.0, 200_001)
+    dense = np.abs(np.asarray(eq1(R, G, alpha0, alpha_dot0, 40.0, integrate.SaveSeries(ts), **TIGHT)[0]))
+    ext = eq1(R, G, alpha0, alpha_dot0, 40.0, integrate.SaveExtremes(num=1024), **TIGHT)
     # ~160 samples per period: the Newton-refined extremes beat the raw 1024-sample grid by far.
     np.testing.assert_allclose(ext.alpha_max, dense.max(), atol=1e-8)
     np.testing.assert_allclose(ext.alpha_min, dense.min(), atol=1e-8)
-    np.testing.assert_allclose(ext.final[0], integrate.simulate_angle_of_attack(R, G, A, alpha0, alpha_dot0, 40.0, rtol=1e-12, atol=1e-14)[0], atol=1e-9)
+    np.testing.assert_allclose(ext.final[0], eq1(R, G, alpha0, alpha_dot0, 40.0, **TIGHT)[0], atol=1e-9)
 
 
 def test_separation_entry_point_with_satellite():
@@ -162,12 +203,14 @@ def test_separation_entry_point_with_satellite():
 
     sat = samsat_qb50_like()
     key = jax.random.PRNGKey(0)
-    omega = jnp.deg2rad(0.1) * jax.random.normal(key, (8, 3)) * jnp.array([1 / 3, 1, 1])
-    alpha0 = jnp.full(8, jnp.deg2rad(1.0))
-    phi0 = jnp.linspace(0, 2 * np.pi, 8, endpoint=False)
+    # Test-side inputs and checks in numpy: eager jnp compiles a small program per operation.
+    omega = np.deg2rad(0.1) * np.asarray(jax.random.normal(key, (8, 3))) * np.array([1 / 3, 1, 1])
+    alpha0 = np.full(8, np.deg2rad(1.0))
+    phi0 = np.linspace(0, 2 * np.pi, 8, endpoint=False)
     out = integrate.simulate_separation(sat, omega, alpha0, phi0, 380e3, 1e5, save=integrate.SaveExtremes(num=4096), rtol=1e-10, atol=1e-12)
-    assert out.alpha_max.shape == (8,)
-    assert np.all(np.isfinite(out.alpha_max)) and np.all(out.alpha_max > alpha0 - 1e-12)
+    alpha_max = np.asarray(out.alpha_max)
+    assert alpha_max.shape == (8,)
+    assert np.all(np.isfinite(alpha_max)) and np.all(alpha_max > alpha0 - 1e-12)
     # Independent check: α_max is the turning point E = V_eff(α) of the printed eq. (4) beyond α0.
     R, G, a, E = (np.asarray(x) for x in motion.motion_constants(omega, alpha0, phi0, sat, 380e3))
     checked = 0
@@ -176,7 +219,7 @@ def test_separation_entry_point_with_satellite():
         if V(np.deg2rad(170.0)) < 0:
             continue  # libration reaches beyond 170°: too close to the separatrix for this check
         root = brentq(V, float(alpha0[i]) - 1e-9, np.deg2rad(170.0), xtol=1e-14)
-        np.testing.assert_allclose(out.alpha_max[i], root, atol=1e-7)
+        np.testing.assert_allclose(alpha_max[i], root, atol=1e-7)
         checked += 1
     assert checked >= 4
 

@@ -38,6 +38,21 @@ PROFILE = np.array([(0.15, 0), (0.15, 0.05), (-0.10, 0.05), (-0.10, 0.10), (-0.1
 HALF_DEPTH = 0.05
 
 
+FINNED_DIRECTIONS = 6  # directions per coefficients call on the finned block: export_coefficients' 3 × 2 grid
+
+
+def _finned_loads(geo, alpha, phi, flow) -> aero.Coefficients:
+    """`aero.coefficients` of the finned block at directions (α, φ) (rad, scalars or 1-D), as
+    numpy arrays: the call is padded to FINNED_DIRECTIONS with repeats of the first direction, so
+    each flow compiles once however many directions a test needs."""
+    scalar = np.ndim(alpha) == np.ndim(phi) == 0
+    alpha, phi = np.broadcast_arrays(np.atleast_1d(alpha), np.atleast_1d(phi))
+    n = alpha.size
+    pad = lambda x: np.concatenate([x, np.full(FINNED_DIRECTIONS - n, x[0])])  # noqa: E731
+    out = aero.coefficients(geo, pad(alpha), pad(phi), flow)
+    return jax.tree.map(lambda x: np.asarray(x)[0] if scalar else np.asarray(x)[:n], out)
+
+
 def _finned_block() -> trimesh.Trimesh:
     n = len(PROFILE)
     ring = lambda y: np.column_stack([PROFILE[:, 0], np.full(n, y), PROFILE[:, 1]])  # noqa: E731
@@ -146,8 +161,8 @@ def test_concave_mesh_shadow_against_hand_geometry():
     alpha, phi = np.arctan(0.2), np.pi
     e_v = np.asarray(aero.flow_direction(alpha, phi))
     S, l, cm = float(geo.ref_area), float(geo.ref_length), np.asarray(geo.cm)
-    shadowed = aero.coefficients(geo, alpha, phi, aero.FlowModel(surface=aero.Inelastic(), shadowing=aero.Shadowing(4)))
-    unshadowed = aero.coefficients(geo, alpha, phi, aero.FlowModel(surface=aero.Inelastic(), shadowing=None))
+    shadowed = _finned_loads(geo, alpha, phi, aero.FlowModel(surface=aero.Inelastic(), shadowing=aero.Shadowing(3)))
+    unshadowed = _finned_loads(geo, alpha, phi, aero.FlowModel(surface=aero.Inelastic(), shadowing=None))
     # The silhouette across the flow: the extent of the profile along (sin α, cos α) times the depth.
     across = PROFILE @ np.array([np.sin(alpha), np.cos(alpha)])
     silhouette = 2 * HALF_DEPTH * (across.max() - across.min())
@@ -171,17 +186,17 @@ def test_concave_mesh_shadow_against_hand_geometry():
     np.testing.assert_allclose(np.asarray(unshadowed.moment) - np.asarray(shadowed.moment), lost.moment, atol=1e-14)
     # Diffuse: the hidden windward rectangle's loss dominates (the leeward rear face, whose rays
     # leave the fin and re-enter the slab top, loses thermal flux too).
-    on = aero.coefficients(geo, alpha, phi, aero.FlowModel(surface=DIFFUSE.surface, shadowing=aero.Shadowing(4)))
+    on = _finned_loads(geo, alpha, phi, aero.FlowModel(surface=DIFFUSE.surface, shadowing=aero.Shadowing(3)))
     diffuse_off = aero.FlowModel(surface=DIFFUSE.surface, shadowing=None)
-    off = aero.coefficients(geo, alpha, phi, diffuse_off)
+    off = _finned_loads(geo, alpha, phi, diffuse_off)
     assert float(off.drag - on.drag) > 0.9 * float(aero.coefficients(hidden, alpha, phi, diffuse_off).drag) > 0.1
 
     # Nothing is hidden in flow from ahead (α = 0), from above (φ = 0) or from the side (φ = ±π/2,
     # the fin lying behind the slab): shadowed equals unshadowed, leeward faces included (Diffuse).
     alphas, phis = np.radians([0.0, 15.0, 60.0, 40.0, 40.0]), np.radians([0.0, 0.0, 0.0, 90.0, 270.0])
     for surface in (aero.Inelastic(), DIFFUSE.surface):
-        on = aero.coefficients(geo, alphas, phis, aero.FlowModel(surface=surface, shadowing=aero.Shadowing(3)))
-        off = aero.coefficients(geo, alphas, phis, aero.FlowModel(surface=surface, shadowing=None))
+        on = _finned_loads(geo, alphas, phis, aero.FlowModel(surface=surface, shadowing=aero.Shadowing(3)))
+        off = _finned_loads(geo, alphas, phis, aero.FlowModel(surface=surface, shadowing=None))
         assert _max_diff(on, off) < 5e-15
 
 
@@ -210,10 +225,10 @@ def test_concave_mesh_shadow_against_rasterised_silhouette():
     errors = []
     for samples in (8, 24):
         flow = aero.FlowModel(surface=aero.Inelastic(), shadowing=aero.Shadowing(samples))
-        projected = float(aero.coefficients(geo, alpha, phi, flow).drag) * float(geo.ref_area) / 2
+        projected = float(_finned_loads(geo, alpha, phi, flow).drag) * float(geo.ref_area) / 2
         errors.append(abs(projected / raster - 1))
     off = aero.FlowModel(surface=aero.Inelastic(), shadowing=None)
-    unshadowed = float(aero.coefficients(geo, alpha, phi, off).drag) * float(geo.ref_area) / 2
+    unshadowed = float(_finned_loads(geo, alpha, phi, off).drag) * float(geo.ref_area) / 2
     assert unshadowed / raster - 1 > 0.05  # the fin's front face is partly hidden
     assert errors[1] < errors[0] and errors[1] < 2e-3
 
@@ -279,10 +294,10 @@ def test_units_axes_rotation_and_orientation():
     ref = mesh.from_trimesh(block, mass=1.0)
     alpha, phi = ALPHA[1:4], PHI[1:4]
     flow = aero.FlowModel(surface=DIFFUSE.surface, shadowing=aero.Shadowing(3))
-    expected = aero.coefficients(ref, alpha, phi, flow)
+    expected = _finned_loads(ref, alpha, phi, flow)
 
     def same(geo):
-        assert _max_diff(aero.coefficients(geo, alpha, phi, flow), expected) < 1e-12
+        assert _max_diff(_finned_loads(geo, alpha, phi, flow), expected) < 1e-12
         np.testing.assert_allclose(geo.inertia, ref.inertia, rtol=1e-10, atol=1e-16)
         np.testing.assert_allclose([geo.ref_area, geo.ref_length], [ref.ref_area, ref.ref_length], rtol=1e-12)
 
@@ -317,7 +332,7 @@ def test_shipped_files_and_stl_obj_round_trip(tmp_path):
     shipped = mesh.from_file(EXAMPLES / "finned_block.stl", units="mm", mass=1.0)
     ref = mesh.from_trimesh(_finned_block(), mass=1.0)
     flow = aero.FlowModel(surface=aero.Inelastic(), shadowing=aero.Shadowing(3))
-    assert _max_diff(aero.coefficients(shipped, ALPHA, PHI, flow), aero.coefficients(ref, ALPHA, PHI, flow)) < 1e-12
+    assert _max_diff(_finned_loads(shipped, ALPHA, PHI, flow), _finned_loads(ref, ALPHA, PHI, flow)) < 1e-12
     np.testing.assert_allclose(shipped.cm, ref.cm, atol=1e-15)
 
     obj = EXAMPLES / "cubesat_3u.obj"
@@ -339,7 +354,7 @@ def test_export_csv_json_round_trip_and_overwrite(tmp_path):
     alpha_deg, phi_deg = np.array([0.0, 30.0, 90.0]), np.array([0.0, 180.0])
     flow = aero.FlowModel(surface=DIFFUSE.surface, shadowing=aero.Shadowing(3))
     grid_a, grid_p = np.meshgrid(alpha_deg, phi_deg, indexing="ij")
-    ref = aero.coefficients(geo, np.radians(grid_a.ravel()), np.radians(grid_p.ravel()), flow)
+    ref = _finned_loads(geo, np.radians(grid_a.ravel()), np.radians(grid_p.ravel()), flow)
     expected = np.column_stack([grid_a.ravel(), grid_p.ravel(), ref.force, ref.moment, ref.drag, ref.pitch])
 
     csv_path, json_path = tmp_path / "table.csv", tmp_path / "table.json"
@@ -356,12 +371,16 @@ def test_export_csv_json_round_trip_and_overwrite(tmp_path):
         assert header["reference_area_m2"] == float(geo.ref_area) and header["flow"] == data["flow"]
         np.testing.assert_array_equal(np.column_stack([columns[c] for c in mesh.COLUMNS]), expected)
 
+    # A new table at other angles (the same grid size: the coefficients are computed, in one
+    # compiled shape, before the file is checked) is refused, then replaces the old one.
     before = csv_path.read_bytes()
     with pytest.raises(FileExistsError, match="overwrite=True"):
-        mesh.export_coefficients(geo, csv_path, alpha_deg=[10.0], phi_deg=[0.0], flow=flow)
+        mesh.export_coefficients(geo, csv_path, alpha_deg=alpha_deg + 10.0, phi_deg=phi_deg, flow=flow)
     assert csv_path.read_bytes() == before
-    mesh.export_coefficients(geo, csv_path, alpha_deg=[10.0], phi_deg=[0.0], flow=flow, overwrite=True)
-    assert np.loadtxt(csv_path, delimiter=",", ndmin=2).shape == (1, len(mesh.COLUMNS))
+    mesh.export_coefficients(geo, csv_path, alpha_deg=alpha_deg + 10.0, phi_deg=phi_deg, flow=flow, overwrite=True)
+    replaced = np.loadtxt(csv_path, delimiter=",", ndmin=2)
+    assert replaced.shape == expected.shape
+    np.testing.assert_array_equal(replaced[:, :2], expected[:, :2] + [10.0, 0.0])
     assert sorted(p.name for p in tmp_path.iterdir()) == ["table.csv", "table.json"]  # no temporary files left
 
 
@@ -418,7 +437,7 @@ def test_gradient_in_mesh_scale_matches_finite_differences():
         out = aero.coefficients(geo, alpha, phi, flow)
         return out.drag + out.pitch
 
-    grad = float(jax.grad(f)(1.0))
+    grad = float(jax.jit(jax.grad(f))(1.0))  # jit: one program (forward and backward pass)
     h = 1e-5
     fd = float((f(1.0 + h) - f(1.0 - h)) / (2 * h))
     built = aero.coefficients(base, alpha, phi, flow)

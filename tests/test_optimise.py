@@ -52,8 +52,9 @@ def test_quadratic_programme_with_one_active_constraint(grad_mode):
     for k in ("deployed_units", "jx_scale", "jn_scale"):  # fixed by the bounds
         assert float(getattr(r.design, k)) == float(getattr(base, k))
     np.testing.assert_allclose(r.multipliers, [2 * (target["cm_x"] - c) / scale["cm_x"]], rtol=1e-4)
-    # Bounds that fix every variable leave the start where it is.
-    fixed = O.optimise(objective, constraints, base, D.Bounds(base, base), outer=2, inner=2, grad_mode=grad_mode)
+    # Bounds that fix every variable leave the start where it is (the default inner count: in
+    # reverse mode the same problem structure, so the inner solve compiled above serves it).
+    fixed = O.optimise(objective, constraints, base, D.Bounds(base, base), outer=2, grad_mode=grad_mode)
     assert D.Bounds(base, base).free() == ()
     got, start = fixed.design.variables(), base.variables()
     assert got.keys() == start.keys()
