@@ -63,10 +63,9 @@ def off_grid_km(lo, hi, n, seed):
 
 @pytest.mark.parametrize("smooth", [True, False])
 def test_ussa76_table_values_at_bases(smooth):
-    rho = USSA76(smooth=smooth).density(1e3 * np.array(BASE_KM[:-1]))
+    *rho, top = np.asarray(USSA76(smooth=smooth).density(1e3 * np.array(BASE_KM)))  # one compiled call
     np.testing.assert_allclose(rho, RHO[:-1], rtol=1e-14)
     # 1000 km: the table law continues the 900 km band; the smooth profile takes the entry.
-    top = USSA76(smooth=smooth).density(1e6)
     expected = RHO[-1] if smooth else RHO[-2] * np.exp(-100 / SCALE_KM[-1])
     np.testing.assert_allclose(top, expected, rtol=1e-14)
 
@@ -113,12 +112,13 @@ def test_ussa76_smooth_has_continuous_derivative_at_bases():
 
 def test_msis_global_matches_direct_pymsis(msis_global):
     alts_km = np.concatenate([off_grid_km(80, 130, 30, 2), off_grid_km(130, 1000, 50, 3)])
-    expected = direct_msis(alts_km, 180.0, 160.0, 12.0, LATS, LONS)
-    np.testing.assert_allclose(msis_global.density(1e3 * alts_km), expected, rtol=1e-6)
-    # On the grid it is the tabulated value itself.
     grid_km = np.array([80.0, 100.0, 250.5, 1000.0])
+    rho = np.asarray(msis_global.density(1e3 * np.concatenate([alts_km, grid_km])))  # one compiled call
+    expected = direct_msis(alts_km, 180.0, 160.0, 12.0, LATS, LONS)
+    np.testing.assert_allclose(rho[: alts_km.size], expected, rtol=1e-6)
+    # On the grid it is the tabulated value itself.
     np.testing.assert_allclose(
-        msis_global.density(1e3 * grid_km),
+        rho[alts_km.size :],
         direct_msis(grid_km, 180.0, 160.0, 12.0, LATS, LONS),
         rtol=1e-13,
     )
@@ -143,7 +143,7 @@ def test_msis_spline_is_scipy_not_a_knot(msis_global):
     spline = CubicSpline(knots, log_rho, bc_type="not-a-knot")
     np.testing.assert_allclose(msis_global.slopes, spline(knots, 1), rtol=1e-9, atol=1e-15)
     H = np.linspace(80e3, 1000e3, 10_007)
-    np.testing.assert_allclose(jnp.log(msis_global.density(H)), spline(H), rtol=1e-12)
+    np.testing.assert_allclose(np.log(msis_global.density(H)), spline(H), rtol=1e-12)
 
 
 def test_msis_never_fetches_space_weather(monkeypatch):
@@ -177,9 +177,9 @@ def model(request, msis_global):
 
 def test_grad_matches_central_differences(model):
     # Off every knot by more than the 1 m step, so the difference never straddles a knot.
-    H = jnp.array([95_123.4, 151_234.5, 287_654.3, 433_210.9, 777_777.7, 912_345.6])
+    H = np.array([95_123.4, 151_234.5, 287_654.3, 433_210.9, 777_777.7, 912_345.6])
     step = 1.0
-    fd = (model.density(H + step) - model.density(H - step)) / (2 * step)
+    fd = (np.asarray(model.density(H + step)) - np.asarray(model.density(H - step))) / (2 * step)
     grad = jax.vmap(jax.grad(model.density))(H)
     np.testing.assert_allclose(grad, fd, rtol=1e-6)
     # jax.jit needs a closure: a module holding arrays is not hashable as a jitted callable.
@@ -188,14 +188,14 @@ def test_grad_matches_central_differences(model):
     for g in (jitted, filtered):
         np.testing.assert_allclose(g, fd, rtol=1e-6)
         np.testing.assert_allclose(g, grad, rtol=1e-12)  # only XLA's reassociation differs
-    np.testing.assert_allclose(model.scale_height(H), -model.density(H) / grad, rtol=1e-12)
+    np.testing.assert_allclose(model.scale_height(H), -np.asarray(model.density(H)) / np.asarray(grad), rtol=1e-12)
 
 
 def test_density_broadcasts(model):
-    H = jnp.linspace(100e3, 900e3, 12).reshape(3, 4)
+    H = np.linspace(100e3, 900e3, 12).reshape(3, 4)
     rho = model.density(H)
     assert rho.shape == (3, 4) and rho.dtype == jnp.float64
-    np.testing.assert_allclose(rho[1, 2], model.density(H[1, 2]), rtol=1e-15)
+    np.testing.assert_allclose(np.asarray(rho)[1, 2], model.density(H[1, 2]), rtol=1e-15)
     assert model.scale_height(H).shape == (3, 4)
 
 

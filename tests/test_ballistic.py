@@ -2,6 +2,7 @@
 (scipy quadrature on the roots of the energy cubic, found by numpy), the series against an exact
 model of the same polynomial, β of the flow direction against β(α), and the refusals."""
 
+import functools
 import json
 import warnings
 
@@ -23,6 +24,12 @@ COEFFS = np.array([0.0162, 0.0041, -0.0073, 0.0025, 0.0011])  # m²/kg, a degree
 # (α_max rad, R rad/s, G rad/s, a s⁻²): small, medium and large swings (the last m ≈ 0.97),
 # with and without roll.
 CASES = [(0.2, 0.0, 1e-4, -3e-5), (1.0, 1e-3, 1.2e-3, -3e-5), (2.0, 4e-3, -1e-3, -2e-5), (2.9, 2e-3, 3e-4, -5e-5)]
+BOX = (0.1, 0.34, 2.0)  # width, length (m), mass (kg)
+# Swings through 90° (the box's kink): α_max 1.7 … 2.9 rad, α_min 0.01 … 0.64 rad, with and without roll.
+KINK_CASES = [(1.7, 1e-3, 1.2e-3, -3e-5), (2.0, 4e-3, -1e-3, -2e-5), (2.5, 0.0, 1e-4, -3e-5),
+              (2.9, 2e-3, 3e-4, -5e-5), (2.0, -2e-3, 5e-4, -4e-5)]
+# Every case above and one swing below 90°: the one batch the averages compile for (one shape).
+BATCH = CASES + KINK_CASES + [(1.5, 1e-3, 1.1e-3, -3e-5)]
 
 
 def _constants(alpha_max, R, G, a):
@@ -48,8 +55,25 @@ def _time_average(fn, R, G, a, E, kinks=()):
     return num / quad(w, 0, np.pi, epsabs=0, epsrel=1e-13, limit=200)[0]
 
 
-def _oscillation(case):
-    return Oscillation.from_constants(*(jnp.float64(v) for v in _constants(*case)))
+_from_alpha_max = eqx.filter_jit(Oscillation.from_alpha_max)
+
+
+@functools.cache
+def _batch():
+    """The oscillations of BATCH (one compiled shape for every average of the file)."""
+    return _from_alpha_max(*(np.asarray(v) for v in zip(*BATCH)))
+
+
+@eqx.filter_jit
+def _averages(model, osc):
+    """(β̄, μ, ⟨y⟩) of ``model`` on ``osc``: one program per model (a model's fn is static)."""
+    mu, y = model.swing_means(osc)
+    return model.mean(osc), mu, y
+
+
+def _smooth(alpha):
+    """A smooth non-polynomial β(α), m²/kg."""
+    return 0.02 + 0.01 * jnp.sin(alpha) + 0.003 * jnp.exp(jnp.cos(alpha))
 
 
 def _poly(alpha):
@@ -60,30 +84,29 @@ def _poly(alpha):
 def test_averages_are_the_time_averages(case):
     """β̄ = ⟨β⟩ (eq. 6) and μ = ⟨β y⟩/⟨β⟩, y = (cos α − x1)/A, of the series, and those of an exact
     model (a smooth non-polynomial β: quadrature), against the independent time average."""
-    osc, consts = _oscillation(case), _constants(*case)
-    series = CosSeries(COEFFS)
+    i, consts = BATCH.index(case), _constants(*case)
+    osc = _batch()
+    mean, mu, _ = (np.asarray(v)[i] for v in _averages(CosSeries(COEFFS), osc))
     beta = _time_average(lambda al, u, lo, hi: _poly(al), *consts)
     beta_y = _time_average(lambda al, u, lo, hi: _poly(al) * (u - lo) / (hi - lo), *consts)
-    assert float(series.mean(osc)) == pytest.approx(beta, rel=1e-11, abs=0)
-    assert float(series.swing_mean(osc)) == pytest.approx(beta_y / beta, rel=1e-10, abs=1e-13)
+    assert mean == pytest.approx(beta, rel=1e-11, abs=0)
+    assert mu == pytest.approx(beta_y / beta, rel=1e-10, abs=1e-13)
 
-    smooth = ExactBallistic(lambda al: 0.02 + 0.01 * jnp.sin(al) + 0.003 * jnp.exp(jnp.cos(al)))
+    mean, mu, _ = (np.asarray(v)[i] for v in _averages(ExactBallistic(_smooth), osc))
     smooth_np = lambda al: 0.02 + 0.01 * np.sin(al) + 0.003 * np.exp(np.cos(al))  # noqa: E731
     beta = _time_average(lambda al, u, lo, hi: smooth_np(al), *consts)
     beta_y = _time_average(lambda al, u, lo, hi: smooth_np(al) * (u - lo) / (hi - lo), *consts)
-    assert float(smooth.mean(osc)) == pytest.approx(beta, rel=1e-11, abs=0)
-    assert float(smooth.swing_mean(osc)) == pytest.approx(beta_y / beta, rel=1e-10, abs=1e-13)
+    assert mean == pytest.approx(beta, rel=1e-11, abs=0)
+    assert mu == pytest.approx(beta_y / beta, rel=1e-10, abs=1e-13)
 
 
 def test_series_and_exact_model_of_the_same_polynomial_agree():
     """Eq. (6) and the binomial shift of ⟨y^j⟩ against quadrature of the same β(α), on a batch
     (jit): means, swing means, and the plain ⟨y⟩ that `descent` takes from the same call."""
-    al, R, G, a = (jnp.asarray(v) for v in zip(*CASES))
-    osc = Oscillation.from_alpha_max(al, R, G, a)
+    osc = _batch()
     series = CosSeries(COEFFS)
     exact = ExactBallistic(lambda alpha: jnp.polyval(jnp.asarray(COEFFS[::-1]), jnp.cos(alpha)))
-    both = eqx.filter_jit(lambda o, s, e: (s.mean(o), e.mean(o), s.swing_means(o), e.swing_means(o)))
-    m_s, m_e, (mu_s, y_s), (mu_e, y_e) = both(osc, series, exact)
+    (m_s, mu_s, y_s), (m_e, mu_e, y_e) = _averages(series, osc), _averages(exact, osc)
     np.testing.assert_allclose(m_s, m_e, rtol=1e-12, atol=0)
     np.testing.assert_allclose(mu_s, mu_e, rtol=1e-12, atol=1e-14)
     np.testing.assert_allclose(y_s, y_e, rtol=1e-13, atol=0)
@@ -94,9 +117,10 @@ def test_series_and_exact_model_of_the_same_polynomial_agree():
 
 
 def test_gradient_reaches_the_coefficients():
-    """β̄ is linear in the coefficients: dβ̄/da_σi = ⟨cosⁱα⟩ (coeffs an array leaf, traced)."""
-    osc = _oscillation(CASES[1])
-    grad = jax.grad(lambda c: CosSeries(c).mean(osc))(jnp.asarray(COEFFS))
+    """β̄ is linear in the coefficients: dβ̄/da_σi = ⟨cosⁱα⟩ (coeffs an array leaf, traced;
+    reverse mode, one row per swing)."""
+    osc = _batch()
+    grad = jax.jit(jax.jacrev(lambda c, o: CosSeries(c).mean(o)))(COEFFS, osc)
     np.testing.assert_allclose(grad, osc.mean_cos_powers(COEFFS.size - 1), rtol=1e-13, atol=1e-16)
 
 
@@ -104,9 +128,9 @@ def test_gradient_reaches_the_coefficients():
                                    ExactBallistic(lambda al: aero.box_ballistic_coefficient(al, 0.1, 0.34, 2.0))],
                          ids=["series", "satellite", "box"])
 def test_beta_of_the_flow_direction_is_beta_of_alpha(model):
-    alpha = jnp.linspace(0.0, np.pi, 13)
+    alpha = np.linspace(0.0, np.pi, 13)
     for phi in (0.0, 0.7, -2.5):
-        e_V = (jnp.cos(alpha), jnp.sin(alpha) * np.cos(phi), jnp.sin(alpha) * np.sin(phi))
+        e_V = (np.cos(alpha), np.sin(alpha) * np.cos(phi), np.sin(alpha) * np.sin(phi))
         np.testing.assert_allclose(model.of_flow(e_V), model(alpha), rtol=1e-13, atol=1e-16)
     if isinstance(model, CosSeries):
         np.testing.assert_allclose(model(alpha), np.polynomial.polynomial.polyval(np.cos(alpha), np.asarray(model.coeffs)),
@@ -117,7 +141,7 @@ def test_default_is_the_satellites_series_and_records_describe():
     default = ballistic_model(SAT)
     assert isinstance(default, CosSeries) and isinstance(default, BallisticModel)
     np.testing.assert_array_equal(default.coeffs, SAT.ballistic_coeffs)
-    np.testing.assert_array_equal(default(jnp.array([0.3, 2.0])), SAT.ballistic_coefficient(jnp.array([0.3, 2.0])))
+    np.testing.assert_array_equal(default(np.array([0.3, 2.0])), SAT.ballistic_coefficient(np.array([0.3, 2.0])))
     exact = ExactBallistic(_poly)
     assert ballistic_model(SAT, exact) is exact
     series_rec, exact_rec = json.loads(json.dumps(default.describe())), json.loads(json.dumps(exact.describe()))
@@ -136,7 +160,7 @@ def test_exact_model_fingerprint_is_stable():
 
 
 def test_bad_input_names_the_argument():
-    osc = _oscillation(CASES[1])
+    osc = _batch()
     with pytest.raises(ValueError, match=r"ballistic must be a BallisticModel.*CosSeries\(coeffs\)"):
         descent.mean_swing(osc, "drag", SAT.ballistic_coeffs)  # the old positional coeffs
     with pytest.raises(ValueError, match=r"ballistic must be a BallisticModel.*ExactBallistic\(fn\)"):
@@ -177,12 +201,6 @@ def test_study_with_an_exact_model():
 
 
 # ----------------------------------------------------------------- kinks of an exact β(α)
-BOX = (0.1, 0.34, 2.0)  # width, length (m), mass (kg)
-# Swings through 90° (the box's kink): α_max 1.7 … 2.9 rad, α_min 0.01 … 0.64 rad, with and without roll.
-KINK_CASES = [(1.7, 1e-3, 1.2e-3, -3e-5), (2.0, 4e-3, -1e-3, -2e-5), (2.5, 0.0, 1e-4, -3e-5),
-              (2.9, 2e-3, 3e-4, -5e-5), (2.0, -2e-3, 5e-4, -4e-5)]
-
-
 def _box(alpha):
     return aero.box_ballistic_coefficient(alpha, *BOX)
 
@@ -213,38 +231,36 @@ def test_box_has_one_kink_on_the_open_range():
 def test_box_average_split_at_its_kink(case):
     """β̄ and μ = ⟨β y⟩/⟨β⟩ of the box with its kink declared against the time average split
     there (≤ 1e-10 relative); undeclared, the unsplit rule is off by more than 1e-7 (~1e-5)."""
-    osc, consts = _oscillation(case), _constants(*case)
-    assert float(osc.alpha_min) < np.pi / 2 < float(osc.alpha_max)
+    i, consts = BATCH.index(case), _constants(*case)
+    osc = _batch()
+    assert np.asarray(osc.alpha_min)[i] < np.pi / 2 < np.asarray(osc.alpha_max)[i]
     beta = _time_average(lambda al, u, lo, hi: _box_np(al), *consts, kinks=(np.pi / 2,))
     beta_y = _time_average(lambda al, u, lo, hi: _box_np(al) * (u - lo) / (hi - lo), *consts, kinks=(np.pi / 2,))
-    kinked, plain = ExactBallistic(_box, kinks=(np.pi / 2,)), ExactBallistic(_box)
-    assert float(kinked.mean(osc)) == pytest.approx(beta, rel=1e-10, abs=0)
-    assert float(kinked.swing_mean(osc)) == pytest.approx(beta_y / beta, rel=1e-10, abs=0)
-    assert abs(float(plain.mean(osc)) / beta - 1) > 1e-7
+    mean, mu, _ = (np.asarray(v)[i] for v in _averages(ExactBallistic(_box, kinks=(np.pi / 2,)), osc))
+    assert mean == pytest.approx(beta, rel=1e-10, abs=0)
+    assert mu == pytest.approx(beta_y / beta, rel=1e-10, abs=0)
+    assert abs(np.asarray(_averages(ExactBallistic(_box), osc)[0])[i] / beta - 1) > 1e-7
 
 
 def test_kinks_outside_the_swing_leave_the_rule_bitwise():
     """A declared kink changes nothing (bitwise, compiled as the studies run it) for swings that do
     not contain it, for a smooth β and for the box, in a batch that mixes both kinds of swing;
     inside them the split rule agrees with the unsplit one for a smooth β to rounding."""
-    al, R, G, a = (jnp.asarray(v) for v in zip(*(CASES + KINK_CASES + [(1.5, 1e-3, 1.1e-3, -3e-5)])))
-    osc = Oscillation.from_alpha_max(al, R, G, a)
-    inside = np.asarray((osc.alpha_min < np.pi / 2) & (osc.alpha_max > np.pi / 2))
+    osc = _batch()
+    inside = (np.asarray(osc.alpha_min) < np.pi / 2) & (np.asarray(osc.alpha_max) > np.pi / 2)
     assert inside.any() and not inside.all()
-    smooth = lambda x: 0.02 + 0.01 * jnp.sin(x) + 0.003 * jnp.exp(jnp.cos(x))  # noqa: E731
-    for fn in (smooth, _box):
+    for fn in (_smooth, _box):
         plain, kinked = ExactBallistic(fn), ExactBallistic(fn, kinks=(np.pi / 2,))
         # Each model compiled by itself (in one program XLA could share the unsplit rule's
         # arithmetic between them, which would make the equality true by construction).
-        both = eqx.filter_jit(lambda m, o: (m.mean(o), m.swing_mean(o)))
-        for pv, kv in zip(both(plain, osc), both(kinked, osc)):
+        for pv, kv in zip(_averages(plain, osc)[:2], _averages(kinked, osc)[:2]):  # β̄, μ
             pv, kv = np.asarray(pv), np.asarray(kv)
             np.testing.assert_array_equal(kv[~inside], pv[~inside])
-            if fn is smooth:
+            if fn is _smooth:
                 np.testing.assert_allclose(kv[inside], pv[inside], rtol=1e-13, atol=0)
     # No kink declared: the functions of `closed_form` are the unsplit rule itself.
-    direct, model, empty = eqx.filter_jit(lambda o: (o.mean_value(smooth), ExactBallistic(smooth).mean(o),
-                                                     o.mean_value(smooth, ())))(osc)
+    direct, model, empty = eqx.filter_jit(lambda o: (o.mean_value(_smooth), ExactBallistic(_smooth).mean(o),
+                                                     o.mean_value(_smooth, ())))(osc)
     np.testing.assert_array_equal(direct, model)
     np.testing.assert_array_equal(empty, direct)
 
@@ -275,8 +291,9 @@ def test_kinked_isotropic_average_and_bad_kinks():
     """a ≥ 0 (tumbling): the isotropic average ½∫ β sin α dα of the box is (a² + 2aL)/m exactly
     with the kink declared; bad kinks are a ValueError naming them."""
     w, L, m = BOX
-    osc = Oscillation.from_alpha_max(1.0, 1e-3, 1e-3, 1e-5)
-    assert float(ExactBallistic(_box, kinks=(np.pi / 2,)).mean(osc)) == pytest.approx((w**2 + 2 * w * L) / m, rel=1e-14)
+    osc = _from_alpha_max(*(np.full(len(BATCH), v) for v in (1.0, 1e-3, 1e-3, 1e-5)))  # BATCH's shape
+    mean = np.asarray(_averages(ExactBallistic(_box, kinks=(np.pi / 2,)), osc)[0])[0]
+    assert mean == pytest.approx((w**2 + 2 * w * L) / m, rel=1e-14)
     for bad in [(0.0,), (np.pi,), (-1.0,), (np.nan,), (np.inf,), ("a",), ((1.0, 2.0), (3.0,))]:
         with pytest.raises(ValueError, match="ExactBallistic: kinks must be"):
             ExactBallistic(_box, kinks=bad)

@@ -278,8 +278,8 @@ def test_smoothed_probability_agrees_with_the_indicator_estimate_on_the_same_dra
     alpha_star = np.deg2rad(40.0)
     value, se = jax.jit(lambda: mf.smoothed_probability(SAT, draws, states.psi0, SAMPLER.rates, alpha_star, H, ATM,
                                                         n=n, model=MODEL))()
-    full, _ = mf.evaluate_full(SAT, jax.tree.map(lambda x: x[:n], states), H, ATM, MODEL)
-    closed = P.oscillations(SAT, draws, SAMPLER.rates, H, ATM).alpha_max
+    full, _ = mf.evaluate_full(SAT, jax.tree.map(lambda x: np.asarray(x)[:n], states), H, ATM, MODEL)
+    closed = eqx.filter_jit(P.oscillations)(SAT, draws, SAMPLER.rates, H, ATM).alpha_max  # one program, not eager
     ind = mf.probability_estimate(full["alpha_max"], closed, alpha_star)
     assert abs(float(value) - ind.value) < 3 * max(float(se), ind.se)
     assert abs(ind.value - ind.closed_value) > 3 * ind.se  # the correction matters here

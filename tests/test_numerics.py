@@ -30,12 +30,26 @@ def _solve(M, e, n_iter, halley):
     return implicit_step(p, dp, root.value), root.converged
 
 
+# e traced: one program per (n_iter, halley) serves every eccentricity.
+_solve_jit = jax.jit(_solve, static_argnums=(2, 3))
+
+
+def _secant(M, e, n_iter):
+    """The secant root of Kepler's equation from E = M/2, the lower bracket 0 only (hi = ∞)."""
+    Ms = jax.lax.stop_gradient(M)
+    return bracketed_secant(lambda E: E - e * jnp.sin(E) - Ms, 0.5 * M, 0.5 * M + 0.01, jnp.zeros_like(M),
+                            jnp.full_like(M, jnp.inf), n_iter=n_iter, xtol=1e-13, expand=lambda x: 2.0 * x + 0.1)
+
+
+_secant_jit = jax.jit(_secant, static_argnums=2)
+
+
 def test_bracketed_root_against_brentq_both_steps():
     M = jnp.linspace(0.01, 2 * np.pi - 0.01, 41)
     for e in (0.1, 0.7, 0.99):
         ref = np.array([brentq(lambda E: E - e * np.sin(E) - m, 0.0, 2 * np.pi, xtol=1e-15) for m in np.asarray(M)])
         for halley in (False, True):
-            x, ok = jax.jit(lambda M: _solve(M, e, 40, halley))(M)
+            x, ok = _solve_jit(M, e, 40, halley)
             assert np.all(np.asarray(ok))
             # rounding of p (a few ulps of 2π) over the slope 1 − e cos E
             bound = 8 * np.finfo(float).eps * 2 * np.pi / (1 - e * np.cos(ref))
@@ -43,11 +57,12 @@ def test_bracketed_root_against_brentq_both_steps():
 
 
 def test_bracketed_root_flags_a_search_cut_short():
-    M = jnp.linspace(0.5, 5.5, 11)
-    _, ok = _solve(M, 0.99, 2, halley=False)  # two Newton trips from E = M cannot converge at e = 0.99
-    assert not np.any(np.asarray(ok))
-    _, ok = _solve(M, 0.99, 60, halley=False)
-    assert np.all(np.asarray(ok))
+    # Padded (with repeats) to the 41 rows of the brentq test: its 40-trip program serves here.
+    M = np.resize(np.linspace(0.5, 5.5, 11), 41)
+    _, ok = _solve_jit(M, 0.99, 2, False)  # two Newton trips from E = M cannot converge at e = 0.99
+    assert not np.any(np.asarray(ok)[:11])
+    _, ok = _solve_jit(M, 0.99, 40, False)
+    assert np.all(np.asarray(ok)[:11])
 
 
 def test_bracketed_root_probe_and_early_exit():
@@ -85,21 +100,15 @@ def test_bracketed_root_unrolled_equals_loop():
 def test_bracketed_secant_against_brentq_from_a_lower_bound_only():
     """Kepler's equation from E = M/2 with only the lower bracket 0 known (hi = ∞: the search
     must expand, then bracket): the secant's root equals brentq's within the rounding of p."""
-    M = jnp.linspace(0.05, 6.2, 31)
+    M = np.linspace(0.05, 6.2, 31)
     for e in (0.1, 0.7, 0.95):
-        ref = np.array([brentq(lambda E: E - e * np.sin(E) - m, 0.0, 2 * np.pi, xtol=1e-15) for m in np.asarray(M)])
-        Ms = jax.lax.stop_gradient(M)
-        resid = lambda E: E - e * jnp.sin(E) - Ms  # noqa: E731
-        root = jax.jit(lambda M: bracketed_secant(resid, 0.5 * M, 0.5 * M + 0.01, jnp.zeros_like(M),
-                                                  jnp.full_like(M, jnp.inf), n_iter=30, xtol=1e-13,
-                                                  expand=lambda x: 2.0 * x + 0.1))(M)
+        ref = np.array([brentq(lambda E: E - e * np.sin(E) - m, 0.0, 2 * np.pi, xtol=1e-15) for m in M])
+        root = _secant_jit(M, e, 30)
         assert np.all(np.asarray(root.converged))
         bound = 8 * np.finfo(float).eps * 2 * np.pi / (1 - e * np.cos(ref))
         assert np.all(np.abs(np.asarray(root.value) - ref) <= bound)
     # cut short it says so
-    short = bracketed_secant(lambda E: E - 0.95 * jnp.sin(E) - M, 0.5 * M, 0.5 * M + 0.01, jnp.zeros_like(M),
-                             jnp.full_like(M, jnp.inf), n_iter=3, xtol=1e-13, expand=lambda x: 2.0 * x + 0.1)
-    assert not np.any(np.asarray(short.converged))
+    assert not np.any(np.asarray(_secant_jit(M, 0.95, 3).converged))
 
 
 def test_report_tolerance_flags_without_changing_the_value():
@@ -112,12 +121,13 @@ def test_report_tolerance_flags_without_changing_the_value():
     resid = lambda E: (E - e * jnp.sin(E) - M, 1 - e * jnp.cos(E))  # noqa: E731
     search = lambda n, tol: bracketed_root(resid, M, jnp.zeros_like(M), jnp.full_like(M, 2 * np.pi),  # noqa: E731
                                            n_iter=n, report_xtol=tol)
+    # An eager search compiles its loop on every call: one call per configuration.
+    runs = {(n, tol): search(n, tol) for n in (3, 12) for tol in (None, 1e-10)}
     for n in (3, 12):
-        plain, flagged = search(n, None), search(n, 1e-10)
-        np.testing.assert_array_equal(np.asarray(plain.value), np.asarray(flagged.value))
-    ok = np.asarray(search(12, 1e-10).converged)
-    assert ok.all() and np.all(np.abs(np.asarray(search(12, 1e-10).value) - ref) < 1e-14)
-    few = search(3, 1e-10)
+        np.testing.assert_array_equal(np.asarray(runs[n, None].value), np.asarray(runs[n, 1e-10].value))
+    ok = np.asarray(runs[12, 1e-10].converged)
+    assert ok.all() and np.all(np.abs(np.asarray(runs[12, 1e-10].value) - ref) < 1e-14)
+    few = runs[3, 1e-10]
     assert 0 < np.sum(~np.asarray(few.converged))
     assert np.all(np.abs(np.asarray(few.value) - ref)[np.asarray(few.converged)] < 1e-14)
 
@@ -125,11 +135,13 @@ def test_report_tolerance_flags_without_changing_the_value():
 def test_implicit_derivative_against_finite_differences():
     M, e, h = 1.3, 0.6, 1e-6
     f = lambda M, e: _solve(jnp.asarray(M), jnp.asarray(e), 40, True)[0]  # noqa: E731
-    gM, ge = jax.grad(f, argnums=(0, 1))(M, e)
-    np.testing.assert_allclose(float(gM), (f(M + h, e) - f(M - h, e)) / (2 * h), rtol=1e-8)
-    np.testing.assert_allclose(float(ge), (f(M, e + h) - f(M, e - h)) / (2 * h), rtol=1e-8)
+    gM, ge = jax.jit(jax.grad(f, argnums=(0, 1)))(M, e)
+    # The four shifted values in one program: f(M ± h, e), f(M, e ± h).
+    fp = np.asarray(jax.jit(jax.vmap(f))(np.array([M + h, M - h, M, M]), np.array([e, e, e + h, e - h])))
+    np.testing.assert_allclose(float(gM), (fp[0] - fp[1]) / (2 * h), rtol=1e-8)
+    np.testing.assert_allclose(float(ge), (fp[2] - fp[3]) / (2 * h), rtol=1e-8)
     # forward mode gives the same
-    np.testing.assert_allclose(float(jax.jacfwd(f)(M, e)), float(gM), rtol=1e-12)
+    np.testing.assert_allclose(float(jax.jit(jax.jacfwd(f))(M, e)), float(gM), rtol=1e-12)
 
 
 def test_frozen_moment_tables_regenerate():
@@ -151,10 +163,11 @@ def test_frozen_moment_tables_regenerate():
 
 def test_quotient_derivative_where_the_square_of_the_denominator_underflows():
     """d(x/y) = dx/y − x dy/y², exact in mpmath, at |y| from 1 down to 1e-300 (y² < 1e-308)."""
+    grad = jax.jit(jax.grad(quotient, argnums=(0, 1)))  # one program for every y
     for y in (1.0, 1e-100, 1e-160, 1e-200, 1e-300):
         x = 2.5 * y
-        dx, dy = jax.grad(quotient, argnums=(0, 1))(jnp.asarray(x), jnp.asarray(y))
+        dx, dy = grad(np.float64(x), np.float64(y))
         mx, my = mp.mpf(x), mp.mpf(y)
         assert float(quotient(x, y)) == float(mx / my)
         np.testing.assert_allclose([float(dx), float(dy)], [float(1 / my), float(-mx / my**2)], rtol=1e-15)
-    assert float(jax.grad(quotient, argnums=1)(1.0, 0.0)) == 0.0  # 0 where the value is 0 by convention
+    assert float(grad(np.float64(1.0), np.float64(0.0))[1]) == 0.0  # 0 where the value is 0 by convention

@@ -17,7 +17,7 @@ from nanosat_jax import design as D
 from nanosat_jax.rate_noise import RateNoise
 from nanosat_jax.sampling import AbstractRates, NormalRates, RayleighRates, SeparationSampler, UniformRates
 
-N = 20_000
+N = 20_000  # every draw of the file has N rows: a random draw compiles once per shape
 KEY = jax.random.key(11)
 LAWS = {
     "normal": NormalRates(2e-3, 4e-3, 7e-3),  # σy ≠ σz: the conditional law depends on θ
@@ -58,17 +58,17 @@ def test_rayleigh_standard_draws_give_magnitude_direction_and_axial_laws():
 def test_standard_draws_are_parameter_free_and_are_what_rate_noise_draws(name):
     law = LAWS[name]
     other = jax.tree.map(lambda x: 3.0 * x, law)
-    e = law.standard_draws(KEY, 64)
-    np.testing.assert_array_equal(e, other.standard_draws(KEY, 64))
-    draws = RateNoise.draw(SeparationSampler(law, alpha0_range=(0.0, 0.5)), KEY, 64)
-    np.testing.assert_array_equal(draws.noise, law.standard_draws(jax.random.split(KEY, 3)[0], 64))
+    e = law.standard_draws(KEY, N)
+    np.testing.assert_array_equal(e, other.standard_draws(KEY, N))
+    draws = RateNoise.draw(SeparationSampler(law, alpha0_range=(0.0, 0.5)), KEY, N)
+    np.testing.assert_array_equal(draws.noise, law.standard_draws(jax.random.split(KEY, 3)[0], N))
     np.testing.assert_array_equal(draws.omega(law), law.from_standard(draws.noise))
 
 
 @pytest.mark.parametrize("name", sorted(LAWS))
 def test_conditional_direction_is_the_direction_of_the_rates(name):
     law = LAWS[name]
-    e = law.standard_draws(KEY, 1000)
+    e = law.standard_draws(KEY, N)
     w = np.asarray(law.from_standard(e))
     wx, c, s, _ = law.conditional_transverse(e)
     wx2, theta, _ = law.conditional_direction(e)
@@ -97,10 +97,10 @@ def test_normal_conditional_cdf_is_the_joint_density_along_the_ray():
     density = lambda y, z: stats.norm.pdf(y, scale=sy) * stats.norm.pdf(z, scale=sz)  # noqa: E731
     r = np.array([0.5e-3, 2e-3, 5e-3, 9e-3, 15e-3])
     for scale in (0.4, 2.7):  # the draw's own magnitude must not matter, only its direction
-        e = jnp.stack([jnp.full(THETAS.shape, 0.3), scale * np.cos(THETAS) / sy, scale * np.sin(THETAS) / sz], axis=1)
+        e = np.stack([np.full(THETAS.shape, 0.3), scale * np.cos(THETAS) / sy, scale * np.sin(THETAS) / sz], axis=1)
         _, c, s, cdf = law.conditional_transverse(e)
         np.testing.assert_allclose(np.stack([c, s]), np.stack([np.cos(THETAS), np.sin(THETAS)]), rtol=0, atol=1e-15)
-        got = np.asarray(jax.vmap(cdf)(jnp.asarray(r)[:, None] * jnp.ones(THETAS.shape)))  # (r, θ)
+        got = np.asarray(jax.vmap(cdf)(r[:, None] * np.ones(THETAS.shape)))  # (r, θ)
         want = np.stack([_ray_cdf(density, th, r, 0.2) for th in THETAS], axis=1)
         np.testing.assert_allclose(got, want, rtol=1e-9, atol=1e-12)
 
@@ -113,21 +113,21 @@ def test_uniform_conditional_cdf_is_the_joint_density_along_the_ray():
         inside = (np.abs(rho * np.cos(th)) <= wy) & (np.abs(rho * np.sin(th)) <= wz)
         mass = scipy.integrate.cumulative_trapezoid(rho * inside, rho, initial=0.0)
         t = 0.6 / max(abs(np.cos(th)) / wy, abs(np.sin(th)) / wz)  # a draw inside, at 60 % of the edge
-        e = jnp.array([[0.1, t * np.cos(th) / wy, t * np.sin(th) / wz]])
+        e = np.array([[0.1, t * np.cos(th) / wy, t * np.sin(th) / wz]])
         _, c, s, cdf = law.conditional_transverse(e)
         np.testing.assert_allclose([c[0], s[0]], [np.cos(th), np.sin(th)], rtol=0, atol=1e-15)
         r = rho[::20_000]
-        np.testing.assert_allclose(np.asarray(jax.vmap(cdf)(jnp.asarray(r)[:, None]))[:, 0], mass[::20_000] / mass[-1],
+        np.testing.assert_allclose(np.asarray(jax.vmap(cdf)(r[:, None]))[:, 0], mass[::20_000] / mass[-1],
                                    rtol=0, atol=5e-5)
 
 
 def test_rayleigh_conditional_cdf_is_rayleigh_whatever_the_direction():
     law = LAWS["rayleigh"]
-    e = law.standard_draws(KEY, 5)
+    e = law.standard_draws(KEY, N)
     r = np.array([1e-3, 5e-3, 12e-3])
     _, _, _, cdf = law.conditional_transverse(e)
-    got = np.asarray(jax.vmap(cdf)(jnp.asarray(r)[:, None] * jnp.ones(5)))
-    np.testing.assert_allclose(got, np.repeat(stats.rayleigh(scale=5e-3).cdf(r)[:, None], 5, axis=1), rtol=1e-13)
+    got = np.asarray(jax.vmap(cdf)(r[:, None] * np.ones(N)))
+    np.testing.assert_allclose(got, np.repeat(stats.rayleigh(scale=5e-3).cdf(r)[:, None], N, axis=1), rtol=1e-13)
 
 
 @pytest.mark.parametrize("name", sorted(LAWS))
@@ -136,8 +136,8 @@ def test_conditional_cdfs_average_to_the_marginal_law_of_the_magnitude(name):
     CDF of ω_t from independent ``sample`` draws, within 5 standard errors."""
     law = LAWS[name]
     _, _, _, cdf = law.conditional_transverse(law.standard_draws(KEY, N))
-    m = 200_000
-    w = np.asarray(law.sample(jax.random.key(99), m))
+    m = 10 * N  # ten independent blocks of N (one compiled shape)
+    w = np.concatenate([np.asarray(law.sample(jax.random.fold_in(jax.random.key(99), i), N)) for i in range(10)])
     wt = np.sort(np.hypot(w[:, 1], w[:, 2]))
     for q in (0.1, 0.5, 0.9):
         r = np.quantile(wt, q)
@@ -155,7 +155,7 @@ def test_conditional_cdfs_average_to_the_marginal_law_of_the_magnitude(name):
 def test_reparametrized_means_have_pathwise_gradients(name, make, params):
     """d/dθ of a smooth mean of the rates plus the mean conditional CDF at a fixed r, by autodiff
     and by central differences on the same standardized draws."""
-    e = LAWS[name].standard_draws(KEY, 4000)
+    e = LAWS[name].standard_draws(KEY, N)
 
     def f(p):
         law = make(*p)
@@ -196,8 +196,8 @@ class _Other(eqx.Module):
 def test_unknown_samplers_and_incomplete_laws_raise_type_error():
     msg = "no conditional law for rate sampler _Other"
     with pytest.raises(TypeError, match=msg):
-        RateNoise.draw(SeparationSampler(_Other()), KEY, 8)
-    draws = RateNoise.draw(SeparationSampler(LAWS["normal"]), KEY, 8)
+        RateNoise.draw(SeparationSampler(_Other()), KEY, N)
+    draws = RateNoise.draw(SeparationSampler(LAWS["normal"]), KEY, N)
     for method in (draws.omega, draws.states, draws.transverse, draws.direction):
         with pytest.raises(TypeError, match=msg):
             method(_Other())

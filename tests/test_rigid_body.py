@@ -1,6 +1,7 @@
 """Rigid-body reference: the orbital-frame kinematics, the gravity-gradient torque it can add and the
 Jacobi integral with a moment model (conserved only by a moment with a potential)."""
 
+import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -24,9 +25,10 @@ def test_gravity_gradient_pitch_libration_frequency():
     omega = np.array([0.0, -n, 0.0])  # co-rotating with the orbital frame (e_N = e_R × e_V = −y)
     model = rigid_body.RigidBodyModel(0.0, iota, n, gravity_gradient=True)
     expected = 2 * np.pi / (n * np.sqrt(3 * (1 - iota)))
-    ts = jnp.linspace(0.0, 3 * expected, 3001)
+    ts = np.linspace(0.0, 3 * expected, 3001)
     y = integrate.simulate_rigid_body(model, jnp.asarray(omega), jnp.asarray(e_V), jnp.asarray(e_R), ts[-1], integrate.SaveSeries(ts), rtol=1e-12, atol=1e-15)
-    pitch = np.arctan2(np.asarray(y[2][:, 2]), np.asarray(y[2][:, 0]))
+    e_R_t = np.asarray(y[2])  # test-side arithmetic in numpy
+    pitch = np.arctan2(e_R_t[:, 2], e_R_t[:, 0])
     assert np.max(np.abs(pitch)) < 1.01 * theta0  # bounded libration: the vertical is stable
     crossings = ts[:-1][np.sign(pitch[:-1]) != np.sign(pitch[1:])]
     period = 2 * np.mean(np.diff(crossings))
@@ -35,13 +37,14 @@ def test_gravity_gradient_pitch_libration_frequency():
     # step with the orbital frame: the pitch stays θ0 (the libration above is the torque's doing).
     free = rigid_body.RigidBodyModel(0.0, iota, n, gravity_gradient=False)
     y = integrate.simulate_rigid_body(free, jnp.asarray(omega), jnp.asarray(e_V), jnp.asarray(e_R), ts[-1], integrate.SaveSeries(ts), rtol=1e-12, atol=1e-15)
-    assert np.max(np.abs(np.arctan2(y[2][:, 2], y[2][:, 0]))) < 1.0000001 * theta0
-    assert np.min(np.abs(np.arctan2(y[2][:, 2], y[2][:, 0]))) > 0.9999999 * theta0
+    e_R_t = np.asarray(y[2])
+    assert np.max(np.abs(np.arctan2(e_R_t[:, 2], e_R_t[:, 0]))) < 1.0000001 * theta0
+    assert np.min(np.abs(np.arctan2(e_R_t[:, 2], e_R_t[:, 0]))) > 0.9999999 * theta0
     y = integrate.simulate_rigid_body(free, jnp.zeros(3), jnp.asarray(e_V), jnp.asarray(e_R), ts[-1], integrate.SaveSeries(ts), rtol=1e-12, atol=1e-15)
     # A body at inertial rest sees the orbital frame turn at n: e_V turns towards −e_R ≈ −x, so
     # α grows from π/2 − θ0 at the rate n.
     alpha = np.asarray(rigid_body.angle_of_attack(y[1]))
-    np.testing.assert_allclose(alpha[:200], np.pi / 2 - theta0 + n * np.asarray(ts[:200]), atol=1e-9)
+    np.testing.assert_allclose(alpha[:200], np.pi / 2 - theta0 + n * ts[:200], atol=1e-9)
 
 
 def test_orbit_effects_vanish_in_the_article_limit():
@@ -66,6 +69,12 @@ def _random_state(rng, n):
     return jnp.asarray(rng.normal(scale=3 * n, size=3)), jnp.asarray(e_V), jnp.asarray(e_R)
 
 
+@eqx.filter_jit
+def _jacobi_rate(model, y):
+    """dC/dt at the state y along ``model``'s vector field (forward derivative of `jacobi_integral`)."""
+    return jax.jvp(lambda y: rigid_body.jacobi_integral(model, y), (y,), (model.vector_field(0.0, y),))[1]
+
+
 def test_jacobi_integral_rate_with_a_moment_model():
     """dC/dt along the vector field (forward-mode derivative of `jacobi_integral`) against the
     power balance written out: 0 for a moment with a potential, a k (c_M − e_V × ∇U)·(ω − n e_N)
@@ -84,7 +93,7 @@ def test_jacobi_integral_rate_with_a_moment_model():
         model = rigid_body.RigidBodyModel(-2e-5, 0.3, n, True, 0.2, moment=field, moment_scale=-1.7)
         for _ in range(3):
             y = _random_state(rng, n)
-            rate = jax.jvp(lambda y: rigid_body.jacobi_integral(model, y), (y,), (model.vector_field(0.0, y),))[1]
+            rate = _jacobi_rate(model, y)
             omega, e_V, e_R = y
             power = model.a * model.moment_scale * jnp.dot(fn(e_V) - conservative(e_V), omega - n * jnp.cross(e_R, e_V))
             assert abs(float(power)) > 1e-12 or has_potential

@@ -7,12 +7,14 @@ from scipy import stats
 
 from nanosat_jax import sampling, statistics
 
+N = 20_000  # every draw of the file has N rows: a random draw compiles once per shape
+
 
 def test_same_key_same_draws_and_different_keys_differ():
     s = sampling.SeparationSampler(sampling.NormalRates.article(0.01), alpha0_range=(0.0, 0.2))
-    a = s.sample(jax.random.PRNGKey(3), 1000)
-    b = s.sample(jax.random.PRNGKey(3), 1000)
-    c = s.sample(jax.random.PRNGKey(4), 1000)
+    a = s.sample(jax.random.PRNGKey(3), N)
+    b = s.sample(jax.random.PRNGKey(3), N)
+    c = s.sample(jax.random.PRNGKey(4), N)
     for x, y in ((a.omega, b.omega), (a.alpha0, b.alpha0), (a.phi0, b.phi0)):
         np.testing.assert_array_equal(x, y)
     assert not np.allclose(a.omega, c.omega)
@@ -26,25 +28,25 @@ def test_same_key_same_draws_and_different_keys_differ():
     ],
 )
 def test_rate_components_follow_their_law(rates, law):
-    omega = np.asarray(rates.sample(jax.random.PRNGKey(0), 20_000))
+    omega = np.asarray(rates.sample(jax.random.PRNGKey(0), N))
     for i in range(3):
         assert stats.kstest(omega[:, i], law(i)).pvalue > 1e-3
 
 
 def test_rayleigh_magnitude_and_uniform_direction():
-    omega = np.asarray(sampling.RayleighRates(0.2, 0.05).sample(jax.random.PRNGKey(1), 20_000))
+    omega = np.asarray(sampling.RayleighRates(0.2, 0.05).sample(jax.random.PRNGKey(1), N))
     mag = np.hypot(omega[:, 1], omega[:, 2])
     assert stats.kstest(mag, stats.rayleigh(scale=0.2).cdf).pvalue > 1e-3
     assert stats.kstest(np.arctan2(omega[:, 2], omega[:, 1]), stats.uniform(loc=-np.pi, scale=2 * np.pi).cdf).pvalue > 1e-3
     assert stats.kstest(omega[:, 0], stats.norm(scale=0.05).cdf).pvalue > 1e-3
     # Reparametrized: the draws scale exactly with σ, so d(sample)/dσ = sample/σ.
-    g = jax.grad(lambda s: sampling.RayleighRates(s, 0.0).sample(jax.random.PRNGKey(1), 10)[:, 1].sum())(0.2)
-    np.testing.assert_allclose(g, omega[:10, 1].sum() / 0.2 * 1.0, rtol=1e-12)
+    g = jax.grad(lambda s: sampling.RayleighRates(s, 0.0).sample(jax.random.PRNGKey(1), N)[:, 1].sum())(0.2)
+    np.testing.assert_allclose(g, omega[:, 1].sum() / 0.2 * 1.0, rtol=1e-12)
 
 
 def test_phi0_uniform_and_alpha0_options():
     s = sampling.SeparationSampler(sampling.NormalRates.article(0.01), alpha0=0.3)
-    states = s.sample(jax.random.PRNGKey(2), 5000)
+    states = s.sample(jax.random.PRNGKey(2), N)
     np.testing.assert_array_equal(states.alpha0, 0.3)
     assert stats.kstest(np.asarray(states.phi0), stats.uniform(scale=2 * np.pi).cdf).pvalue > 1e-3
 
