@@ -39,6 +39,7 @@ def _states(sigma_deg, n, key=1, **kw):
 
 _article = jax.jit(lambda st, H: fm.separation_outputs(SAT, st, H, ATM, None, fm.FullModel.article(10.0, step=0.1)))
 _closed = jax.jit(lambda st, H: monte_carlo.separation_outputs(SAT, st, H, ATM))
+_period = jax.jit(lambda st, H: monte_carlo.oscillation_at_separation(SAT, st, H, ATM).period)
 
 
 def test_article_limit_equals_closed_form():
@@ -57,17 +58,23 @@ def test_article_limit_equals_closed_form():
     coeffs = np.asarray(SAT.ballistic_coeffs)
     c = np.linspace(-1, 1, 2001)
     beta_range = np.ptp(np.polyval(coeffs[::-1], c))
-    osc = monte_carlo.oscillation_at_separation(SAT, st, H, ATM)
-    bound = beta_range * np.asarray(osc.period) / t1
+    bound = beta_range * np.asarray(_period(st, H)) / t1
     finite = np.isfinite(bound) & np.asarray(cf["stabilized"])
     assert finite.sum() > 30
     assert np.all(np.abs(np.asarray(full["beta_bar"]) - np.asarray(cf["beta_bar"]))[finite] <= bound[finite])
     assert np.max(np.abs(full["jacobi_drift"])) < 1e-12
 
 
+@jax.jit(static_argnames="step")
+def _integrate(model, y0, t1, step):
+    """The `Trajectory` of one state with β = 0; model and horizon traced."""
+    return fm.integrate(model, y0, t1, lambda e_V: jnp.zeros(()), step)
+
+
 def _integrate_one(model, y0, t1, step=0.1):
-    beta = lambda e_V: jnp.zeros(())
-    return jax.jit(lambda y: fm.integrate(model, y, t1, beta, step))(y0)
+    """`_integrate` with every leaf a float64 array: one compilation per model structure."""
+    as_array = lambda x: jnp.asarray(x, jnp.float64)
+    return _integrate(jax.tree.map(as_array, model), tuple(map(as_array, y0)), as_array(t1), step)
 
 
 @pytest.mark.parametrize("delta", [0.0, 0.2])
@@ -170,7 +177,8 @@ def _run_table(states, lanes):
 
 
 def _take(states, index):
-    return jax.tree.map(lambda x: x[np.asarray(index)], states)
+    """The states at ``index``, as numpy arrays (no eager gather to compile per batch shape)."""
+    return jax.tree.map(lambda x: np.asarray(x)[np.asarray(index)], states)
 
 
 @pytest.mark.parametrize("sigma_deg, key", [(0.2, 4), (0.2, 1), (0.5, 3)])
@@ -254,7 +262,7 @@ def test_rates_relative_to_the_orbital_frame():
 
 
 def test_inertial_states_give_the_closed_form_of_their_relative_rates():
-    st = _states(0.1, 32)
+    st = _states(0.1, 48)  # the draws of `test_article_limit_equals_closed_form`: one compiled `_closed`
     n = orbital_rate(380e3)
     omega, e_V, e_R = st.rigid_body_state(n)  # absolute rates of the orbital-frame draws
     inertial = nj.sampling.SeparationStates(omega, st.alpha0, st.phi0, st.psi0, frame="inertial")
@@ -273,7 +281,7 @@ def test_psi0_draws_are_uniform_and_leave_the_other_draws_alone():
     np.testing.assert_array_equal(st.phi0, jax.random.uniform(k_phi, (4000,), maxval=2 * jnp.pi))
     again = sampler.sample(key, 4000)
     np.testing.assert_array_equal(st.psi0, again.psi0)
-    fixed = nj.SeparationSampler(nj.NormalRates.article(1e-3), psi0=0.5).sample(key, 8)
+    fixed = nj.SeparationSampler(nj.NormalRates.article(1e-3), psi0=0.5).sample(key, 4000)  # the shapes compiled above
     np.testing.assert_array_equal(fixed.psi0, 0.5)
 
 
@@ -287,11 +295,12 @@ def test_forward_derivative_against_central_differences():
         out = fm.separation_outputs(sat, st, 380e3, ATM, None, model)
         return jnp.stack([out["alpha_max"], out["beta_bar"]])
 
-    f = jax.jit(outputs)
+    # One program gives the values (for the differences) and the tangent.
+    jvp = jax.jit(lambda m: jax.jvp(outputs, (m,), (jnp.ones(()),)))
     m0 = float(SAT.m0)
-    _, tangent = jax.jit(lambda m: jax.jvp(outputs, (m,), (jnp.ones(()),)))(jnp.asarray(m0))
+    _, tangent = jvp(jnp.asarray(m0))
     h = 1e-4 * abs(m0)
-    fd = (f(m0 + h) - f(m0 - h)) / (2 * h)
+    fd = (jvp(jnp.asarray(m0 + h))[0] - jvp(jnp.asarray(m0 - h))[0]) / (2 * h)
     np.testing.assert_allclose(tangent, fd, rtol=2e-4, atol=1e-7)
 
 

@@ -59,6 +59,20 @@ def _random_directions(n, seed):
     return np.arccos(rng.uniform(-1, 1, n)), rng.uniform(0, 2 * np.pi, n)
 
 
+def _panel_moment(g, alpha, phi, flow):
+    """`aero.coefficients`' moment at the 1-D (α, φ), shape (n, 3): evaluated padded (with repeats
+    of the same directions) to whole blocks of `aero.panel_moment_field`, whose compilation it reuses."""
+    size = -(-len(alpha) // aero._DIRECTION_BLOCK) * aero._DIRECTION_BLOCK
+    padded = (np.resize(np.asarray(x, float), size) for x in (alpha, phi))
+    return np.asarray(aero.coefficients(g, *padded, flow).moment)[: len(alpha)]
+
+
+@jax.jit(static_argnames="step")
+def _final(model, y0, t1, step):
+    """The final state (ω, e_V, e_R) of `full_model.integrate` with β = 0, model, state and horizon traced."""
+    return fm.integrate(model, y0, t1, lambda e_V: jnp.zeros(()), step).final
+
+
 def test_fit_matches_the_panel_model_off_the_nodes():
     """Shadowed shuttlecock (hard shadow edges: the data jump, the fit is continuous) and the
     unshadowed twisted body: at 300 random directions the error stays within the reported max
@@ -67,7 +81,7 @@ def test_fit_matches_the_panel_model_off_the_nodes():
     alpha, phi = _random_directions(300, 7)
     for g, flow, degree in ((presets.shuttlecock_3u_geometry(), aero.FlowModel(), 12), (_twisted_feathers(), NO_SHADOW, 12)):
         field = aero.panel_moment_field(g, flow, degree)
-        panel = np.asarray(aero.coefficients(g, alpha, phi, flow).moment)
+        panel = _panel_moment(g, alpha, phi, flow)
         fit = np.asarray(field(aero.flow_direction(alpha, phi)))
         err = np.linalg.norm(fit - panel, axis=-1)
         scale = np.sqrt(np.mean(np.sum(panel**2, -1)))
@@ -96,7 +110,7 @@ def test_box_pitch_moment_has_no_potential():
     x, w = np.polynomial.legendre.leggauss(40)
 
     def edge(alpha, phi, d_alpha, d_phi):
-        m = np.asarray(aero.coefficients(g, alpha, phi).moment)
+        m = _panel_moment(g, alpha, phi, aero.FlowModel())
         e = np.asarray(aero.flow_direction(alpha, phi))
         de = np.stack([-np.sin(alpha) * d_alpha + 0 * phi,
                        -np.cos(alpha) * np.sin(phi) * d_alpha - np.sin(alpha) * np.cos(phi) * d_phi,
@@ -113,7 +127,7 @@ def test_box_pitch_moment_has_no_potential():
     expected = -(2 * delta / (width**2 * length)) * length * width * (s(p0) - s(p1)) * sin2
     assert abs(expected) > 0.05
     np.testing.assert_allclose(work, expected, rtol=1e-10)
-    field = aero.panel_moment_field(g, degree=8)
+    field = aero.panel_moment_field(g, degree=10)  # the keel plates' degree (same panels, same checks): one compiled fit
     assert float(field.swirl_rms) > 0.05 * float(field.potential_rms)
 
 
@@ -220,17 +234,20 @@ def test_twisted_feathers_spin_up_at_the_euler_rate():
     assert abs(short_ref / 2.0 / (qSl_Jx * roll) - 1) < 1e-3
     rb = rigid_body.RigidBodyModel.from_satellite(sat, H, ATM, moment=field)
     y0 = (jnp.zeros(3), e0, jnp.array([1.0, 0.0, 0.0]))
-    zero = lambda e_V: jnp.zeros(())  # noqa: E731
-    run = jax.jit(lambda t1: fm.integrate(rb, y0, t1, zero, 0.05).final)
-    short = float(run(2.0)[0][0])
+    short = float(_final(rb, y0, 2.0, 0.05)[0][0])
     assert abs(short / 2.0 / (qSl_Jx * float(field(e0)[0])) - 1) < 1e-3
     ref = solve_ivp(reference, (0, 200.0), y0_ref, method="DOP853", rtol=1e-10, atol=1e-13)
     w_ref = ref.y[:3, -1]
     e_ref = ref.y[3:, -1].reshape(3, 3).T @ np.array([1.0, 0.0, 0.0])  # e_V = Rᵀ X
-    final = run(200.0)
+    final = _final(rb, y0, 200.0, 0.05)
     assert abs(w_ref[0]) > 20 * abs(short_ref)
     np.testing.assert_allclose(np.asarray(final[0]), w_ref, rtol=0, atol=qSl_Jx * float(field.fit_error) * 200.0)
     assert np.linalg.norm(np.asarray(final[1]) - e_ref) < 0.05
+
+
+# The field an argument: fields of one degree share the compilation.
+_c_M = jax.jit(lambda field, e: field(e))
+_grad_U = jax.jit(jax.grad(lambda e, field: field.potential_at(e)))
 
 
 def _jacobi_reference(sat, field, n, y0, t1):
@@ -239,17 +256,15 @@ def _jacobi_reference(sat, field, n, y0, t1):
     a = float(sat.restoring_coefficient(H, ATM))
     k = float(rigid_body.moment_scale_of(field, sat))
     J = np.array([float(sat.Jx / sat.Jn), 1.0, 1.0])
-    c_M = jax.jit(lambda e: field(e))
-    grad_U = jax.jit(jax.grad(lambda e: field.potential_at(e)))
 
     def f(t, y):
         w, e, r = y[:3], y[3:6], y[6:9]
         e_N = np.cross(r, e)
-        m = np.asarray(c_M(e))
+        m = np.asarray(_c_M(field, e))
         torque = a * k * m + 3 * n**2 * np.cross(r, J * r)
         w_dot = (np.cross(J * w, w) + torque) / J
         frame = n * e_N - w
-        power = a * k * np.dot(m - np.cross(e, np.asarray(grad_U(e))), w - n * e_N)
+        power = a * k * np.dot(m - np.cross(e, np.asarray(_grad_U(e, field))), w - n * e_N)
         return np.concatenate([w_dot, np.cross(frame, e), np.cross(frame, r), [power]])
 
     y = np.concatenate([np.asarray(v) for v in y0] + [np.zeros(1)])
@@ -264,23 +279,21 @@ def test_jacobi_integral_of_a_box_with_its_panel_moment():
     conserved to 1e-11 of the energy scale."""
     g = presets.samsat_qb50_geometry()
     sat = nj.Satellite.from_geometry(g)
-    field = aero.panel_moment_field(g, degree=8)
+    field = aero.panel_moment_field(g, degree=10)  # the keel plates' degree: their compiled fit and `_final`
     n = float(orbital_rate(H))
     rb = rigid_body.RigidBodyModel.from_satellite(sat, H, ATM, orbit=True, moment=field)
     y0 = rigid_body.initial_state(jnp.array([0.004, 0.003, -0.002]), 0.9, 0.6, 0.4)
     y0 = (rigid_body.absolute_rates(y0[0], y0[1], y0[2], n), y0[1], y0[2])
     t1 = float(fm.horizon(H, 0.5))
-    zero = lambda e_V: jnp.zeros(())  # noqa: E731
     scale = abs(float(rb.a)) + float(jnp.sum(rb.inertia * y0[0] ** 2))
-    final = jax.jit(lambda m: fm.integrate(m, y0, t1, zero, 0.1).final)
-    y1 = final(rb)
+    y1 = _final(rb, y0, t1, 0.1)
     drift = float(rigid_body.jacobi_integral(rb, y1) - rigid_body.jacobi_integral(rb, y0))
     ref = _jacobi_reference(sat, field, n, y0, t1)
     np.testing.assert_allclose(np.concatenate([np.asarray(v) for v in y1]), ref[:9], rtol=0, atol=1e-8)
     assert abs(drift) > 1e-4 * scale
     np.testing.assert_allclose(drift, ref[9], rtol=1e-6)
     conservative = rigid_body.RigidBodyModel.from_satellite(sat, H, ATM, orbit=True, moment=field.potential_part())
-    y1 = final(conservative)
+    y1 = _final(conservative, y0, t1, 0.1)
     assert abs(float(rigid_body.jacobi_integral(conservative, y1) - rigid_body.jacobi_integral(conservative, y0))) < 1e-11 * scale
 
 
@@ -317,7 +330,7 @@ def test_keel_plates_moment_has_a_potential_and_keeps_the_jacobi_integral():
     alpha, phi = _random_directions(50, 11)
     e = np.asarray(aero.flow_direction(alpha, phi))
     grad = jax.vmap(jax.grad(potential))(jnp.asarray(e))
-    panel = np.asarray(aero.coefficients(g, alpha, phi, NO_SHADOW).moment)
+    panel = _panel_moment(g, alpha, phi, NO_SHADOW)
     np.testing.assert_allclose(panel, np.cross(e, np.asarray(grad)), rtol=0, atol=1e-13)
     field = aero.panel_moment_field(g, NO_SHADOW, degree=10)
     assert float(field.swirl_rms) < 1e-3 * float(field.potential_rms)
@@ -329,11 +342,10 @@ def test_keel_plates_moment_has_a_potential_and_keeps_the_jacobi_integral():
     y0 = rigid_body.initial_state(jnp.array([0.004, 0.003, -0.002]), 0.9, 0.6, 0.4)
     y0 = (rigid_body.absolute_rates(y0[0], y0[1], y0[2], n), y0[1], y0[2])
     t1 = float(fm.horizon(H, 0.5))
-    final = jax.jit(lambda m: fm.integrate(m, y0, t1, lambda e_V: jnp.zeros(()), 0.1).final)
     for moment in (field, field.potential_part()):
         rb = rigid_body.RigidBodyModel.from_satellite(sat, H, ATM, orbit=True, moment=moment)
         scale = abs(float(rb.a)) + float(jnp.sum(rb.inertia * y0[0] ** 2))
-        drift = float(rigid_body.jacobi_integral(rb, final(rb)) - rigid_body.jacobi_integral(rb, y0))
+        drift = float(rigid_body.jacobi_integral(rb, _final(rb, y0, t1, 0.1)) - rigid_body.jacobi_integral(rb, y0))
         if moment is field:
             assert 1e-6 * scale < abs(drift) < 3e-4 * scale
             np.testing.assert_allclose(drift, _jacobi_reference(sat, field, n, y0, t1)[9], rtol=1e-6)
@@ -343,10 +355,10 @@ def test_keel_plates_moment_has_a_potential_and_keeps_the_jacobi_integral():
 
 def test_full_model_options_and_record():
     g = presets.samsat_qb50_geometry()
-    model = fm.FullModel.with_panels(g, degree=4, orbits=1.0)
+    model = fm.FullModel.with_panels(g, degree=10, orbits=1.0)  # the degree of the box's other fits: one compilation
     record = model.describe()
     assert record["aerodynamic_moment"].startswith("panels")
-    assert record["moment_fit"]["degree"] == 4 and record["moment_fit"]["fit_error"] > 0
+    assert record["moment_fit"]["degree"] == 10 and record["moment_fit"]["fit_error"] > 0
     assert fm.FullModel().describe()["aerodynamic_moment"] == "m0 sin α (roll-averaged)"
     with pytest.raises(ValueError, match="aerodynamics"):
         fm.FullModel(aerodynamics="panel")
