@@ -128,14 +128,20 @@ def test_action_against_quadrature(alpha_max, R, G, a):
     assert x0 <= -1 <= x1 <= x2 <= 1
 
 
+@jax.jit
+def _batch_action(al):
+    """J (rad/s) of the oscillations α_max = al (rad), R, G, a = 0.3, 0.31, −1, computed as one batch."""
+    return Oscillation.from_alpha_max(al, 0.3, 0.31, -1.0).action()
+
+
 def test_action_of_a_batch_is_that_of_its_samples():
     """The small-amplitude quadrature runs only when some sample of the batch needs it: a batch
     mixing both regimes, and each regime alone, give every sample the scipy quadrature of eq. 7."""
     al = jnp.asarray([0.05, 0.08, 2.0, 3.0])  # quadrature for the first two, eq. 7 for the last two
     R, G, a = 0.3, 0.31, -1.0
-    mixed = np.asarray(jax.jit(lambda al: Oscillation.from_alpha_max(al, R, G, a).action())(al))
-    parts = np.concatenate([np.asarray(jax.jit(lambda al: Oscillation.from_alpha_max(al, R, G, a).action())(al[i:i + 2]))
-                            for i in (0, 2)])
+    mixed = np.asarray(_batch_action(al))
+    # Each regime alone as a batch of the same size (its two samples twice): one compilation.
+    parts = np.concatenate([np.asarray(_batch_action(np.tile(np.asarray(al)[i:i + 2], 2)))[:2] for i in (0, 2)])
     for k, alpha_max in enumerate(np.asarray(al)):
         o = Oscillation.from_alpha_max(float(alpha_max), R, G, a)
         A, v2, w1, d10 = (float(v) for v in (o.amp, o.v2, o.w1, o.d10))
@@ -337,28 +343,30 @@ def _fd_outputs(v):
     ])
 
 
-# Compiled once for all points: values of a batch of perturbed inputs, and the Jacobian (forward
-# mode: 4 inputs, and its graph compiles ~10× faster than reverse mode through the root loops).
-_fd_values = jax.jit(jax.vmap(_fd_outputs))
-_fd_jacobian = jax.jit(jax.jacfwd(_fd_outputs))
+# Compiled once for all points: the Jacobian (forward mode: 4 inputs, and its graph compiles ~10×
+# faster than reverse mode through the root loops) and, as its primal, the values, of a batch of
+# inputs: the point and its perturbations.
+_fd_jacobians_and_values = jax.jit(jax.vmap(jax.jacfwd(lambda v: (_fd_outputs(v),) * 2, has_aux=True)))
 
 
 def _fd_check(x, rel=1e-6, outputs=_FD_NAMES):
-    """Jacobian rows of ``outputs`` against central differences, step 1e-5 max(|x_i|, 0.1).
+    """The Jacobian at x, its rows of ``outputs`` checked against central differences, step
+    1e-5 max(|x_i|, 0.1).
 
     The floor 0.1 (the scale of the inputs) keeps the rounding noise ~1e-16 |f|/h of the
     differences below 1e-6 of the derivatives also at x_i = 0 (R = 0: 1e-8 steps gave 4e-6).
     """
     x = np.asarray(x, float)
-    g = np.asarray(_fd_jacobian(jnp.asarray(x)))
     h = 1e-5 * np.maximum(np.abs(x), 0.1)
-    F = np.asarray(_fd_values(jnp.asarray(np.concatenate([x + np.diag(h), x - np.diag(h)]))))
+    jac, F = map(np.asarray, _fd_jacobians_and_values(jnp.asarray(np.stack([x, *(x + np.diag(h)), *(x - np.diag(h))]))))
+    g, F = jac[0], F[1:]
     fd = ((F[:4] - F[4:]) / (2 * h)[:, None]).T
     for k, name in enumerate(_FD_NAMES):
         if name not in outputs:
             continue
         for i in range(len(x)):
             assert abs(g[k, i] - fd[k, i]) <= rel * max(abs(fd[k, i]), 1e-3 * np.max(np.abs(g[k]))), (name, i, g[k, i], fd[k, i])
+    return g
 
 
 @pytest.mark.parametrize("x", [(0.3, 0.5, -1.0, -0.579238815543), (0.05, 0.2, -2.0, 0.3), (0.0, 0.1, -1.0, -0.5)])
@@ -374,8 +382,7 @@ def test_gradients_without_motion():
     # gradients. Its adiabatic continuation (J0 = 0: the steady-coning angle) is only finite.
     x = (0.0, 0.1, -1.0, -0.9)
     assert float(av.action_integral(*x)) == 0.0
-    _fd_check(x, outputs=_FD_NAMES[:4])
-    assert np.all(np.isfinite(np.asarray(_fd_jacobian(jnp.asarray(x)))))
+    assert np.all(np.isfinite(_fd_check(x, outputs=_FD_NAMES[:4])))
 
 
 # ----------------------------------------------------------------------------- adiabatic invariance
@@ -442,10 +449,10 @@ def _all_outputs(o):
     ])
 
 
-_state_outputs = jax.jit(lambda s: _all_outputs(Oscillation.from_initial_state(*s)))
-_state_grads = jax.jit(jax.jacfwd(lambda s: _all_outputs(Oscillation.from_initial_state(*s))))
-_const_outputs = jax.jit(lambda c: _all_outputs(Oscillation.from_constants(*c)))
-_const_grads = jax.jit(jax.jacfwd(lambda c: _all_outputs(Oscillation.from_constants(*c))))
+# (Jacobian, values) of `_all_outputs` from the state (α0, α̇0, ω⊥0, R, a) and from the constants
+# (R, G, a, E): the values are the forward pass's primal, so each path compiles once.
+_state_grads_and_outputs = jax.jit(jax.jacfwd(lambda s: (_all_outputs(Oscillation.from_initial_state(*s)),) * 2, has_aux=True))
+_const_grads_and_outputs = jax.jit(jax.jacfwd(lambda c: (_all_outputs(Oscillation.from_constants(*c)),) * 2, has_aux=True))
 
 _mag = st.sampled_from([0.0, 1e-9, 1e-5, 1e-3, 0.1, 1.0, 30.0])
 _sign = st.sampled_from([-1.0, 1.0])
@@ -460,7 +467,7 @@ _sign = st.sampled_from([-1.0, 1.0])
 @example(al=3.176976602955912e-108, ad=0.0, sad=-1.0, wp=0.0, swp=-1.0, R=0.0, sR=-1.0, a=-1e-10)
 def test_domain_state_path_finite(al, ad, sad, wp, swp, R, sR, a):
     s = jnp.array([al, ad * sad, wp * swp, R * sR, a])
-    out, jac = _state_outputs(s), _state_grads(s)
+    jac, out = _state_grads_and_outputs(s)
     assert np.all(np.isfinite(out)) and np.all(np.isfinite(jac))
     if a >= 0:
         assert float(out[0]) == pytest.approx(np.pi)
@@ -478,7 +485,7 @@ def test_domain_state_path_finite(al, ad, sad, wp, swp, R, sR, a):
 @example(R=1.0, sR=-1.0, G=0.1, sG=1.0, a=-1e-8, e=-5.168396491489139e-167, de=0.0)
 def test_domain_constants_path_finite(R, sR, G, sG, a, e, de):
     c = jnp.array([R * sR, G * sG, a, e * abs(a) + de])
-    out, jac = _const_outputs(c), _const_grads(c)
+    jac, out = _const_grads_and_outputs(c)
     assert np.all(np.isfinite(out)) and np.all(np.isfinite(jac))
 
 
@@ -499,15 +506,15 @@ def test_constants_path_jacobian_where_f_prime_has_no_real_root():
     assert R * G - a == -(2.0**-67)
     fn = lambda c: _all_outputs(Oscillation.from_constants(*c))  # noqa: E731
     c = jnp.array([R, G, a, 1.6e-259])
-    jac = np.asarray(_const_grads(c))
-    assert np.all(np.isfinite(np.asarray(_const_outputs(c)))) and np.all(np.isfinite(jac))
+    jac, out = map(np.asarray, _const_grads_and_outputs(c))
+    assert np.all(np.isfinite(out)) and np.all(np.isfinite(jac))
     assert np.all(np.isfinite(np.asarray(jax.jacfwd(fn)(c))))
     cols = [0, 1, 3, 4, 6]
     E1, h = 5e-15, 2e-15
     c1 = c.at[3].set(E1)
-    fd = (np.asarray(_const_outputs(c1.at[3].add(h))) - np.asarray(_const_outputs(c1.at[3].add(-h)))) / (2 * h)
+    fd = (np.asarray(_const_grads_and_outputs(c1.at[3].add(h))[1]) - np.asarray(_const_grads_and_outputs(c1.at[3].add(-h))[1])) / (2 * h)
     assert abs(fd[0]) > 1e7  # α_max ≈ π/2 − E/(3a): a derivative 1/(3|a|) ≈ 4.5e7 that the differences resolve
-    jac1 = np.asarray(_const_grads(c1))
+    jac1 = np.asarray(_const_grads_and_outputs(c1)[0])
     assert np.all(np.isfinite(jac1))
     np.testing.assert_allclose(jac1[cols, 3], fd[cols], rtol=1e-6, atol=1e-6)
     np.testing.assert_allclose(jac[cols, 3], fd[cols], rtol=1e-6, atol=1e-6)
@@ -652,6 +659,16 @@ def test_converged_flag_of_the_constructors():
     np.testing.assert_array_equal(np.asarray(o.converged), [True, False])
 
 
+def _values_and_gradient(fn, x):
+    """fn(*x) and the gradient of the sum of its outputs w.r.t. x, from one compiled reverse pass."""
+
+    def run(v):
+        out, pull = jax.vjp(lambda v: jnp.stack(fn(*v)), v)
+        return out, pull(jnp.ones_like(out))[0]
+
+    return jax.jit(run)(tuple(jnp.asarray(u) for u in x))
+
+
 def test_separation_outputs_blockwise():
     """The blockwise entry point gives the composition's values, with padding and any shape."""
     rng = np.random.default_rng(7)
@@ -661,11 +678,14 @@ def test_separation_outputs_blockwise():
          -rng.uniform(0.5e-5, 2e-5, n))
     coeffs = jnp.asarray([2.0, 0.3, -0.5, 0.1, 0.05])
     composed = lambda *v: (lambda o: (o.alpha_max, o.mean_ballistic_coefficient(coeffs)))(Oscillation.from_initial_state(*v))  # noqa: E731
-    ref = jax.jit(composed)(*x)
-    for block in (16, 1000):
-        got = jax.jit(lambda *v: av.separation_outputs(*v, coeffs, block=block))(*x)
-        for g, r in zip(got, ref):
-            np.testing.assert_allclose(np.asarray(g), np.asarray(r), rtol=1e-14, atol=1e-15)
+    blocked = lambda *v: av.separation_outputs(*v, coeffs, block=16)  # noqa: E731
+    ref, direct = _values_and_gradient(composed, x)
+    got, grads = _values_and_gradient(blocked, x)
+    for g, r in zip(got, ref):
+        np.testing.assert_allclose(np.asarray(g), np.asarray(r), rtol=1e-14, atol=1e-15)
+    got = jax.jit(lambda *v: av.separation_outputs(*v, coeffs, block=1000))(*x)
+    for g, r in zip(got, ref):
+        np.testing.assert_allclose(np.asarray(g), np.asarray(r), rtol=1e-14, atol=1e-15)
     got = av.separation_outputs(*(np.asarray(v)[:48].reshape(6, 8) for v in x), coeffs, block=16)
     assert got[0].shape == (6, 8)
     with pytest.raises(ValueError, match="block"):
@@ -673,10 +693,7 @@ def test_separation_outputs_blockwise():
     np.testing.assert_allclose(np.asarray(got[1]).ravel(), np.asarray(ref[1])[:48], rtol=1e-14)
     # Reverse mode through the in-place blocks, the last of which overlaps its predecessor: each
     # state's gradient is its own (none lost to the overwritten copy, none counted twice).
-    loss = lambda fn: jax.jit(jax.grad(lambda v: jnp.sum(jnp.stack(fn(*v)))))(tuple(jnp.asarray(u) for u in x))  # noqa: E731
-    direct = loss(composed)
-    blocked = loss(lambda *v: av.separation_outputs(*v, coeffs, block=16))
-    for g, r in zip(blocked, direct):
+    for g, r in zip(grads, direct):
         np.testing.assert_allclose(np.asarray(g), np.asarray(r), rtol=1e-12, atol=1e-300)
 
 

@@ -201,8 +201,7 @@ def test_ellipj_near_one_matches_series_about_m_equal_one():
 def test_legendre_relation():
     m = np.concatenate([np.linspace(1e-6, 1 - 1e-6, 999), np.logspace(-12, -1, 50)])
     m1 = 1 - m
-    k, e = el.ellipk(m, m1), el.ellipe(m, m1)
-    kp, ep = el.ellipk(m1, m), el.ellipe(m1, m)
+    k, e, kp, ep = map(np.asarray, (el.ellipk(m, m1), el.ellipe(m, m1), el.ellipk(m1, m), el.ellipe(m1, m)))
     assert_rel(e * kp + ep * k - k * kp, np.pi / 2)
 
 
@@ -211,9 +210,9 @@ def test_jacobi_identities():
     u = rng.uniform(-20, 20, 5000)
     m1 = 10.0 ** rng.uniform(-300, 0, 5000)
     m = 1 - m1
-    sn, cn, dn, _ = el.ellipj(u, m, m1)
-    np.testing.assert_allclose(np.asarray(sn**2 + cn**2), 1.0, rtol=0, atol=4e-16)
-    np.testing.assert_allclose(np.asarray(dn**2 + m * sn**2), 1.0, rtol=0, atol=4e-16)
+    sn, cn, dn, _ = map(np.asarray, el.ellipj(u, m, m1))
+    np.testing.assert_allclose(sn**2 + cn**2, 1.0, rtol=0, atol=4e-16)
+    np.testing.assert_allclose(dn**2 + m * sn**2, 1.0, rtol=0, atol=4e-16)
 
 
 # --- derivatives -----------------------------------------------------------------------------
@@ -226,17 +225,22 @@ def central_difference(f, x, h):
 M_SMOOTH = np.array([0.0, 1e-10, 1e-3, 0.2, 0.5, 0.9, 0.999, -3.0])
 
 
+@jax.jit
+def _dk_de_d_e_m1k(m):
+    """dK/dm, dE/dm and d(E − m1 K)/dm at each m (one compilation)."""
+    return tuple(jax.vmap(jax.grad(f))(m) for f in (el.ellipk, el.ellipe, el.ellip_e_minus_m1k))
+
+
 def test_dk_de_match_closed_forms():
     """dK/dm = (E − m1 K)/(2 m m1), dE/dm = (E − K)/(2m) (DLMF 19.4.1–2), finite at m = 0."""
     m = np.concatenate([M_SMOOTH, 1 - np.logspace(-12, -4, 9)])
     m1 = 1 - m
-    dk = jax.vmap(jax.grad(el.ellipk))(m)
-    de = jax.vmap(jax.grad(el.ellipe))(m)
+    dk, de, d_e_m1k = _dk_de_d_e_m1k(m)
     # (E − K)/(2m) = −R_D(0, m1, 1)/6 and (E − m1 K)/m = R_F − R_D/3: the forms without 0/0.
     rf, rd = sp.elliprf(0, m1, 1), sp.elliprd(0, m1, 1)
     assert_rel(dk, (rf - rd / 3) / (2 * m1), rtol=2e-13)
     assert_rel(de, -rd / 6, rtol=2e-13)
-    assert_rel(jax.vmap(jax.grad(el.ellip_e_minus_m1k))(m), sp.ellipk(m) / 2)
+    assert_rel(d_e_m1k, sp.ellipk(m) / 2)
     assert float(jax.grad(el.ellipk)(0.0)) == pytest.approx(np.pi / 8, rel=RTOL)
 
 
@@ -277,12 +281,14 @@ def test_ellippi_derivatives_match_dlmf_19_4():
     """
     n, m = (a.ravel() for a in np.meshgrid([-1e4, -5.0, -0.7, 0.2, 0.95, 3.0], [0.05, 0.3, 0.9]))
     k, e, pi = sp.ellipk(m), sp.ellipe(m), np.asarray(el.ellippi(n, m))
-    dn, dm = jax.jit(jax.vmap(jax.grad(el.ellippi, argnums=(0, 1))))(n, m)
+    # (n, m) = (0, 0.3) for the last check rides in the same batch.
+    dn, dm = map(np.asarray, jax.jit(jax.vmap(jax.grad(el.ellippi, argnums=(0, 1))))(np.r_[n, 0.0], np.r_[m, 0.3]))
+    dn0, dn, dm = dn[-1], dn[:-1], dm[:-1]
     assert_rel(dn, (e + (m - n) * k / n + (n**2 - m) * pi / n) / (2 * (m - n) * (n - 1)), rtol=1e-12)
     assert_rel(dm, (e / (1 - m) - pi) / (2 * (m - n)), rtol=1e-11)
     # n = 0, where the formula is 0/0: ∂Π/∂n = ∫ sin²θ dθ/√(1 − m sin²θ) = (K − E)/m.
     expected = (sp.ellipk(0.3) - sp.ellipe(0.3)) / 0.3
-    assert float(jax.grad(el.ellippi)(0.0, 0.3)) == pytest.approx(expected, rel=1e-13)
+    assert float(dn0) == pytest.approx(expected, rel=1e-13)
 
 
 def test_carlson_gradients_match_dlmf_19_18():
@@ -331,7 +337,7 @@ def test_ellipj_derivatives():
     u, m = (a.ravel() for a in np.meshgrid(np.linspace(-6, 6, 25), [0.0, 0.3, 0.99, 1 - 1e-9]))
     jac = jax.jit(jax.vmap(jax.jacfwd(lambda u, m: jnp.stack(el.ellipj(u, m, 1 - m)), argnums=(0, 1))))
     du, dm = jac(u, m)
-    sn, cn, dn, am = el.ellipj(u, m)
+    sn, cn, dn, am = map(np.asarray, el.ellipj(u, m))
     expected = np.stack([cn * dn, -sn * dn, -m * sn * cn, dn], axis=-1)
     np.testing.assert_allclose(np.asarray(du), np.asarray(expected), rtol=0, atol=2e-14)
     smooth = m < 0.995  # a difference in m near 1 rounds; m = 0 is central too (m < 0 is valid)
@@ -347,10 +353,11 @@ def test_hessian_of_ellipj_in_u_and_m():
 
     p = np.array([1.3, 0.7])
     h = 1e-5
-    steps = np.concatenate([p + h * np.eye(2), p - h * np.eye(2)])
-    grads = np.asarray(jax.jit(jax.vmap(jax.grad(cn)))(steps))
-    fd = (grads[:2] - grads[2:]) / (2 * h)
-    np.testing.assert_allclose(np.asarray(jax.jit(jax.hessian(cn))(p)), fd, rtol=1e-7, atol=1e-9)
+    points = np.concatenate([p[None], p + h * np.eye(2), p - h * np.eye(2)])
+    # The Hessian (forward over reverse, as jax.hessian) with the gradient as its primal: one compilation.
+    hess, grads = map(np.asarray, jax.jit(jax.vmap(jax.jacfwd(lambda q: (jax.grad(cn)(q),) * 2, has_aux=True)))(points))
+    fd = (grads[1:3] - grads[3:]) / (2 * h)
+    np.testing.assert_allclose(hess[0], fd, rtol=1e-7, atol=1e-9)
 
 
 # --- transformations -------------------------------------------------------------------------
@@ -393,6 +400,12 @@ def test_jit_vmap_jacfwd_agree_with_eager():
     np.testing.assert_allclose(np.asarray(jac_rev), np.asarray(jac), rtol=1e-14, atol=0)
 
 
+@jax.jit
+def _ellipj_and_pi(u, m):
+    """(sn, cn, dn, am)(u | m) and Π(u/10 | m), broadcast (one compilation per shape, not one per operation)."""
+    return el.ellipj(u, m), el.ellippi(u / 10, m)
+
+
 @settings(max_examples=6, deadline=None)
 @given(
     shapes=hnp.mutually_broadcastable_shapes(num_shapes=2, max_dims=3, max_side=3),
@@ -401,8 +414,7 @@ def test_jit_vmap_jacfwd_agree_with_eager():
 def test_broadcasting_matches_elementwise(shapes, data):
     u = data.draw(hnp.arrays(np.float64, shapes.input_shapes[0], elements=st.floats(-8, 8)))
     m = data.draw(hnp.arrays(np.float64, shapes.input_shapes[1], elements=st.floats(0, 0.999)))
-    sn, cn, dn, am = el.ellipj(u, m)
-    pi = el.ellippi(u / 10, m)
+    (sn, cn, dn, am), pi = _ellipj_and_pi(u, m)
     assert sn.shape == pi.shape == shapes.result_shape
     ub, mb = np.broadcast_arrays(u, m)
     ref = sp.ellipj(ub, mb)
@@ -448,6 +460,14 @@ def test_series_k_e_coefficients_regenerate():
         np.testing.assert_allclose(stored, fresh, rtol=1e-14, atol=0)
 
 
+@jax.jit
+def _series_and_duplication_grads(q):
+    """d/dm1 of (R_F, R_D)(0, m1, 1) at each m1 = q: by `el.k_e_series` and by the duplication."""
+    series = tuple(jax.vmap(jax.grad(lambda x, i=i: el.k_e_series(x)[i]))(q) for i in (0, 1))
+    duplication = tuple(jax.vmap(jax.grad(lambda x, f=f: f(0.0, x, 1.0)))(q) for f in (el.elliprf, el.elliprd))
+    return series, duplication
+
+
 def test_series_k_e_match_scipy_mpmath():
     """The polynomial R_F(0, m1, 1), R_D(0, m1, 1) used by the averaging module on its range
     0 ≤ m1 ≤ 1 (both sides of the switch at m1 = ½, m1 down to 1e-300), and their first and
@@ -472,12 +492,10 @@ def test_series_k_e_match_scipy_mpmath():
     # against the duplication's (exact-identity) derivative.
     # (The closed form cancels below m1 ~ 1e-12: the duplication's derivative is the reference there.)
     q = np.concatenate([np.logspace(-12, 0, 40), np.linspace(0.01, 0.99, 99), [0.5, np.nextafter(0.5, 0)]])
-    dk = jax.vmap(jax.grad(lambda x: el.k_e_series(x)[0]))(q)
-    assert_rel(dk, -(sp.elliprf(0, q, 1) - sp.elliprd(0, q, 1) / 3) / (2 * q), rtol=1e-13)
     q = np.concatenate([np.logspace(-250, 0, 60), q])
-    for i in (0, 1):
-        d = jax.vmap(jax.grad(lambda x: el.k_e_series(x)[i]))(q)
-        d0 = jax.vmap(jax.grad(lambda x: (el.elliprf, el.elliprd)[i](0.0, x, 1.0)))(q)
+    series, duplication = _series_and_duplication_grads(q)
+    assert_rel(series[0][60:], -(sp.elliprf(0, q[60:], 1) - sp.elliprd(0, q[60:], 1) / 3) / (2 * q[60:]), rtol=1e-13)
+    for d, d0 in zip(series, duplication):
         assert_rel(d, d0, rtol=1e-13)
     d2 = jax.jit(jax.vmap(jax.hessian(lambda x: jnp.stack(el.k_e_series(x)))))(m1[m1 > 1e-150])
     assert np.all(np.isfinite(np.asarray(d2)))
