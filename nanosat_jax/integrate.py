@@ -193,7 +193,8 @@ def simulate_angle_of_attack(
         the motion passes through α = 0 (G = R), so the angle of attack is |α|.
     """
     _guard("simulate_angle_of_attack", (R, G, a, alpha0, alpha_dot0))
-    return _aoa_batch(R, G, a, alpha0, alpha_dot0, _time(t1), save, rtol, atol, dt, max_steps)
+    options = _solver_options("simulate_angle_of_attack", rtol, atol, dt, max_steps)
+    return _aoa_batch(*_arrays(R, G, a, alpha0, alpha_dot0, t1), save, *options)
 
 
 def _guard(where, inputs):
@@ -202,9 +203,23 @@ def _guard(where, inputs):
     _checks.check_float64(f"{where}: inputs", inputs)
 
 
-def _time(t1):
-    # A Python float would be static under filter_jit: one compilation per final time.
-    return jnp.asarray(t1, dtype=jnp.float64)
+def _arrays(*xs):
+    # A Python float would be static under filter_jit: one compilation per value (initial state,
+    # final time, tolerances, step). As float64 arrays every value shares one program.
+    return tuple(None if x is None else jnp.asarray(x, dtype=jnp.float64) for x in xs)
+
+
+def _float_leaves(tree):
+    """``tree`` with its Python-float leaves as float64 arrays (static under filter_jit otherwise)."""
+    return jax.tree.map(lambda x: jnp.asarray(x, jnp.float64) if isinstance(x, float) else x, tree)
+
+
+def _solver_options(where, rtol, atol, dt, max_steps):
+    """(rtol, atol, dt) as float64 arrays (dt may be None) and max_steps, checked where concrete."""
+    for name, v, lo_open in (("rtol", rtol, True), ("atol", atol, False), ("dt", dt, True)):
+        if v is not None and _checks.is_concrete(v):
+            _checks.check_real(f"{where}: {name}", v, 0.0, lo_open=lo_open, unit="s" if name == "dt" else "")
+    return (*_arrays(rtol, atol, dt), _checks.check_count(f"{where}: max_steps", max_steps))
 
 
 @eqx.filter_jit
@@ -257,7 +272,8 @@ def simulate_rigid_body(
     (ω, e_V, e_R) as saved (`SaveExtremes` tracks α = angle between x and e_V).
     """
     _guard("simulate_rigid_body", (model, omega0, e_V0, e_R0))
-    return _rigid_batch(model, jnp.asarray(omega0), jnp.asarray(e_V0), jnp.asarray(e_R0), _time(t1), save, rtol, atol, dt, max_steps)
+    options = _solver_options("simulate_rigid_body", rtol, atol, dt, max_steps)
+    return _rigid_batch(_float_leaves(model), *_arrays(omega0, e_V0, e_R0, t1), save, *options)
 
 
 @eqx.filter_jit
@@ -313,7 +329,8 @@ def simulate_descent(
     R and G stay constant (docs/physics.md). Units: rad, rad/s, m, s. Returns the state as saved.
     """
     _guard("simulate_descent", (satellite, R, G, alpha0, alpha_dot0, H0))
-    return _descent_batch(satellite, atmosphere, R, G, alpha0, alpha_dot0, H0, _time(t1), save, rtol, atol, dt, max_steps)
+    options = _solver_options("simulate_descent", rtol, atol, dt, max_steps)
+    return _descent_batch(_float_leaves(satellite), _float_leaves(atmosphere), *_arrays(R, G, alpha0, alpha_dot0, H0, t1), save, *options)
 
 
 @eqx.filter_jit

@@ -78,12 +78,13 @@ def sample_block(
     """Block number ``block`` of the sample stream, truncated to ``n`` ≤ BLOCK samples."""
     _checks.check_count("block", block, 0)
     _checks.check_count("n", n, 1, BLOCK)
-    return _block_draws(sampler, key, block, n)
+    return _block_draws(sampler, key, block, n, BLOCK)
 
 
-def _block_draws(sampler, key, block, n):
-    # `sample_block` without the checks, for a traced ``block`` inside a compiled study block.
-    return jax.tree.map(lambda x: x[:n], sampler.sample(jax.random.fold_in(key, block), BLOCK))
+def _block_draws(sampler, key, block, n, draws):
+    # `sample_block` without the checks, for a traced ``block`` inside a compiled study block;
+    # ``draws`` (= BLOCK, read by the caller) is part of the program, not a global read at trace.
+    return jax.tree.map(lambda x: x[:n], sampler.sample(jax.random.fold_in(key, block), draws))
 
 
 def oscillation_at_separation(
@@ -240,8 +241,8 @@ def _in_sub_blocks(run, states, args, size):
 
 
 @eqx.filter_jit
-def _evaluate_block(fn, sampler, key, block, padded, size, args, outputs=None, shard=False, reduce=None, transfer=None,
-                    sub_block=None):
+def _evaluate_block(fn, sampler, key, block, padded, size, args, draws, outputs=None, shard=False, reduce=None,
+                    transfer=None, sub_block=None):
     # One program per block: the draws of block ``block`` (`sample_block`: BLOCK of them, so a
     # block's draws do not depend on n), their first ``padded`` rows, and ``fn`` on them. The
     # rows past the block's ``size`` are further draws of the same block, evaluated and left out
@@ -255,7 +256,7 @@ def _evaluate_block(fn, sampler, key, block, padded, size, args, outputs=None, s
     # valid rows with a NaN in each floating output, ``reduce(outputs, valid)`` or None): a
     # study that streams its statistics by ``reduce`` moves only what it keeps off the device.
     # ``sub_block``: ``fn`` runs on sub-blocks of that many rows (`_in_sub_blocks`).
-    states = _block_draws(sampler, key, block, padded)
+    states = _block_draws(sampler, key, block, padded, draws)
     # The draws are computed as their own fusion (`_xla_cpu.materialize`): fused into ``fn`` they
     # would be vectorized with its per-device shape, and their last bits (erfinv, sin/cos) would
     # depend on the device count.
@@ -411,8 +412,8 @@ def run_chunks(
                 wanted = None if outputs is None or store is not None else tuple(sorted(outputs))
                 transfer = None if reduce is None or store is not None or keep is None else tuple(sorted(keep))
                 part, nan, reduced = _evaluate_block(fn, sampler, key, jnp.asarray(block, jnp.uint32), padded,
-                                                     jnp.asarray(size), args, wanted, mesh is not None, reduce, transfer,
-                                                     sub_block)
+                                                     jnp.asarray(size), args, BLOCK, wanted, mesh is not None, reduce,
+                                                     transfer, sub_block)
                 part = jax.tree.map(lambda x: np.asarray(x)[:size], part)
                 for name, count in nan.items():
                     if int(count):

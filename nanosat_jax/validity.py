@@ -27,6 +27,7 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING, Callable
 
+import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -116,6 +117,20 @@ class ValidityMap:
         return target
 
 
+@eqx.filter_jit
+def _closed_form_alpha_max(satellite, states, H, atmosphere):
+    # Module-level programs: every map (and every point of one) with the same shapes and model
+    # reuses them (a jit made inside `validity_map` compiled the full model again on each call).
+    from .monte_carlo import separation_outputs
+
+    return separation_outputs(satellite, states, H, atmosphere)["alpha_max"]
+
+
+@eqx.filter_jit
+def _full_alpha_max(satellite, states, H, atmosphere, model):
+    return full_model.separation_outputs(satellite, states, H, atmosphere, None, model)["alpha_max"]
+
+
 def validity_map(
     satellite: Satellite,
     key: PRNGKeyArray,
@@ -148,15 +163,13 @@ def validity_map(
     for s in sigmas_deg_s:
         _checks.check_real("validity_map: sigma", s, 0.0, 10.0, lo_open=True, unit="deg/s")
     sampler = sampler or (lambda sigma: SeparationSampler(NormalRates.article(sigma)))
-    closed = jax.jit(monte_carlo.separation_outputs)
-    full = jax.jit(lambda sat, st, H, atm: full_model.separation_outputs(sat, st, H, atm, None, model))
     points = [(H, s) for H in heights for s in sigmas_deg_s]
     table = []
     for H, sigma in tqdm(points, desc="validity map", unit="point", disable=not progress):
         states = monte_carlo.sample_block(sampler(float(np.deg2rad(sigma))), key, 0, n)
         H_arr = jnp.asarray(H, jnp.float64)
-        cf = np.rad2deg(np.asarray(closed(satellite, states, H_arr, atmosphere)["alpha_max"]))
-        fm = np.rad2deg(np.asarray(full(satellite, states, H_arr, atmosphere)["alpha_max"]))
+        cf = np.rad2deg(np.asarray(_closed_form_alpha_max(satellite, states, H_arr, atmosphere)))
+        fm = np.rad2deg(np.asarray(_full_alpha_max(satellite, states, H_arr, atmosphere, model)))
         table.append({
             "H_m": float(H),
             "sigma_deg_s": float(sigma),

@@ -210,23 +210,48 @@ def test_action_partials_against_mpmath(state):
             assert abs(got[k] - fd) <= 1e-12 * abs(fd) + 1e-15, (k, got[k], fd)
 
 
-@pytest.mark.parametrize(
-    "state",
-    [(0.4, 0.3, 0.2, 0.1, -1.0), (0.01, 1e-3, 1e-3, 1e-3, -1.0), (2.5, 0.4, -0.3, 0.2, -1.0),
-     (0.1, 2.3, 0.0, 0.0, -1.0), (0.5, 2.5, -0.3 * (1 + np.cos(0.5)) / np.sin(0.5), 0.3, -1.0)],
-    ids=["libration", "small amplitude", "large swing", "planar rotation over the top", "over the top with G=-R"],
-)
-def test_action_derivative_from_the_initial_state_against_mpmath(state):
-    """The forward derivative of J (closed form, through the roots of `Oscillation.from_initial_state`)
-    against central differences of the mpmath quadrature of eq. 7 from (α0, α̇0, ω⊥0, R, a). Over the
-    top (1 + x1 = 0, G = −R) J has a kink in R and ω⊥0; the central difference gives the mean of its
-    one-sided slopes, as the closed form does."""
+def _on_g_minus_r(al, ad, R, a, dG=0.0):
+    """(α0, α̇0, ω⊥0, R, a) with G = R cos α0 + ω⊥0 sin α0 = −R + dG."""
+    return (al, ad, (dG - R * (1 + np.cos(al))) / np.sin(al), R, a)
+
+
+INITIAL_STATES = {
+    "libration": (0.4, 0.3, 0.2, 0.1, -1.0),
+    "small amplitude": (0.01, 1e-3, 1e-3, 1e-3, -1.0),
+    "large swing": (2.5, 0.4, -0.3, 0.2, -1.0),
+    "planar rotation over the top": (0.1, 2.3, 0.0, 0.0, -1.0),
+    "over the top with G=-R": _on_g_minus_r(0.5, 2.5, 0.3, -1.0),
+    # Librations reaching within 1 + cos α_max ≈ (G + R)²/4 of π: J's slope near its G = −R kink.
+    "G+R=1e-4": _on_g_minus_r(0.5, 2.5, 0.3, -1.0, 1e-4),
+    "G+R=1e-8": _on_g_minus_r(0.5, 2.5, 0.3, -1.0, 1e-8),
+    "G+R=1e-12": _on_g_minus_r(0.5, 2.5, 0.3, -1.0, 1e-12),
+}
+
+
+@pytest.fixture(scope="module")
+def jitted_action_jacobian():
+    """dJ/d(α0, α̇0, ω⊥0, R, a) of every `INITIAL_STATES` entry, jitted (one program)."""
+    osc_J = lambda s: Oscillation.from_initial_state(*s).action()  # noqa: E731
+    states = np.array(list(INITIAL_STATES.values()))
+    return dict(zip(INITIAL_STATES, np.asarray(jax.jit(jax.vmap(jax.jacfwd(osc_J)))(states))))
+
+
+@pytest.mark.parametrize("name", list(INITIAL_STATES))
+def test_action_derivative_from_the_initial_state_against_mpmath(name, jitted_action_jacobian):
+    """The forward derivative of J (closed form, through the roots of `Oscillation.from_initial_state`),
+    eager and jitted, against central differences of the mpmath quadrature of eq. 7 from
+    (α0, α̇0, ω⊥0, R, a). Over the top (1 + x1 = 0, G = −R) J has a kink in R and ω⊥0; the central
+    difference gives the mean of its one-sided slopes, as the closed form does. Near the kink
+    (a libration with α_max within ~|G + R|²/8 of π) the derivative is the one-sided slope there:
+    at fixed α_max its terms would each grow as 1/(1 + cos α_max) and cancel."""
     import mpmath as mp
 
+    state = INITIAL_STATES[name]
     osc_J = lambda *s: Oscillation.from_initial_state(*s).action()  # noqa: E731
     x64 = [jnp.float64(v) for v in state]
-    got = [float(jax.jvp(osc_J, x64, [jnp.float64(i == k) for i in range(5)])[1]) for k in range(5)]
-    over = state[3] != 0.0 and state[1] > 2.0
+    eager = [float(jax.jvp(osc_J, x64, [jnp.float64(i == k) for i in range(5)])[1]) for k in range(5)]
+    jitted = jitted_action_jacobian[name]
+    over = name == "over the top with G=-R"
 
     def J(al, ad, wp, R, a):
         u0, s0 = mp.cos(al), mp.sin(al)
@@ -234,14 +259,19 @@ def test_action_derivative_from_the_initial_state_against_mpmath(state):
         E = (ad**2 + wp**2 + R**2) / 2 + a * u0
         return mp_action(R, G, a, E, u0)
 
-    with mp.workdps(30):
+    near_kink = name.startswith("G+R")
+    # Near the kink the step stays far inside the distance to it (|G + R| ≥ 1e-12 here: the
+    # difference's error is (step/|G + R|)² relative), at 40 digits.
+    with mp.workdps(40 if near_kink else 30):
         x = [mp.mpf(float(v)) for v in state]
         if over:  # on the kink exactly (in float64 G + R is ~1e-17, a central difference would see that)
             x[2] = -x[3] * (1 + mp.cos(x[0])) / mp.sin(x[0])
-        assert bool(Oscillation.from_initial_state(*state).stabilized) == (state[1] < 2.0)
+        assert bool(Oscillation.from_initial_state(*state).stabilized) == (not name.startswith(("over", "planar")))
+        rel = 1e-18 if near_kink else 1e-10
         for k in range(5):
-            fd = float(_mp_central(J, x, k))
-            assert abs(got[k] - fd) <= 1e-9 * abs(fd) + 1e-12, (k, got[k], fd, over)
+            fd = float(_mp_central(J, x, k, rel))
+            for how, got in (("eager", eager[k]), ("jit", jitted[k])):
+                assert abs(got - fd) <= 1e-9 * abs(fd) + 1e-12, (how, k, got, fd)
 
 
 # ----------------------------------------------------------------------------- eq. 5, T, N_i

@@ -13,9 +13,8 @@ from nanosat_jax.presets import samsat_qb50_like
 
 A = -1.0  # s⁻²: time in units of the aerodynamic time scale, period ≈ 2π s at small amplitude
 
-# eqx.filter_jit makes Python floats and ints static: every new α0, ι, rtol, atol, dt, step budget
-# or series length would compile the integrator again. So the inputs go in as float64 arrays, the
-# solver options as arrays with one step budget (never reached), and every series has SERIES times.
+# The integrator's program depends on the batch shape, the step budget and the series length, not
+# on the values of α0, ι, t1, rtol, atol or dt: one step budget (never reached) and SERIES times.
 MAX_STEPS = 1_000_000
 SERIES = 6001
 BATCH = 16  # lanes of the batched solves
@@ -38,13 +37,13 @@ def reduced_state(omega, alpha0, phi0, iota):
 
 
 def adaptive(rtol=1e-10, atol=1e-12):
-    """Options of an adaptive solve: traced tolerances (the library's defaults) and MAX_STEPS."""
-    return dict(rtol=jnp.asarray(rtol), atol=jnp.asarray(atol), max_steps=MAX_STEPS)
+    """Options of an adaptive solve: tolerances (the library's defaults) and MAX_STEPS."""
+    return dict(rtol=rtol, atol=atol, max_steps=MAX_STEPS)
 
 
 def fixed(dt):
-    """Options of a fixed-step solve: a traced step dt and MAX_STEPS."""
-    return dict(dt=jnp.asarray(dt), max_steps=MAX_STEPS)
+    """Options of a fixed-step solve: the step dt and MAX_STEPS."""
+    return dict(dt=dt, max_steps=MAX_STEPS)
 
 
 TIGHT = adaptive(1e-12, 1e-14)
@@ -59,15 +58,14 @@ def series(t1, n=SERIES):
 
 
 def eq1(R, G, alpha0, alpha_dot0, t1, save=FINAL, **options):
-    """`integrate.simulate_angle_of_attack` at a = A, the inputs as float64 arrays."""
-    R, G, alpha0, alpha_dot0 = (np.asarray(x, np.float64) for x in (R, G, alpha0, alpha_dot0))
+    """`integrate.simulate_angle_of_attack` at a = A."""
     return integrate.simulate_angle_of_attack(R, G, A, alpha0, alpha_dot0, t1, save, **options)
 
 
 def rigid(omega, alpha0, phi0, iota, t1, save, **options):
-    """`integrate.simulate_rigid_body` from (ω, α0, φ0) at a = A and ι = iota, as float64 arrays."""
-    model = rigid_body.RigidBodyModel(A, np.float64(iota))
-    y0 = rigid_body.initial_state(np.asarray(omega, np.float64), np.float64(alpha0), np.float64(phi0))
+    """`integrate.simulate_rigid_body` from (ω, α0, φ0) at a = A and ι = iota."""
+    model = rigid_body.RigidBodyModel(A, iota)
+    y0 = rigid_body.initial_state(np.asarray(omega, np.float64), alpha0, phi0)
     return model, integrate.simulate_rigid_body(model, *y0, t1, save, **options)
 
 
@@ -155,6 +153,28 @@ def test_vmapped_batch_equals_single_solves():
             single = eq1(R[i], G[i], alpha0[i], alpha_dot0[i], 25.0, **opts)
             np.testing.assert_allclose(batch[0][i], single[0], rtol=tol)
             np.testing.assert_allclose(batch[1][i], single[1], rtol=tol)
+
+
+def test_new_float_values_compile_nothing(caplog):
+    """Python floats for the state, the final time, the tolerances and the step are values, not
+    parts of the program (eqx.filter_jit makes a Python float static): other values compile nothing."""
+    import logging
+
+    for opts in (fixed(0.01), TIGHT):
+        eq1(0.3, 0.2, 0.5, 0.1, 1.0, **opts)
+    with jax.log_compiles(True), caplog.at_level(logging.WARNING, logger="jax"):
+        caplog.clear()
+        out = [eq1(0.4, -0.1, 1.2, -0.3, 2.5, **fixed(0.02)), eq1(0.4, -0.1, 1.2, -0.3, 2.5, **adaptive(1e-11, 1e-13))]
+        jax.block_until_ready(out)
+    compiled = [r.getMessage() for r in caplog.records if "Finished XLA compilation" in r.getMessage()]
+    assert compiled == []
+
+
+@pytest.mark.parametrize("where, options", [("rtol", adaptive(-1e-10)), ("atol", adaptive(atol=float("nan"))),
+                                            ("dt", fixed(0.0)), ("max_steps", dict(max_steps=0))])
+def test_bad_solver_options_are_refused(where, options):
+    with pytest.raises(ValueError, match=f"simulate_angle_of_attack: {where}"):
+        eq1(0.3, 0.2, 0.5, 0.1, 1.0, **options)
 
 
 @pytest.mark.parametrize("name", ["strongly_spatial", "fast_spin", "alpha0_170deg"])

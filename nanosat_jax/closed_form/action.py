@@ -25,6 +25,9 @@ if TYPE_CHECKING:
 __all__ = ["A_QUAD", "N_GAUSS", "action", "action_and_partials", "action_partials"]
 
 _SG = jax.lax.stop_gradient
+_EPS = float(np.finfo(np.float64).eps)
+_KINK_ULPS = 8.0
+"""|G + R| within this many ulps of |G| + |R| is on the G = −R kink of J (the mean slope is taken)."""
 
 N_GAUSS = 32
 """Gauss–Legendre nodes on θ ∈ [0, π/2] of the small-amplitude action."""
@@ -102,11 +105,11 @@ def _small_amplitude(osc: "Oscillation", pi1, lam_pi2) -> Array:
 def action(osc: "Oscillation") -> Array:
     """J = ∫_{x1}^{x2} √f/(1 − u²) du (eq. 7), s⁻¹; 0 where a ≥ 0.
 
-    Derivative in closed form (`action_partials`, from the tangents of the oscillation's
-    constants and roots): dJ = ∂J/∂α_max dα_max + ∂J/∂(R, G, a)·d(R, G, a) for a libration; for a
-    motion over the top (1 + x1 = 0, which needs G = −R) dJ = (T/2)(dE + ⟨g_R⟩ dR + ⟨g_G⟩ dG −
-    ⟨u⟩ da) at E = a(x0 + x1 + x2) (the sum of the roots), the G = −R kink's term at its mean.
-    No derivative of the elliptic integrals is formed.
+    Derivative in closed form, from the tangents of the oscillation's constants and roots: for a
+    libration of amplitude A > 1 + x1, dJ = ∂J/∂α_max dα_max + ∂J/∂(R, G, a)·d(R, G, a)
+    (`action_partials`); nearer α = π (G → −R, where those terms cancel) and for a motion over
+    the top (1 + x1 = 0, which needs G = −R) dJ = (T/2)(dE + ⟨g_R⟩ dR + ⟨g_G⟩ dG − ⟨u⟩ da), the
+    G = −R kink's term at its mean over the top. No derivative of the elliptic integrals is formed.
     """
     return _action(osc, _pi_terms(osc, osc.rf))
 
@@ -116,19 +119,56 @@ def _action_jvp(primals, tangents):
     (osc,), (d,) = primals, tangents
     pi = _pi_terms(osc, osc.rf)
     j_al, j_R, j_G, j_a = _partials(osc, pi)
-    A, v2, w1, rf = osc.amp, osc.v2, osc.w1, osc.rf
+    A, v2, w1 = osc.amp, osc.v2, osc.w1
     v1 = A + v2
-    # x1 = cos α_max: dα_max = −dx1/sin α_max, dx1 = d(1 + x1).
-    libration = j_al * -safe_div(d.w1, safe_sqrt(v1 * w1)) + j_R * d.R + j_G * d.G + j_a * d.a
-    # Over the top: f(x) = 2a Π(x − x_i), so E = a(x0 + x1 + x2); ⟨g_G⟩ = −⟨g_R⟩ = ((R − G)/2)⟨1/(1 − u)⟩
-    # with K⟨1/(1 − u)⟩ = Π(n1)/(1 − x2); ⟨u⟩ = x1 + A⟨y⟩.
-    pi1 = pi[0]
-    dE = osc.a * (d.w0 + d.w1 - d.v2) + (osc.x0 + osc.x1 + osc.x2) * d.a
-    over = (rf * dE + 0.5 * (osc.R - osc.G) * safe_div(pi1, v2) * (d.G - d.R)
-            - (rf * osc.x1 + A * (rf - osc.rd / 3.0)) * d.a)
-    over = safe_div(over, osc.gamma)
-    dJ = jnp.where(osc.stabilized, libration, over)
+    # Anchored at α_max: x1 = cos α_max, dα_max = −dx1/sin α_max, dx1 = d(1 + x1).
+    at_alpha_max = j_al * -safe_div(d.w1, safe_sqrt(v1 * w1)) + j_R * d.R + j_G * d.G + j_a * d.a
+    dJ = jnp.where(_anchor_at_energy(osc), _at_energy(osc, pi, d), at_alpha_max)
     return _action(osc, pi), jnp.where(osc.restoring, dJ, 0.0)
+
+
+def _anchor_at_energy(osc: "Oscillation") -> Array:
+    """Where dJ is taken at fixed E (`_at_energy`) rather than at fixed α_max.
+
+    At fixed α_max the terms ∂J/∂α_max dα_max and ∂J/∂(R, G) d(R, G) each grow as 1/(1 + x1) and
+    cancel, so near α_max = π (G → −R) that form loses ε/(1 + x1) relative (10⁻⁴ at |G + R| = 10⁻⁶
+    s⁻¹). At fixed E nothing cancels there, but at small amplitude dE and ⟨g_λ⟩ dλ cancel to O(A)
+    (a loss of ε/A), where the fixed-α_max terms are each O(A): each form is taken where its own
+    loss is the smaller. Over the top (1 + x1 = 0) only the fixed-E form exists."""
+    return ~osc.stabilized | (osc.w1 < osc.amp)
+
+
+def _at_energy(osc: "Oscillation", pi, d) -> Array:
+    """dJ = (T/2)(dE + ⟨g_R⟩ dR + ⟨g_G⟩ dG − ⟨u⟩ da), s⁻¹ per unit tangent (`action_partials`'s g_λ).
+
+    dE is the tangent of the oscillation's own E (from the state, not from its roots). In partial fractions
+    K⟨g_G⟩ = (P₋ − P₊)/2 and K⟨g_R⟩ = −(P₋ + P₊)/2 with P₋ = (R − G) K⟨1/(1 − u)⟩ = (t₁ + (R − G)K)/(1 − x1)
+    (t₁ of `_partials`) and P₊ = (R + G) K⟨1/(1 + u)⟩ = (R + G) Π(n2)/(1 + x2); near 1 + x1 = 0,
+    where Π(n2) diverges as λ^(-1/2) and R + G vanishes as λ^(1/2), P₊ = sgn(R + G) √(2|a| |1 + x0|) √λ Π(n2)
+    from (R + G)² = 2|a| (1 + x1)(1 + x2)|1 + x0| (f(−1) = −(R + G)²). Over the top (G = −R) and
+    where G + R is within rounding of 0, P₊ is dropped: the kink's slope at its mean, as in
+    `action_partials` at G = R. ⟨u⟩ = x1 + A⟨y⟩.
+    """
+    A, v2, w1, w0, rf, absa = osc.amp, osc.v2, osc.w1, osc.w0, osc.rf, -osc.a
+    v1, w2 = A + v2, A + w1
+    _, lam_pi2, _, lam_rj = pi
+    rmg, rpg = osc.R - osc.G, osc.R + osc.G
+    p_minus = safe_div(_t1(osc, pi) + rmg * rf, v1)
+    lam = safe_div(w1, w2)
+    sq = safe_sqrt(lam)
+    n2 = -safe_div(A, w2)
+    # √λ Π(n2) = √λ K − (n2/3) √λ R_J(0, m1, 1, λ); √λ R_J → (3π/2)/√m1 as λ → 0.
+    sq_rj = jnp.where(lam > 0, safe_div(lam_rj, sq), safe_div(1.5 * jnp.pi, safe_sqrt(osc.m1)))
+    near = w1 < A
+    p_plus = jnp.where(near, jnp.sign(rpg) * safe_sqrt(2.0 * absa * -w0) * (sq * rf - (n2 / 3.0) * sq_rj),
+                       rpg * safe_div(lam_pi2, w1))
+    # On the kink to rounding (G carries an error of a few ulp of R, G: its sign is noise there,
+    # and eager and jitted G + R differ) and over the top: the mean of the one-sided slopes.
+    on_kink = jnp.abs(rpg) <= _KINK_ULPS * _EPS * (jnp.abs(osc.R) + jnp.abs(osc.G))
+    p_plus = jnp.where(osc.stabilized & ~on_kink, p_plus, 0.0)
+    dJ = (rf * d.E + 0.5 * p_minus * (d.G - d.R) - 0.5 * p_plus * (d.G + d.R)
+          - (rf * osc.x1 + A * (rf - osc.rd / 3.0)) * d.a)
+    return safe_div(dJ, osc.gamma)
 
 
 def action_partials(osc: "Oscillation") -> tuple[Array, Array, Array, Array]:
@@ -180,24 +220,29 @@ def _no_quadrature(osc: "Oscillation", pi1, lam_pi2) -> Array:
     return jnp.zeros(jnp.shape(pi1), jnp.result_type(pi1))
 
 
-def _partials(osc, pi):
-    A, v2, w1, d10, m = osc.amp, osc.v2, osc.w1, osc.d10, osc.m
-    v1, w2 = A + v2, A + w1
-    rf, absa = osc.rf, -osc.a
-    _, _, rj1, lam_rj = pi
-    rmg, rpg = osc.R - osc.G, osc.R + osc.G
+def _t1(osc, pi):
+    """(R − G) K⟨(u − x1)/(1 − u)⟩, n1 = A/v2 = 1/r. For n1 ≤ 1: n1 (K − (1 + n1) R_J/3). For n1 > 1
+    the term (π/2)√((1 + r)/(r(1 + m r))) diverges as G → R; (R − G)² = 2|a| v1 v2 (1 − x0)
+    (f(1) = −(R − G)²) gives its product with R − G in finite form."""
+    A, v2, d10, m, rf, absa = osc.amp, osc.v2, osc.d10, osc.m, osc.rf, -osc.a
+    v1, rj1, rmg = A + v2, pi[2], osc.R - osc.G
     big = A > v2
-    # (R − G) K⟨(u − x1)/(1 − u)⟩, n1 = A/v2 = 1/r. For n1 ≤ 1: n1 (K − (1 + n1) R_J/3). For n1 > 1
-    # the term (π/2)√((1 + r)/(r(1 + m r))) diverges as G → R; (R − G)² = 2|a| v1 v2 (1 − x0)
-    # (f(1) = −(R − G)²) gives its product with R − G in finite form.
     n1 = safe_div(A, jnp.where(big, 1.0, v2))
     r = safe_div(v2, jnp.where(big, A, 1.0))
     t1_small = rmg * n1 * (rf - (1.0 + n1) * rj1 / 3.0)
     t1_big = (jnp.sign(rmg) * (0.5 * jnp.pi) * safe_sqrt(2.0 * absa * A * v1 * (v1 + d10) * safe_div(1.0 + r, 1.0 + m * r))
               + rmg * (m * (1.0 + r) * rj1 / 3.0 - rf))
-    t1 = jnp.where(big, t1_big, t1_small)
+    return jnp.where(big, t1_big, t1_small)
+
+
+def _partials(osc, pi):
+    A, v2, w1, d10 = osc.amp, osc.v2, osc.w1, osc.d10
+    v1, w2 = A + v2, A + w1
+    rf, absa = osc.rf, -osc.a
+    lam_rj = pi[3]
+    t1 = _t1(osc, pi)
     # (R + G) K⟨(u − x1)/(1 + u)⟩ = (R + G)(A/(1 + x2))(K − λ R_J₂/3).
-    t2 = rpg * safe_div(A, w2) * (rf - lam_rj / 3.0)
+    t2 = (osc.R + osc.G) * safe_div(A, w2) * (rf - lam_rj / 3.0)
     dG = 0.5 * (safe_div(t1, v1) + safe_div(t2, w1))
     dR = 0.5 * (safe_div(t2, w1) - safe_div(t1, v1))
     da = -A * (rf - osc.rd / 3.0)  # K⟨u − x1⟩ = A (E − m1 K)/m = A (R_F − R_D/3)

@@ -64,7 +64,7 @@ def _check_angle(name, x):
 class Oscillation(eqx.Module):
     """One libration of u = cos α between x1 = cos α_max and x2 = cos α_min (eqs. 4, 5).
 
-    Fields (SI units, s⁻¹ and s⁻²): the constants ``R``, ``G``, ``a``; the roots ``x1``, ``x2``,
+    Fields (SI units, s⁻¹ and s⁻²): the constants ``R``, ``G``, ``a``, ``E``; the roots ``x1``, ``x2``,
     ``x0`` and their exact differences ``amp`` = x2 − x1, ``v2`` = 1 − x2, ``w1`` = 1 + x1,
     ``d10`` = x1 − x0, ``w0`` = 1 + x0 (≤ 0); the parameter ``m`` = k², ``m1`` = 1 − m, ``eta``,
     ``gamma`` = √(−a η), ``rf`` = R_F(0, m1, 1) = K(m) and ``rd`` = R_D(0, m1, 1) (computed once,
@@ -77,6 +77,7 @@ class Oscillation(eqx.Module):
     R: Float[Array, "..."]
     G: Float[Array, "..."]
     a: Float[Array, "..."]
+    E: Float[Array, "..."]
     x1: Float[Array, "..."]
     x2: Float[Array, "..."]
     x0: Float[Array, "..."]
@@ -97,13 +98,13 @@ class Oscillation(eqx.Module):
 
     # ----------------------------------------------------------------- constructors
     @classmethod
-    def _from_cubic(cls, R, G, a, a_ok, *args, **kwargs):
+    def _from_cubic(cls, R, G, a, E, a_ok, *args, **kwargs):
         """From the cubic expanded about an interior point (`roots.libration_roots` arguments)."""
         amp, v2, w1, w0, converged = libration_roots(R, G, a, *args, **kwargs)
-        return cls._assemble(R, G, a, a_ok, amp, v2, w1, w1 - w0, w0, converged)
+        return cls._assemble(R, G, a, E, a_ok, amp, v2, w1, w1 - w0, w0, converged)
 
     @classmethod
-    def _assemble(cls, R, G, a, a_ok, amp, v2, w1, d10, w0, converged):
+    def _assemble(cls, R, G, a, E, a_ok, amp, v2, w1, d10, w0, converged):
         # The constructors put NaN into a for any NaN input; the root searches' selects and clips
         # would turn it into a plausible root, so the roots are NaN there.
         nan_in = jnp.isnan(a)
@@ -122,7 +123,7 @@ class Oscillation(eqx.Module):
         # K and R_D computed once: their ~80 multiply-adds would otherwise be fused again into
         # every kernel that reads them (the period, the moments, the action and its slope).
         rf, rd = materialize(*k_e_series(m1))
-        return cls(R, G, a, x1, x2, w0 - 1.0, amp, v2, w1, d10, w0, m, m1, eta, gamma, rf, rd, a_ok, stabilized,
+        return cls(R, G, a, E, x1, x2, w0 - 1.0, amp, v2, w1, d10, w0, m, m1, eta, gamma, rf, rd, a_ok, stabilized,
                    converged & ~nan_in)
 
     @classmethod
@@ -158,7 +159,7 @@ class Oscillation(eqx.Module):
         F1 = 2.0 * R * G - 2.0 * a * (1.0 - c * c) - 4.0 * c * (E - a * c)
         F2 = 6.0 * a * c - 2.0 * E
         cdn = [F0, F1, F2, 2.0 * a]
-        return cls._from_cubic(R, G, a, a_ok, E - a, E + a, cdn, 1.0 - c, 1.0 + c, feasible)
+        return cls._from_cubic(R, G, a, E, a_ok, E - a, E + a, cdn, 1.0 - c, 1.0 + c, feasible)
 
     @classmethod
     def from_initial_state(
@@ -199,7 +200,7 @@ class Oscillation(eqx.Module):
         rmg, rpg = R * onemc - wp * s0, R * onepc + wp * s0
         cv1 = 2.0 * tw - 4.0 * a * onemc + 2.0 * R * rmg
         cw1 = 2.0 * tw + 4.0 * a * onepc + 2.0 * R * rpg
-        return cls._from_cubic(R, G, a, a_ok, kin - a * onemc, kin + a * onepc, cdn, onemc, onepc, feasible,
+        return cls._from_cubic(R, G, a, kin + a * u0, a_ok, kin - a * onemc, kin + a * onepc, cdn, onemc, onepc, feasible,
                                rmg, rpg, cv1, cw1)
 
     @classmethod
@@ -216,8 +217,8 @@ class Oscillation(eqx.Module):
         a_ok = ~(a >= 0)  # NaN stays NaN (propagates), never the a ≥ 0 placeholder
         a = jnp.where(a_ok, a, -1.0)
         sh, ch = sincos(0.5 * al)
-        amp, v2, w1, d10 = roots_from_alpha_max(sh, ch, R, G, a)
-        return cls._assemble(R, G, a, a_ok, amp, v2, w1, d10, w1 - d10, jnp.ones_like(a_ok))
+        amp, v2, w1, d10, Ep = roots_from_alpha_max(sh, ch, R, G, a)
+        return cls._assemble(R, G, a, Ep + a, a_ok, amp, v2, w1, d10, w1 - d10, jnp.ones_like(a_ok))
 
     # ------------------------------------------------------------------- properties
     @property

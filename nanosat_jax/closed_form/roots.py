@@ -219,8 +219,8 @@ def libration_roots(
 
 def roots_from_alpha_max(
     sh: Float[ArrayLike, "..."], ch: Float[ArrayLike, "..."], R: Float[ArrayLike, "..."], G: Float[ArrayLike, "..."], a: Float[ArrayLike, "..."]
-) -> tuple[Float[Array, "..."], Float[Array, "..."], Float[Array, "..."], Float[Array, "..."]]:
-    """(A, v2, w1, d10) of the libration with α_max given by sh, ch = sin, cos(α_max/2), R, G, a fixed.
+) -> tuple[Float[Array, "..."], Float[Array, "..."], Float[Array, "..."], Float[Array, "..."], Float[Array, "..."]]:
+    """(A, v2, w1, d10, E − a) of the libration with α_max given by sh, ch = sin, cos(α_max/2), R, G, a fixed.
 
     E = a x1 + (R² + G² − 2RG x1)/(2 sin²α_max); f(u)/(u − x1) is an exact quadratic in
     d = u − x1, whose roots A and −(x1 − x0) are taken in the cancellation-free form. An α_max
@@ -247,4 +247,4 @@ def roots_from_alpha_max(
     cv = [-((R - G) ** 2), 4.0 * Ep - 2.0 * RG, 4.0 * a - 2.0 * Ep, -2.0 * a]
     v2 = jnp.clip(v1 - amp, 0.0, v1)
     v2 = jnp.clip(_newton_polish(cv, v2), 0.0, v1)
-    return amp, v2, w1, d10
+    return amp, v2, w1, d10, Ep
