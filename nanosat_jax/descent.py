@@ -343,6 +343,7 @@ def track(
     ``return_converged``: also return the converged flags of `alpha_max_path`, and'ed with
     ``osc0.converged`` (its roots).
     """
+    _check_ballistic(coupling, ballistic)  # before the action is computed
     a = jnp.asarray(a, jnp.float64)
     if a.ndim == 1:  # one a per step, shared by every sample
         a = a.reshape(a.shape + (1,) * jnp.ndim(osc0.R))

@@ -301,9 +301,13 @@ def _flow_record(flow: aero.FlowModel) -> dict:
     return {"surface": surface_record, "shadowing": shadow_record}
 
 
-def _write_atomic(path: Path, text: str, overwrite: bool) -> None:
+def _refuse_existing(path: Path, overwrite: bool) -> None:
     if path.exists() and not overwrite:
         raise FileExistsError(f"path: {str(path)!r} exists; pass overwrite=True to replace it")
+
+
+def _write_atomic(path: Path, text: str, overwrite: bool) -> None:
+    _refuse_existing(path, overwrite)  # again: the file may have appeared while the table was computed
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
     try:
         with os.fdopen(fd, "w", encoding="utf-8", newline="") as f:
@@ -342,6 +346,7 @@ def export_coefficients(
         raise ValueError(f"path: the suffix must be .csv or .json, got {path.suffix!r}")
     if not path.parent.is_dir():
         raise ValueError(f"path: no directory {str(path.parent)!r}")
+    _refuse_existing(path, overwrite)  # before the table is computed
     grids = []
     for field, value in (("alpha_deg", alpha_deg), ("phi_deg", phi_deg)):
         grid = np.atleast_1d(np.asarray(value, dtype=float))

@@ -229,15 +229,15 @@ INITIAL_STATES = {
 
 
 @pytest.fixture(scope="module")
-def jitted_action_jacobian():
-    """dJ/d(α0, α̇0, ω⊥0, R, a) of every `INITIAL_STATES` entry, jitted (one program)."""
-    osc_J = lambda s: Oscillation.from_initial_state(*s).action()  # noqa: E731
+def action_jacobians():
+    """dJ/d(α0, α̇0, ω⊥0, R, a) of every `INITIAL_STATES` entry: name → (eager, jitted)."""
+    jac = jax.vmap(jax.jacfwd(lambda s: Oscillation.from_initial_state(*s).action()))
     states = np.array(list(INITIAL_STATES.values()))
-    return dict(zip(INITIAL_STATES, np.asarray(jax.jit(jax.vmap(jax.jacfwd(osc_J)))(states))))
+    return dict(zip(INITIAL_STATES, zip(np.asarray(jac(states)), np.asarray(jax.jit(jac)(states)))))
 
 
 @pytest.mark.parametrize("name", list(INITIAL_STATES))
-def test_action_derivative_from_the_initial_state_against_mpmath(name, jitted_action_jacobian):
+def test_action_derivative_from_the_initial_state_against_mpmath(name, action_jacobians):
     """The forward derivative of J (closed form, through the roots of `Oscillation.from_initial_state`),
     eager and jitted, against central differences of the mpmath quadrature of eq. 7 from
     (α0, α̇0, ω⊥0, R, a). Over the top (1 + x1 = 0, G = −R) J has a kink in R and ω⊥0; the central
@@ -247,10 +247,7 @@ def test_action_derivative_from_the_initial_state_against_mpmath(name, jitted_ac
     import mpmath as mp
 
     state = INITIAL_STATES[name]
-    osc_J = lambda *s: Oscillation.from_initial_state(*s).action()  # noqa: E731
-    x64 = [jnp.float64(v) for v in state]
-    eager = [float(jax.jvp(osc_J, x64, [jnp.float64(i == k) for i in range(5)])[1]) for k in range(5)]
-    jitted = jitted_action_jacobian[name]
+    eager, jitted = action_jacobians[name]
     over = name == "over the top with G=-R"
 
     def J(al, ad, wp, R, a):

@@ -1,6 +1,7 @@
 """CAD meshes as panel bodies (nanosat_jax.mesh): against primitives, closed forms and hand geometry."""
 
 import json
+import logging
 from pathlib import Path
 
 import jax
@@ -347,7 +348,7 @@ def test_shipped_files_and_stl_obj_round_trip(tmp_path):
         assert _max_diff(aero.coefficients(mesh.from_file(tmp_path / name, **kwargs), ALPHA, PHI, DIFFUSE), expected) < 1e-14
 
 
-def test_export_csv_json_round_trip_and_overwrite(tmp_path):
+def test_export_csv_json_round_trip_and_overwrite(tmp_path, caplog):
     """Both tables reload (numpy.loadtxt, json) to the coefficients on the grid; the header
     records S, l and the flow; an existing file is refused and left as it was."""
     geo = mesh.from_file(EXAMPLES / "finned_block.stl", units="mm", mass=1.0)
@@ -371,11 +372,14 @@ def test_export_csv_json_round_trip_and_overwrite(tmp_path):
         assert header["reference_area_m2"] == float(geo.ref_area) and header["flow"] == data["flow"]
         np.testing.assert_array_equal(np.column_stack([columns[c] for c in mesh.COLUMNS]), expected)
 
-    # A new table at other angles (the same grid size: the coefficients are computed, in one
-    # compiled shape, before the file is checked) is refused, then replaces the old one.
+    # A new table is refused before anything is computed (a grid of another size compiles
+    # nothing), then, at other angles of the same grid size, replaces the old one.
     before = csv_path.read_bytes()
-    with pytest.raises(FileExistsError, match="overwrite=True"):
-        mesh.export_coefficients(geo, csv_path, alpha_deg=alpha_deg + 10.0, phi_deg=phi_deg, flow=flow)
+    with jax.log_compiles(True), caplog.at_level(logging.WARNING, logger="jax"):
+        caplog.clear()
+        with pytest.raises(FileExistsError, match="overwrite=True"):
+            mesh.export_coefficients(geo, csv_path, alpha_deg=np.linspace(0.0, 170.0, 7), phi_deg=phi_deg, flow=flow)
+    assert [r for r in caplog.records if "Finished XLA compilation" in r.getMessage()] == []
     assert csv_path.read_bytes() == before
     mesh.export_coefficients(geo, csv_path, alpha_deg=alpha_deg + 10.0, phi_deg=phi_deg, flow=flow, overwrite=True)
     replaced = np.loadtxt(csv_path, delimiter=",", ndmin=2)

@@ -143,15 +143,16 @@ def _at_energy(osc: "Oscillation", pi, d) -> Array:
 
     dE is the tangent of the oscillation's own E (from the state, not from its roots). In partial fractions
     K⟨g_G⟩ = (P₋ − P₊)/2 and K⟨g_R⟩ = −(P₋ + P₊)/2 with P₋ = (R − G) K⟨1/(1 − u)⟩ = (t₁ + (R − G)K)/(1 − x1)
-    (t₁ of `_partials`) and P₊ = (R + G) K⟨1/(1 + u)⟩ = (R + G) Π(n2)/(1 + x2); near 1 + x1 = 0,
-    where Π(n2) diverges as λ^(-1/2) and R + G vanishes as λ^(1/2), P₊ = sgn(R + G) √(2|a| |1 + x0|) √λ Π(n2)
-    from (R + G)² = 2|a| (1 + x1)(1 + x2)|1 + x0| (f(−1) = −(R + G)²). Over the top (G = −R) and
+    (t₁ of `_partials`) and P₊ = (R + G) K⟨1/(1 + u)⟩ = (R + G) Π(n2)/(1 + x2), in which Π(n2)
+    diverges as λ^(-1/2) where R + G vanishes as λ^(1/2) (λ = (1 + x1)/(1 + x2) → 0): taken as
+    P₊ = sgn(R + G) √(2|a| |1 + x0|) √λ Π(n2), from (R + G)² = 2|a| (1 + x1)(1 + x2)|1 + x0|
+    (f(−1) = −(R + G)²), finite at λ = 0. Used only where 1 + x1 < A (λ < ½). Over the top (G = −R) and
     where G + R is within rounding of 0, P₊ is dropped: the kink's slope at its mean, as in
     `action_partials` at G = R. ⟨u⟩ = x1 + A⟨y⟩.
     """
     A, v2, w1, w0, rf, absa = osc.amp, osc.v2, osc.w1, osc.w0, osc.rf, -osc.a
     v1, w2 = A + v2, A + w1
-    _, lam_pi2, _, lam_rj = pi
+    lam_rj = pi[3]
     rmg, rpg = osc.R - osc.G, osc.R + osc.G
     p_minus = safe_div(_t1(osc, pi) + rmg * rf, v1)
     lam = safe_div(w1, w2)
@@ -159,9 +160,7 @@ def _at_energy(osc: "Oscillation", pi, d) -> Array:
     n2 = -safe_div(A, w2)
     # √λ Π(n2) = √λ K − (n2/3) √λ R_J(0, m1, 1, λ); √λ R_J → (3π/2)/√m1 as λ → 0.
     sq_rj = jnp.where(lam > 0, safe_div(lam_rj, sq), safe_div(1.5 * jnp.pi, safe_sqrt(osc.m1)))
-    near = w1 < A
-    p_plus = jnp.where(near, jnp.sign(rpg) * safe_sqrt(2.0 * absa * -w0) * (sq * rf - (n2 / 3.0) * sq_rj),
-                       rpg * safe_div(lam_pi2, w1))
+    p_plus = jnp.sign(rpg) * safe_sqrt(2.0 * absa * -w0) * (sq * rf - (n2 / 3.0) * sq_rj)
     # On the kink to rounding (G carries an error of a few ulp of R, G: its sign is noise there,
     # and eager and jitted G + R differ) and over the top: the mean of the one-sided slopes.
     on_kink = jnp.abs(rpg) <= _KINK_ULPS * _EPS * (jnp.abs(osc.R) + jnp.abs(osc.G))
