@@ -168,10 +168,11 @@ def test_swings_starting_at_the_separatrix_follow_the_action():
     assert np.all(np.diff(ode, axis=0) < 0)
     drag = _few_drag_paths(al0, np.zeros(6), np.zeros(6), 1)
     assert np.all(np.isfinite(drag)) and np.all(np.diff(drag, axis=0) < 0)
-    # Forty such swings in one batch: every one is solved on J (the solve gathers them in subsets of
-    # max(64, n/8) rows, as many trips as needed; here one).
-    al0 = np.pi - np.geomspace(1e-3, 1e-8, 40)
-    ode, solve, *_ = _few_article_paths(al0, np.zeros(40), np.zeros(40))
+    # 150 such swings in one batch: every one is solved on J, in gathered subsets of max(64, n/8)
+    # rows, as many trips as needed (here three of 64 on the 512 rows): a sample's path is the
+    # constant-action solve's, whichever subset and trip it fell in.
+    al0 = np.pi - np.geomspace(1e-3, 1e-8, 150)
+    ode, solve, *_ = _few_article_paths(al0, np.zeros(150), np.zeros(150))
     np.testing.assert_allclose(ode, solve, rtol=1e-8, atol=0)
 
 
