@@ -228,16 +228,32 @@ INITIAL_STATES = {
 }
 
 
+def _on_g_equal_r(al, ad, R, a, dG):
+    """(α0, α̇0, ω⊥0, R, a) with G = R cos α0 + ω⊥0 sin α0 = R − dG."""
+    return (al, ad, (R - dG - R * np.cos(al)) / np.sin(al), R, a)
+
+
+# Librations whose α_min nears 0 (1 − cos α_min ≈ (R − G)²/…): the roots' derivatives there.
+NEAR_G_EQUAL_R = {f"G=R-{d:g}": _on_g_equal_r(0.8, 0.3, 0.4, -1.0, d) for d in (1e-5, 1e-8, 1e-11)}
+
+
+def _outputs(s):
+    o = Oscillation.from_initial_state(*s)
+    return jnp.stack([o.action(), o.alpha_max, o.period])
+
+
 @pytest.fixture(scope="module")
-def action_jacobians():
-    """dJ/d(α0, α̇0, ω⊥0, R, a) of every `INITIAL_STATES` entry: name → (eager, jitted)."""
-    jac = jax.vmap(jax.jacfwd(lambda s: Oscillation.from_initial_state(*s).action()))
-    states = np.array(list(INITIAL_STATES.values()))
-    return dict(zip(INITIAL_STATES, zip(np.asarray(jac(states)), np.asarray(jax.jit(jac)(states)))))
+def jacobians():
+    """d(J, α_max, T)/d(α0, α̇0, ω⊥0, R, a) of every `INITIAL_STATES` and `NEAR_G_EQUAL_R` entry:
+    name → (eager, jitted), each (3, 5)."""
+    named = {**INITIAL_STATES, **NEAR_G_EQUAL_R}
+    jac = jax.vmap(jax.jacfwd(_outputs))
+    states = np.array(list(named.values()))
+    return dict(zip(named, zip(np.asarray(jac(states)), np.asarray(jax.jit(jac)(states)))))
 
 
 @pytest.mark.parametrize("name", list(INITIAL_STATES))
-def test_action_derivative_from_the_initial_state_against_mpmath(name, action_jacobians):
+def test_action_derivative_from_the_initial_state_against_mpmath(name, jacobians):
     """The forward derivative of J (closed form, through the roots of `Oscillation.from_initial_state`),
     eager and jitted, against central differences of the mpmath quadrature of eq. 7 from
     (α0, α̇0, ω⊥0, R, a). Over the top (1 + x1 = 0, G = −R) J has a kink in R and ω⊥0; the central
@@ -247,7 +263,7 @@ def test_action_derivative_from_the_initial_state_against_mpmath(name, action_ja
     import mpmath as mp
 
     state = INITIAL_STATES[name]
-    eager, jitted = action_jacobians[name]
+    eager, jitted = (jac[0] for jac in jacobians[name])
     over = name == "over the top with G=-R"
 
     def J(al, ad, wp, R, a):
@@ -269,6 +285,31 @@ def test_action_derivative_from_the_initial_state_against_mpmath(name, action_ja
             fd = float(_mp_central(J, x, k, rel))
             for how, got in (("eager", eager[k]), ("jit", jitted[k])):
                 assert abs(got - fd) <= 1e-9 * abs(fd) + 1e-12, (how, k, got, fd)
+
+
+@pytest.mark.parametrize("name", list(NEAR_G_EQUAL_R))
+def test_root_derivatives_near_g_equal_r_against_mpmath(name, jacobians):
+    """dα_max and dT from the state, eager and jitted, against central differences of the cubic's
+    roots at 40 digits (mpmath), where 1 − cos α_min vanishes as (R − G)²: the amplitude's
+    derivative is taken with 1 − x2 in the expansion about u = 1 that resolves it (in the
+    expansion about u0 it lost ~ε/|R − G|, 6e-9 relative at R − G = 1e-8)."""
+    import mpmath as mp
+
+    def roots(al, ad, wp, R, a):
+        u0, s0 = mp.cos(al), mp.sin(al)
+        G = R * u0 + wp * s0
+        E = (ad**2 + wp**2 + R**2) / 2 + a * u0
+        x0, x1, x2 = sorted(mp.re(r) for r in polyroots([2 * a, -2 * E, 2 * R * G - 2 * a, 2 * E - R**2 - G**2],
+                                                           maxsteps=400, extraprec=400))
+        return mp.acos(x1), 2 * mp.ellipk((x2 - x1) / (x2 - x0)) / mp.sqrt(-a * (x2 - x0) / 2)
+
+    with mp.workdps(40):
+        x = [mp.mpf(float(v)) for v in NEAR_G_EQUAL_R[name]]
+        for i, what in ((0, "alpha_max"), (1, "period")):
+            fd = np.array([float(_mp_central(lambda *s: roots(*s)[i], x, k, 1e-18)) for k in range(5)])
+            for how, jac in zip(("eager", "jit"), jacobians[name]):
+                err = np.max(np.abs(jac[1 + i] - fd)) / np.max(np.abs(fd))
+                assert err <= 1e-13, (what, how, err)
 
 
 # ----------------------------------------------------------------------------- eq. 5, T, N_i

@@ -191,10 +191,13 @@ def libration_roots(
     v2 = onemc - d2
     w1 = onepc + d1
     pol = lambda cc, x, hi: jnp.clip(_newton_polish(cc, jnp.clip(_newton_polish(cc, x), 0.0, hi)), 0.0, hi)  # noqa: E731
-    v2 = jnp.where(v2 < d2, pol(cv, v2, onemc), v2)
+    near2 = v2 < d2
+    v2 = jnp.where(near2, pol(cv, v2, onemc), v2)
     w1 = jnp.where(pole1 | (w1 < -d1), pol(cw, w1, onepc), w1)
     d1 = jnp.where(pole1, w1 - onepc, d1)
-    amp = d2 - d1
+    # Where 1 − x2 was polished about u = 1, A is taken from it: the value agrees to rounding, and
+    # its derivative is that of the expansion which resolves x2 (about u0 it lost ~ε/|R − G|).
+    amp = jnp.where(near2, (onemc - v2) - d1, d2 - d1)
     # Third root: from the product of the roots in w, w0 w1 w2 = (R + G)²/(2a) (exact relative
     # precision, no iteration) — but where 1 + x1 vanishes (a root at u = −1: G = −R exactly, or
     # planar rotation over the top) w1 is only rounding noise, and the product would put w0 at
