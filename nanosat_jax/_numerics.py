@@ -23,6 +23,7 @@ import jax.numpy as jnp
 from jaxtyping import Array, ArrayLike, Bool, Float
 
 __all__ = [
+    "EPS",
     "NONE",
     "Root",
     "bisect",
@@ -39,8 +40,11 @@ __all__ = [
 NONE = 1e300
 """Marks a missing root or candidate (finite: inf arithmetic would give NaN in unused branches)."""
 
+EPS = float(jnp.finfo(jnp.float64).eps)
+"""Machine epsilon of float64, the unit of the package's rounding tolerances."""
+
 _SG = jax.lax.stop_gradient
-_ULPS = 8 * float(jnp.finfo(jnp.float64).eps)  # the slack of the bracket test, relative
+_ULPS = 8 * EPS  # the slack of the bracket test, relative
 
 
 def safe_div(num: ArrayLike, den: ArrayLike) -> Array:

@@ -16,7 +16,7 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array
 
-from .._numerics import safe_div, safe_sqrt
+from .._numerics import EPS, safe_div, safe_sqrt
 from ..elliptic import elliprj
 
 if TYPE_CHECKING:
@@ -25,7 +25,6 @@ if TYPE_CHECKING:
 __all__ = ["A_QUAD", "N_GAUSS", "action", "action_and_partials", "action_partials"]
 
 _SG = jax.lax.stop_gradient
-_EPS = float(np.finfo(np.float64).eps)
 _KINK_ULPS = 8.0
 """|G + R| within this many ulps of |G| + |R| is on the G = −R kink of J (the mean slope is taken)."""
 
@@ -163,7 +162,7 @@ def _at_energy(osc: "Oscillation", pi, d) -> Array:
     p_plus = jnp.sign(rpg) * safe_sqrt(2.0 * absa * -w0) * (sq * rf - (n2 / 3.0) * sq_rj)
     # On the kink to rounding (G carries an error of a few ulp of R, G: its sign is noise there,
     # and eager and jitted G + R differ) and over the top: the mean of the one-sided slopes.
-    on_kink = jnp.abs(rpg) <= _KINK_ULPS * _EPS * (jnp.abs(osc.R) + jnp.abs(osc.G))
+    on_kink = jnp.abs(rpg) <= _KINK_ULPS * EPS * (jnp.abs(osc.R) + jnp.abs(osc.G))
     p_plus = jnp.where(osc.stabilized & ~on_kink, p_plus, 0.0)
     dJ = (rf * d.E + 0.5 * p_minus * (d.G - d.R) - 0.5 * p_plus * (d.G + d.R)
           - (rf * osc.x1 + A * (rf - osc.rd / 3.0)) * d.a)

@@ -20,13 +20,12 @@ import jax
 import jax.numpy as jnp
 from jaxtyping import Array, ArrayLike, Bool, Float
 
-from .._numerics import NONE, bracketed_root, implicit_step, safe_div, safe_sqrt
+from .._numerics import EPS, NONE, bracketed_root, implicit_step, safe_div, safe_sqrt
 from .._xla_cpu import materialize, uncontracted
 
 __all__ = ["N_ROOT_ITER", "ROOT_RESIDUAL", "libration_roots", "roots_from_alpha_max"]
 
 _SG = jax.lax.stop_gradient
-_EPS = float(jnp.finfo(jnp.float64).eps)
 
 N_ROOT_ITER = 6
 """Trips of the Halley/bisection search for each root. From the best of the quadratic-model
@@ -53,7 +52,7 @@ def _is_root(c, x):
     p, _ = _horner(c, x)
     ax = jnp.abs(x)
     scale = ((jnp.abs(c[3]) * ax + jnp.abs(c[2])) * ax + jnp.abs(c[1])) * ax + jnp.abs(c[0])
-    return jnp.abs(p) <= ROOT_RESIDUAL * _EPS * scale
+    return jnp.abs(p) <= ROOT_RESIDUAL * EPS * scale
 
 
 def _newton_polish(c, x):
@@ -208,7 +207,7 @@ def libration_roots(
     w0 = jnp.minimum(safe_div(Em, a) - w1 + v2, 0.0)
     for _ in range(2):
         w0 = jnp.minimum(_newton_polish(cw, w0), 0.0)
-    prod = feasible & (w1 > 1e-150) & (w1 >= _EPS * jnp.abs(w0))
+    prod = feasible & (w1 > 1e-150) & (w1 >= EPS * jnp.abs(w0))
     w0p = safe_div(rpg**2, 2.0 * a * jnp.where(prod, w1 * w2, 1.0))
     w0 = jnp.where(prod, jnp.minimum(w0p, 0.0), w0)
     # Each searched root in the expansions it was computed in (d1, d2 about c; w1 in w; v2 in v),
