@@ -1,6 +1,9 @@
+import contextlib
+import logging
 import os
 import signal
 
+import jax
 import pytest
 from hypothesis import settings
 
@@ -35,6 +38,22 @@ LONGEST_FIRST = (
 def pytest_collection_modifyitems(items):
     rank = {name: i for i, name in enumerate(LONGEST_FIRST)}
     items.sort(key=lambda item: rank.get(item.path.name, len(rank)))  # stable: a file's own order is kept
+
+
+@pytest.fixture
+def compilations(caplog):
+    """``with compilations() as compiled:`` lists the XLA compilations made inside the block (JAX
+    logs a persistent-cache hit as one too, so a warm cache does not hide a new program)."""
+
+    @contextlib.contextmanager
+    def watch():
+        compiled = []
+        with jax.log_compiles(True), caplog.at_level(logging.WARNING, logger="jax"):
+            caplog.clear()
+            yield compiled
+        compiled.extend(r.getMessage() for r in caplog.records if "Finished XLA compilation" in r.getMessage())
+
+    return watch
 
 
 @pytest.fixture

@@ -1,6 +1,5 @@
 """Tests of nanosat_jax.closed_form against docs/physics.md values, quadrature and a rigid-body reference."""
 
-import logging
 import subprocess
 import sys
 import textwrap
@@ -793,7 +792,7 @@ def test_separation_outputs_on_a_mesh_of_two_cpu_devices():
     assert run.stdout.strip().splitlines()[-1] == "ok"
 
 
-def test_an_unjitted_second_call_compiles_nothing(caplog):
+def test_an_unjitted_second_call_compiles_nothing(compilations):
     """The closed form and the elliptic integrals called without jit, as at a prompt: the second
     call finds every loop and branch in JAX's caches (a loop body made afresh by each call is a new
     loop to trace and compile, ~0.05 s each, seven for one oscillation)."""
@@ -805,8 +804,6 @@ def test_an_unjitted_second_call_compiles_nothing(caplog):
                 elliptic.ellippi(0.3, 0.5))
 
     jax.block_until_ready(calls())
-    with jax.log_compiles(True), caplog.at_level(logging.WARNING, logger="jax"):
-        caplog.clear()
+    with compilations() as compiled:
         jax.block_until_ready(calls())
-    compiled = [r.getMessage() for r in caplog.records if "Finished XLA compilation" in r.getMessage()]
     assert compiled == []

@@ -155,18 +155,14 @@ def test_vmapped_batch_equals_single_solves():
             np.testing.assert_allclose(batch[1][i], single[1], rtol=tol)
 
 
-def test_new_float_values_compile_nothing(caplog):
+def test_new_float_values_compile_nothing(compilations):
     """Python floats for the state, the final time, the tolerances and the step are values, not
     parts of the program (eqx.filter_jit makes a Python float static): other values compile nothing."""
-    import logging
-
     for opts in (fixed(0.01), TIGHT):
         eq1(0.3, 0.2, 0.5, 0.1, 1.0, **opts)
-    with jax.log_compiles(True), caplog.at_level(logging.WARNING, logger="jax"):
-        caplog.clear()
+    with compilations() as compiled:
         out = [eq1(0.4, -0.1, 1.2, -0.3, 2.5, **fixed(0.02)), eq1(0.4, -0.1, 1.2, -0.3, 2.5, **adaptive(1e-11, 1e-13))]
         jax.block_until_ready(out)
-    compiled = [r.getMessage() for r in caplog.records if "Finished XLA compilation" in r.getMessage()]
     assert compiled == []
 
 

@@ -1,7 +1,6 @@
 """CAD meshes as panel bodies (nanosat_jax.mesh): against primitives, closed forms and hand geometry."""
 
 import json
-import logging
 from pathlib import Path
 
 import jax
@@ -348,7 +347,7 @@ def test_shipped_files_and_stl_obj_round_trip(tmp_path):
         assert _max_diff(aero.coefficients(mesh.from_file(tmp_path / name, **kwargs), ALPHA, PHI, DIFFUSE), expected) < 1e-14
 
 
-def test_export_csv_json_round_trip_and_overwrite(tmp_path, caplog):
+def test_export_csv_json_round_trip_and_overwrite(tmp_path, compilations):
     """Both tables reload (numpy.loadtxt, json) to the coefficients on the grid; the header
     records S, l and the flow; an existing file is refused and left as it was."""
     geo = mesh.from_file(EXAMPLES / "finned_block.stl", units="mm", mass=1.0)
@@ -375,11 +374,9 @@ def test_export_csv_json_round_trip_and_overwrite(tmp_path, caplog):
     # A new table is refused before anything is computed (a grid of another size compiles
     # nothing), then, at other angles of the same grid size, replaces the old one.
     before = csv_path.read_bytes()
-    with jax.log_compiles(True), caplog.at_level(logging.WARNING, logger="jax"):
-        caplog.clear()
-        with pytest.raises(FileExistsError, match="overwrite=True"):
-            mesh.export_coefficients(geo, csv_path, alpha_deg=np.linspace(0.0, 170.0, 7), phi_deg=phi_deg, flow=flow)
-    assert [r for r in caplog.records if "Finished XLA compilation" in r.getMessage()] == []
+    with compilations() as compiled, pytest.raises(FileExistsError, match="overwrite=True"):
+        mesh.export_coefficients(geo, csv_path, alpha_deg=np.linspace(0.0, 170.0, 7), phi_deg=phi_deg, flow=flow)
+    assert compiled == []
     assert csv_path.read_bytes() == before
     mesh.export_coefficients(geo, csv_path, alpha_deg=alpha_deg + 10.0, phi_deg=phi_deg, flow=flow, overwrite=True)
     replaced = np.loadtxt(csv_path, delimiter=",", ndmin=2)

@@ -34,16 +34,12 @@ def small_map():
     return validity.validity_map(SAT, jax.random.key(0), (380e3, 250e3), (0.05,), 48, model=model, progress=False)
 
 
-def test_a_second_map_compiles_nothing_and_repeats_the_first(small_map, caplog):
+def test_a_second_map_compiles_nothing_and_repeats_the_first(small_map, compilations):
     """Same key, same table; the closed form's and the full model's programs are the module's,
     so a second map (as a user's next call) compiles nothing."""
-    import logging
-
     model = full_model.FullModel(orbits=3.0, step=0.3)
-    with jax.log_compiles(True), caplog.at_level(logging.WARNING, logger="jax"):
-        caplog.clear()
+    with compilations() as compiled:
         again = validity.validity_map(SAT, jax.random.key(0), (380e3, 250e3), (0.05,), 48, model=model, progress=False)
-    compiled = [r.getMessage() for r in caplog.records if "Finished XLA compilation" in r.getMessage()]
     assert compiled == []
     assert again.table == small_map.table
 
