@@ -120,7 +120,7 @@ class ValidityMap:
 @eqx.filter_jit
 def _closed_form_alpha_max(satellite, states, H, atmosphere):
     # Module-level programs: every map (and every point of one) with the same shapes and model
-    # reuses them (a jit made inside `validity_map` compiled the full model again on each call).
+    # reuses them (a jit made inside `validity_map` would compile the full model on every call).
     from .monte_carlo import separation_outputs
 
     return separation_outputs(satellite, states, H, atmosphere)["alpha_max"]

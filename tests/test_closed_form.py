@@ -291,7 +291,7 @@ def test_root_derivatives_near_g_equal_r_against_mpmath(name, jacobians):
     """dα_max and dT from the state, eager and jitted, against central differences of the cubic's
     roots at 40 digits (mpmath), where 1 − cos α_min vanishes as (R − G)²: the amplitude's
     derivative is taken with 1 − x2 in the expansion about u = 1 that resolves it (in the
-    expansion about u0 it lost ~ε/|R − G|, 6e-9 relative at R − G = 1e-8)."""
+    expansion about u0 it would lose ~ε/|R − G|, 6e-9 relative at R − G = 1e-8)."""
     import mpmath as mp
 
     def roots(al, ad, wp, R, a):

@@ -195,7 +195,7 @@ def libration_roots(
     w1 = jnp.where(pole1 | (w1 < -d1), pol(cw, w1, onepc), w1)
     d1 = jnp.where(pole1, w1 - onepc, d1)
     # Where 1 − x2 was polished about u = 1, A is taken from it: the value agrees to rounding, and
-    # its derivative is that of the expansion which resolves x2 (about u0 it lost ~ε/|R − G|).
+    # its derivative is that of the expansion which resolves x2 (about u0 it loses ~ε/|R − G|).
     amp = jnp.where(near2, (onemc - v2) - d1, d2 - d1)
     # Third root: from the product of the roots in w, w0 w1 w2 = (R + G)²/(2a) (exact relative
     # precision, no iteration) — but where 1 + x1 vanishes (a root at u = −1: G = −R exactly, or
