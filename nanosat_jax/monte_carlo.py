@@ -614,24 +614,29 @@ class _SeparationStatistics(eqx.Module):
         }
 
 
+def _check_keep_names(where: str, keep, fn, args, sampler, key, host=()) -> None:
+    """Refuse names in ``keep`` that are not outputs of ``fn`` (or computed on the host: ``host``)
+    before any block is compiled: the names come from ``fn``'s abstract evaluation on one draw
+    (a trace), since they depend on the model and the sampler."""
+    if not keep:
+        return
+    names = set(eqx.filter_eval_shape(lambda k: fn(args[0], sampler.sample(k, 1), *args[1:]), key)) | set(host)
+    unknown = sorted(set(keep) - names)
+    if unknown:
+        raise ValueError(f"{where}: keep names {unknown}, which are not outputs of this study "
+                         f"(its outputs: {', '.join(sorted(names))})")
+
+
 class _Keep:
     """``on_block`` of a study: streams the block into ``stream(part)`` and returns the kept
-    outputs (all for ``keep=None``); an unknown name is refused at the first block."""
+    outputs (all for ``keep=None``; the names are checked by `_check_keep_names`)."""
 
-    def __init__(self, where, keep, stream):
-        self.where, self.keep, self.stream, self.checked = where, keep, stream, False
+    def __init__(self, keep, stream):
+        self.keep, self.stream = keep, stream
 
     def __call__(self, part, *reduced):
         part = self.stream(part, *reduced)
-        if self.keep is None:
-            return part
-        if not self.checked:
-            unknown = sorted(set(self.keep) - set(part))
-            if unknown:
-                raise ValueError(f"{self.where}: keep names {unknown}, which are not outputs of this study "
-                                 f"(its outputs: {', '.join(OUTPUT_NAMES)}, and those of the model asked for)")
-            self.checked = True
-        return {k: part[k] for k in self.keep}
+        return part if self.keep is None else {k: part[k] for k in self.keep}
 
 
 def _with_unit(summary: dict, unit: str) -> dict:
@@ -711,9 +716,10 @@ def separation_study(
         counts["unconverged"] += int(reduced["unconverged"])
         return part
 
+    _check_keep_names("separation_study", keep, fn, args, sampler, key)
     needed = None if keep is None else ("alpha_max", "beta_bar", "stabilized", "converged", *keep)
     samples = run_chunks(fn, args, sampler, key, n, progress, checkpoint_dir, worker=worker, max_samples=max_samples,
-                         on_block=_Keep("separation_study", keep, stream), outputs=needed,
+                         on_block=_Keep(keep, stream), outputs=needed,
                          min_batch=_min_batch(full), reduce=_SeparationStatistics(alpha.grid, beta.grid, limits), keep=keep,
                          sub_block=SEPARATION_BLOCK if full is None else None)
     if samples is None:
@@ -836,9 +842,10 @@ def descent_study(
         lifetime.add(part["lifetime"])
         return part
 
+    _check_keep_names("descent_study", keep, fn, args, run_sampler, key, host=("lifetime",))
     needed = None if keep is None else ("alpha_max", "beta_bar", "time", "converged", *keep)
     samples = run_chunks(fn, args, run_sampler, key, n, progress, checkpoint_dir, worker=worker, max_samples=max_samples,
-                         on_block=_Keep("descent_study", keep, stream), outputs=needed,
+                         on_block=_Keep(keep, stream), outputs=needed,
                          min_batch=_min_batch(full))
     if samples is None:
         return None

@@ -170,12 +170,21 @@ def test_descent_keep_nothing_streams_times_and_mean_beta_by_height(small_blocks
     np.testing.assert_allclose(streamed.summary["at_height"]["375km"]["alpha_max"]["mean"], a375.mean(), rtol=1e-12)
 
 
-def test_bad_keep_lists_and_the_sample_bound(small_blocks):
+def test_bad_keep_lists_and_the_sample_bound(small_blocks, compilations):
     key = jax.random.PRNGKey(7)
     with pytest.raises(ValueError, match="keep must be"):
         monte_carlo.separation_study(SAT, SMP, key, 10, progress=False, keep="alpha_max")
-    with pytest.raises(ValueError, match=r"keep names \['alpha_mx'\]"):
-        monte_carlo.separation_study(SAT, SMP, key, 10, progress=False, keep=("alpha_mx",))
+    # Unknown names are refused before a block is compiled; which names exist depends on the
+    # study (lifetime: descent only) and on the model (full_alpha_max: with a full model only).
+    kw = dict(H0=380e3, H_end=370e3, dH=5e3, report_heights=(370e3,), progress=False)
+    with compilations() as compiled:
+        with pytest.raises(ValueError, match=r"keep names \['alpha_mx'\]"):
+            monte_carlo.separation_study(SAT, SMP, key, 10, progress=False, keep=("alpha_max", "alpha_mx"))
+        with pytest.raises(ValueError, match=r"keep names \['lifetime'\]"):
+            monte_carlo.separation_study(SAT, SMP, key, 10, progress=False, keep=("lifetime",))
+        with pytest.raises(ValueError, match=r"keep names \['full_alpha_max'\]"):
+            monte_carlo.descent_study(SAT, SMP, key, 10, keep=("lifetime", "full_alpha_max"), **kw)
+    assert [c for c in compiled if "_evaluate_block" in c] == []
     with pytest.raises(ValueError, match="max_samples"):
         monte_carlo.separation_study(SAT, SMP, key, 20, progress=False, max_samples=10)
     # Nothing kept, nothing held: the bound on held samples does not apply.
