@@ -47,11 +47,11 @@ def main():
     result = {"samples": args.samples, "t1_s": t1, "a": a, **opts}
     for label, save in (("final", nj.SaveFinal()), ("extremes", nj.SaveExtremes(num=1024))):
         start = time.perf_counter()
-        out = nj.simulate_angle_of_attack(R, G, a, alpha0, alpha_dot0, t1, save, **opts)
+        out = nj.simulate_angle_of_attack(R, G, a, alpha0, alpha_dot0, t1, save=save, **opts)
         jax.block_until_ready(out)
         first = time.perf_counter() - start
         start = time.perf_counter()
-        out = nj.simulate_angle_of_attack(R, G, a, alpha0, alpha_dot0, t1, save, **opts)
+        out = nj.simulate_angle_of_attack(R, G, a, alpha0, alpha_dot0, t1, save=save, **opts)
         jax.block_until_ready(out)
         steady = time.perf_counter() - start
         result[label] = {"compile_s": first - steady, "steady_s": steady, "trajectories_per_s": args.samples / steady}

@@ -83,7 +83,7 @@ def motion_constants(sat, states):
 def brute_force(sat, atm, states, ts, rtol):
     """diffrax: α_max over the sampled window ``ts`` (rad), the height there (m), the wall time (s)."""
     R, G, alpha_dot0 = motion_constants(sat, states)
-    run = lambda: integrate.simulate_descent(sat, atm, R, G, states.alpha0, alpha_dot0, H0, float(ts[-1]), integrate.SaveSeries(ts),
+    run = lambda: integrate.simulate_descent(sat, atm, R, G, states.alpha0, alpha_dot0, H0, float(ts[-1]), save=integrate.SaveSeries(ts),
                                              rtol=rtol, atol=rtol * 1e-2, max_steps=50_000_000)  # fmt: skip
     timed(run)  # compile
     y, t = timed(run)

@@ -35,6 +35,7 @@ def _percentiles_deg(x) -> dict:
 
 
 def run(
+    *,
     n: int = 10_000,
     subsample: int = 200,
     sigma_deg: float = 0.2,
@@ -76,7 +77,7 @@ def run(
     t1 = float(full_model.horizon(H, orbits))
     eq1 = integrate.simulate_separation(
         satellite, states.omega, states.alpha0, states.phi0, H, t1, atmosphere,
-        integrate.SaveExtremes(num=8192), rtol=1e-9, atol=1e-11,
+        save=integrate.SaveExtremes(num=8192), rtol=1e-9, atol=1e-11,
     )  # fmt: skip
     timings["eq1_direct_s"] = time.perf_counter() - t
     t = time.perf_counter()

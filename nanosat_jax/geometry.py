@@ -291,6 +291,7 @@ def cubesat_length(units: int) -> float:
 
 def cubesat(
     units: int = 3,
+    *,
     deployed_units: float = 0.0,
     mass: ArrayLike = 2.0,
     deployed_mass: ArrayLike = 0.0,

@@ -173,6 +173,7 @@ def simulate_angle_of_attack(
     alpha0: Float[ArrayLike, "..."],
     alpha_dot0: Float[ArrayLike, "..."],
     t1: float,
+    *,
     save: SaveFinal | SaveSeries | SaveExtremes = SaveFinal(),
     rtol: float = 1e-10,
     atol: float = 1e-12,
@@ -240,6 +241,7 @@ def simulate_separation(
     H: float,
     t1: float,
     atmosphere: Atmosphere | None = None,
+    *,
     save: SaveFinal | SaveSeries | SaveExtremes = SaveExtremes(),
     **solver_options,
 ):
@@ -251,7 +253,7 @@ def simulate_separation(
     _guard("simulate_separation", (omega, alpha0, phi0, satellite))
     R, G, a, _ = motion_constants(omega, alpha0, phi0, satellite, H, atmosphere)
     alpha_dot0, _ = initial_rates(omega, phi0)
-    return simulate_angle_of_attack(R, G, a, alpha0, alpha_dot0, t1, save, **solver_options)
+    return simulate_angle_of_attack(R, G, a, alpha0, alpha_dot0, t1, save=save, **solver_options)
 
 
 def simulate_rigid_body(
@@ -260,6 +262,7 @@ def simulate_rigid_body(
     e_V0: Float[ArrayLike, "... 3"],
     e_R0: Float[ArrayLike, "... 3"],
     t1: float,
+    *,
     save: SaveFinal | SaveSeries | SaveExtremes = SaveFinal(),
     rtol: float = 1e-10,
     atol: float = 1e-12,
@@ -317,6 +320,7 @@ def simulate_descent(
     alpha_dot0: Float[ArrayLike, "..."],
     H0: Float[ArrayLike, "..."],
     t1: float,
+    *,
     save: SaveFinal | SaveSeries | SaveExtremes = SaveFinal(),
     rtol: float = 1e-10,
     atol: float = 1e-12,

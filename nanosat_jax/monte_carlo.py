@@ -321,11 +321,11 @@ def run_chunks(
     sampler: SeparationSampler | WithActivity,
     key: PRNGKeyArray,
     n: int,
+    *,
     progress: bool = True,
     checkpoint_dir: str | Path | None = None,
     shard: bool = True,
     worker: tuple[int, int] | None = None,
-    *,
     max_samples: int | None = MAX_SAMPLES,
     stamp: dict | None = None,
     discard_checkpoints: bool = False,
@@ -718,8 +718,8 @@ def separation_study(
 
     _check_keep_names("separation_study", keep, fn, args, sampler, key)
     needed = None if keep is None else ("alpha_max", "beta_bar", "stabilized", "converged", *keep)
-    samples = run_chunks(fn, args, sampler, key, n, progress, checkpoint_dir, worker=worker, max_samples=max_samples,
-                         on_block=_Keep(keep, stream), outputs=needed,
+    samples = run_chunks(fn, args, sampler, key, n, progress=progress, checkpoint_dir=checkpoint_dir,
+                         worker=worker, max_samples=max_samples, on_block=_Keep(keep, stream), outputs=needed,
                          min_batch=_min_batch(full), reduce=_SeparationStatistics(alpha.grid, beta.grid, limits), keep=keep,
                          sub_block=SEPARATION_BLOCK if full is None else None)
     if samples is None:
@@ -844,7 +844,8 @@ def descent_study(
 
     _check_keep_names("descent_study", keep, fn, args, run_sampler, key, host=("lifetime",))
     needed = None if keep is None else ("alpha_max", "beta_bar", "time", "converged", *keep)
-    samples = run_chunks(fn, args, run_sampler, key, n, progress, checkpoint_dir, worker=worker, max_samples=max_samples,
+    samples = run_chunks(fn, args, run_sampler, key, n, progress=progress, checkpoint_dir=checkpoint_dir,
+                         worker=worker, max_samples=max_samples,
                          on_block=_Keep(keep, stream), outputs=needed,
                          min_batch=_min_batch(full))
     if samples is None:

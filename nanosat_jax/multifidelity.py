@@ -377,7 +377,7 @@ def _timed(fn, batches) -> tuple[list, dict]:
 
 
 def evaluate_full(satellite: Satellite, states: SeparationStates, H: Float[ArrayLike, ""], atmosphere: Atmosphere, model: FullModel = FullModel(),
-                  ballistic: BallisticModel | None = None, chunk: int = 256) -> tuple[dict[str, np.ndarray], dict]:
+                  *, ballistic: BallisticModel | None = None, chunk: int = 256) -> tuple[dict[str, np.ndarray], dict]:
     """The full model on ``states`` in chunks of ``chunk`` samples (the last padded): per-sample
     ``alpha_max``, ``alpha_min`` (rad), ``beta_bar`` (m²/kg), ``steps``, and the timing
     {compile_s, run_s, samples_evaluated, s_per_sample} (wall clock, s)."""
@@ -496,7 +496,7 @@ def separation_estimates(
                                     {"H": H})
     closed, t_closed, blocks = evaluate_closed(satellite, sampler, key, N, H, atmosphere, ballistic)
     first = jax.tree.map(lambda *x: jnp.concatenate(x)[:n], *blocks[: math.ceil(n / blocks[0].alpha0.shape[0])])
-    full, t_full = evaluate_full(satellite, first, H, atmosphere, model, ballistic, chunk)
+    full, t_full = evaluate_full(satellite, first, H, atmosphere, model, ballistic=ballistic, chunk=chunk)
     return SeparationEstimates(
         probability={a: probability_estimate(full["alpha_max"], closed["alpha_max"], a, weight) for a in stars},
         beta_bar=mean(full["beta_bar"], closed["beta_bar"], weight),

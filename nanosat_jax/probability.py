@@ -325,8 +325,9 @@ class DescentThreshold(NamedTuple):
     converged: Bool[Array, " n"]
 
 
-def descent_threshold(satellite: Satellite, draws: RateNoise, rates: RateLaw, alpha_star: Scalar, H: Scalar, H_star: Scalar, atmosphere: Atmosphere, coupling: str = "drag",
-                      n_heights: int = DESCENT_HEIGHTS, n_iter: int = DESCENT_ROOT_TRIPS) -> DescentThreshold:
+def descent_threshold(satellite: Satellite, draws: RateNoise, rates: RateLaw, alpha_star: Scalar, H: Scalar, H_star: Scalar, atmosphere: Atmosphere, *,
+                      coupling: str = "drag", n_heights: int = DESCENT_HEIGHTS,
+                      n_iter: int = DESCENT_ROOT_TRIPS) -> DescentThreshold:
     """Per draw the threshold ω_t* (rad/s) with α_max(H*; ω_t*) = α*, and the draw's data
     (`DescentThreshold`). See `descent_probability_samples`.
     """
@@ -383,7 +384,7 @@ def descent_threshold(satellite: Satellite, draws: RateNoise, rates: RateLaw, al
 
 
 def descent_probability_samples(satellite: Satellite, draws: RateNoise, rates: RateLaw, alpha_star: Scalar, H: Scalar, H_star: Scalar, atmosphere: Atmosphere,
-                                coupling: str = "drag", n_heights: int = DESCENT_HEIGHTS,
+                                *, coupling: str = "drag", n_heights: int = DESCENT_HEIGHTS,
                                 n_iter: int = DESCENT_ROOT_TRIPS) -> Float[Array, " n"]:
     """Per-draw conditional probabilities P(α_max(H*) ≤ α* | θ, ωx, α0, φ0) after the descent
     from the separation altitude H (m) to H_star (m).
@@ -405,7 +406,8 @@ def descent_probability_samples(satellite: Satellite, draws: RateNoise, rates: R
 
 def _descent_probability(satellite, draws, rates, alpha_star, H, H_star, atmosphere, coupling, n_heights, n_iter):
     """(`descent_probability_samples`, the threshold's ``converged`` flags), per draw."""
-    th = descent_threshold(satellite, draws, rates, alpha_star, H, H_star, atmosphere, coupling, n_heights, n_iter)
+    th = descent_threshold(satellite, draws, rates, alpha_star, H, H_star, atmosphere, coupling=coupling,
+                           n_heights=n_heights, n_iter=n_iter)
     return jnp.where(th.regular, th.cdf(jnp.maximum(th.w_star, 0.0)), th.p_sep), th.converged
 
 
@@ -501,8 +503,8 @@ def oscillations(satellite: Satellite, draws: RateNoise, rates: RateLaw, H: Scal
     return _initial_oscillations(satellite, draws, rates, satellite.restoring_coefficient(H, atmosphere))
 
 
-def descent_oscillations(satellite: Satellite, draws: RateNoise, rates: RateLaw, H: Scalar, H_star: Scalar, atmosphere: Atmosphere, coupling: str = "drag",
-                         n_heights: int = DESCENT_HEIGHTS, *,
+def descent_oscillations(satellite: Satellite, draws: RateNoise, rates: RateLaw, H: Scalar, H_star: Scalar, atmosphere: Atmosphere, *,
+                         coupling: str = "drag", n_heights: int = DESCENT_HEIGHTS,
                          return_converged: bool = False) -> Oscillation | tuple[Oscillation, Bool[Array, " n"]]:
     """The oscillation of every draw at H_star (m) after the adiabatic descent from the separation
     altitude H (m): `descent.track` evaluated at its last height only.
@@ -550,7 +552,11 @@ def _oscillations_and_flags(satellite, draws, rates, H, H_star, atmosphere, coup
     if H_star is None:
         osc = oscillations(satellite, draws, rates, H, atmosphere)
         return osc, jnp.ones(osc.alpha_max.shape, bool)
-    path = lambda *args: descent_oscillations(*args, return_converged=True)  # noqa: E731
+
+    def path(satellite, draws, rates, H, H_star, atmosphere, coupling, n_heights):
+        return descent_oscillations(satellite, draws, rates, H, H_star, atmosphere, coupling=coupling,
+                                    n_heights=n_heights, return_converged=True)
+
     return _per_draw(path, satellite, draws, rates, H, H_star, atmosphere, coupling, n_heights)
 
 
@@ -646,7 +652,7 @@ def kernel_quantile(alpha_max: Float[ArrayLike, " n"], p: Scalar, stabilized: Ar
 
 
 def plain_monte_carlo(satellite: Satellite, sampler: SeparationSampler, key: PRNGKeyArray, n: int, alpha_star: Scalar, H: Scalar, atmosphere: Atmosphere,
-                      block: int = 50_000, H_star: Scalar | None = None, coupling: str = "drag", dH: float = 2e3) -> dict:
+                      *, block: int = 50_000, H_star: Scalar | None = None, coupling: str = "drag", dH: float = 2e3) -> dict:
     """Independent plain Monte Carlo (indicator counts), in blocks: P̂(α_max ≤ α*), its standard
     error, E[β̄] and its standard error, from n fresh samples of ``sampler`` (no conditioning).
 

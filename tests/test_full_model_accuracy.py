@@ -43,7 +43,7 @@ def case():
     beta = lambda e_Vx: sum(c * e_Vx**k for k, c in enumerate(coeffs))  # noqa: E731
 
     ts = np.linspace(0.0, T1, GRID)
-    _, v, _ = integrate.simulate_rigid_body(model, *y0, T1, integrate.SaveSeries(jnp.asarray(ts)), rtol=1e-12, atol=1e-14)
+    _, v, _ = integrate.simulate_rigid_body(model, *y0, T1, save=integrate.SaveSeries(jnp.asarray(ts)), rtol=1e-12, atol=1e-14)
     c = np.asarray(v[..., 0])  # (4, GRID)
 
     def refined(row, k):

@@ -59,14 +59,14 @@ def series(t1, n=SERIES):
 
 def eq1(R, G, alpha0, alpha_dot0, t1, save=FINAL, **options):
     """`integrate.simulate_angle_of_attack` at a = A."""
-    return integrate.simulate_angle_of_attack(R, G, A, alpha0, alpha_dot0, t1, save, **options)
+    return integrate.simulate_angle_of_attack(R, G, A, alpha0, alpha_dot0, t1, save=save, **options)
 
 
 def rigid(omega, alpha0, phi0, iota, t1, save, **options):
     """`integrate.simulate_rigid_body` from (ω, α0, φ0) at a = A and ι = iota."""
     model = rigid_body.RigidBodyModel(A, iota)
     y0 = rigid_body.initial_state(np.asarray(omega, np.float64), alpha0, phi0)
-    return model, integrate.simulate_rigid_body(model, *y0, t1, save, **options)
+    return model, integrate.simulate_rigid_body(model, *y0, t1, save=save, **options)
 
 
 def measured_period(ts, alpha):

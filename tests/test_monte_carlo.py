@@ -79,15 +79,15 @@ def test_separation_alpha_max_and_beta_bar_match_direct_integration():
     closed = monte_carlo.separation_study(SAT, smp, jax.random.PRNGKey(3), 12, progress=False).samples
     T = float(np.max(closed["period"]))
     ts = jnp.linspace(0.0, T, 4001)
-    series = integrate.simulate_separation(SAT, states.omega, states.alpha0, states.phi0, 380e3, T, ATM, integrate.SaveSeries(ts), rtol=1e-11, atol=1e-13)
+    series = integrate.simulate_separation(SAT, states.omega, states.alpha0, states.phi0, 380e3, T, ATM, save=integrate.SaveSeries(ts), rtol=1e-11, atol=1e-13)
     alpha = np.abs(np.asarray(series[0]))
-    integrated = nj.integrate.simulate_separation(SAT, states.omega, states.alpha0, states.phi0, 380e3, T, ATM, integrate.SaveExtremes(num=4096), rtol=1e-11, atol=1e-13)
+    integrated = nj.integrate.simulate_separation(SAT, states.omega, states.alpha0, states.phi0, 380e3, T, ATM, save=integrate.SaveExtremes(num=4096), rtol=1e-11, atol=1e-13)
     np.testing.assert_allclose(closed["alpha_max"], integrated.alpha_max, atol=1e-7)
     # β̄ as the time average of β(α(t)) over one own period of each sample (trapezoid on a fine grid).
     for i in range(12):
         Ti = float(closed["period"][i])
         t = np.linspace(0.0, Ti, 20001)
-        y = integrate.simulate_separation(SAT, states.omega[i], states.alpha0[i], states.phi0[i], 380e3, Ti, ATM, integrate.SaveSeries(jnp.asarray(t)), rtol=1e-11, atol=1e-13)
+        y = integrate.simulate_separation(SAT, states.omega[i], states.alpha0[i], states.phi0[i], 380e3, Ti, ATM, save=integrate.SaveSeries(jnp.asarray(t)), rtol=1e-11, atol=1e-13)
         beta_t = np.asarray(SAT.ballistic_coefficient(y[0]))
         np.testing.assert_allclose(closed["beta_bar"][i], np.trapezoid(beta_t, t) / Ti, rtol=1e-6)
     assert np.ptp(alpha) > 0.1
@@ -222,7 +222,7 @@ def test_averaged_descent_matches_direct_integration_of_eqs_1_and_2():
     G = R * jnp.cos(states.alpha0) + omega_perp0 * jnp.sin(states.alpha0)
     t1 = float(np.max(avg["time"][:, -1]))
     ts = jnp.linspace(0.0, t1, 40_001)
-    y = integrate.simulate_descent(SAT, ATM, R, G, states.alpha0, alpha_dot0, 250e3, t1, integrate.SaveSeries(ts), rtol=1e-10, atol=1e-12, max_steps=2_000_000)
+    y = integrate.simulate_descent(SAT, ATM, R, G, states.alpha0, alpha_dot0, 250e3, t1, save=integrate.SaveSeries(ts), rtol=1e-10, atol=1e-12, max_steps=2_000_000)
     ts = np.asarray(ts)
     for i in range(4):
         alpha, H = np.abs(np.asarray(y[0][i])), np.asarray(y[2][i])

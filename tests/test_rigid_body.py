@@ -26,7 +26,7 @@ def test_gravity_gradient_pitch_libration_frequency():
     model = rigid_body.RigidBodyModel(0.0, iota, n, gravity_gradient=True)
     expected = 2 * np.pi / (n * np.sqrt(3 * (1 - iota)))
     ts = np.linspace(0.0, 3 * expected, 3001)
-    y = integrate.simulate_rigid_body(model, jnp.asarray(omega), jnp.asarray(e_V), jnp.asarray(e_R), ts[-1], integrate.SaveSeries(ts), rtol=1e-12, atol=1e-15)
+    y = integrate.simulate_rigid_body(model, jnp.asarray(omega), jnp.asarray(e_V), jnp.asarray(e_R), ts[-1], save=integrate.SaveSeries(ts), rtol=1e-12, atol=1e-15)
     e_R_t = np.asarray(y[2])  # test-side arithmetic in numpy
     pitch = np.arctan2(e_R_t[:, 2], e_R_t[:, 0])
     assert np.max(np.abs(pitch)) < 1.01 * theta0  # bounded libration: the vertical is stable
@@ -36,11 +36,11 @@ def test_gravity_gradient_pitch_libration_frequency():
     # Without gravity gradient the co-rotating body spins freely about its principal y axis, in
     # step with the orbital frame: the pitch stays θ0 (the libration above is the torque's doing).
     free = rigid_body.RigidBodyModel(0.0, iota, n, gravity_gradient=False)
-    y = integrate.simulate_rigid_body(free, jnp.asarray(omega), jnp.asarray(e_V), jnp.asarray(e_R), ts[-1], integrate.SaveSeries(ts), rtol=1e-12, atol=1e-15)
+    y = integrate.simulate_rigid_body(free, jnp.asarray(omega), jnp.asarray(e_V), jnp.asarray(e_R), ts[-1], save=integrate.SaveSeries(ts), rtol=1e-12, atol=1e-15)
     e_R_t = np.asarray(y[2])
     assert np.max(np.abs(np.arctan2(e_R_t[:, 2], e_R_t[:, 0]))) < 1.0000001 * theta0
     assert np.min(np.abs(np.arctan2(e_R_t[:, 2], e_R_t[:, 0]))) > 0.9999999 * theta0
-    y = integrate.simulate_rigid_body(free, jnp.zeros(3), jnp.asarray(e_V), jnp.asarray(e_R), ts[-1], integrate.SaveSeries(ts), rtol=1e-12, atol=1e-15)
+    y = integrate.simulate_rigid_body(free, jnp.zeros(3), jnp.asarray(e_V), jnp.asarray(e_R), ts[-1], save=integrate.SaveSeries(ts), rtol=1e-12, atol=1e-15)
     # A body at inertial rest sees the orbital frame turn at n: e_V turns towards −e_R ≈ −x, so
     # α grows from π/2 − θ0 at the rate n.
     alpha = np.asarray(rigid_body.angle_of_attack(y[1]))
