@@ -44,10 +44,18 @@ keys are errors (a typo must not silently fall back to a default). Example::
 import copy
 import tomllib
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from . import _checks, atmosphere as _atmosphere
+
+if TYPE_CHECKING:  # the models are imported where they are built: reading a config stays light
+    from .ballistic import ExactBallistic
+    from .geometry import Geometry
+    from .sampling import SeparationSampler
+    from .satellite import Satellite
+    from .space_weather import SolarActivity
 
 __all__ = [
     "AP_RANGE",
@@ -255,7 +263,7 @@ BOX_KINKS = (np.pi / 2,)
 (`aero.box_mean_projected_area`): the end faces' |cos α| at 90°; the side faces' sin α is smooth there."""
 
 
-def satellite(config: dict):
+def satellite(config: dict) -> "tuple[Satellite, ExactBallistic]":
     """The `Satellite` of the config, and its exact roll-averaged β(α) (α in rad → m²/kg) as a
     `ballistic.ExactBallistic` (what ``[study] beta = "exact"`` averages); a box's declares its
     kink at 90° (`BOX_KINKS`), a mesh's none."""
@@ -284,7 +292,7 @@ def satellite(config: dict):
                                                       kinks=BOX_KINKS)
 
 
-def geometry(config: dict):
+def geometry(config: dict) -> "Geometry":
     """The panel `geometry.Geometry` of the config's satellite (for the full model's panel moment)."""
     from . import geometry as _geometry
 
@@ -301,7 +309,7 @@ def geometry(config: dict):
     return _geometry.box(0.34, 0.1, 2.0, 0.034)
 
 
-def atmosphere(config: dict):
+def atmosphere(config: dict) -> "_atmosphere.Atmosphere":
     """The atmosphere model of the config."""
     from .atmosphere import NRLMSIS, USSA76
 
@@ -327,7 +335,7 @@ def atmosphere(config: dict):
 _SOLAR_LAWS = {"lognormal": {"median_f107", "sigma_log", "ap", "f107_range"}, "history": {"file", "start", "end"}, "fixed": {"f107", "f107a", "ap"}}
 
 
-def solar_activity(config: dict):
+def solar_activity(config: dict) -> "SolarActivity | None":
     """The `space_weather.SolarActivity` law of ``[descent] solar_activity``, or None."""
     from .space_weather import SolarActivity
 
@@ -352,7 +360,7 @@ def solar_activity(config: dict):
     return SolarActivity.fixed(**cfg)
 
 
-def sampler(config: dict, sigma_deg_s: float | None = None):
+def sampler(config: dict, sigma_deg_s: float | None = None) -> "SeparationSampler":
     """The `SeparationSampler` of the config (optionally with another σ, deg/s)."""
     from . import sampling
 

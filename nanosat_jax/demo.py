@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import time
 import warnings
+from typing import TYPE_CHECKING
 
 import equinox as eqx
 import jax
@@ -24,6 +25,9 @@ import numpy as np
 from . import full_model, integrate, monte_carlo, presets, probability, provenance, statistics
 from .atmosphere import USSA76
 from .sampling import NormalRates, SeparationSampler
+
+if TYPE_CHECKING:  # matplotlib is imported when the figure is drawn
+    from matplotlib.figure import Figure
 
 __all__ = ["run"]
 
@@ -46,7 +50,7 @@ def run(
     orbits: float = 10.0,
     seed: int = 0,
     progress: bool = True,
-):
+) -> tuple[dict, dict[str, np.ndarray], Figure]:
     """Run the demo; returns (summary dict, samples dict of numpy arrays, matplotlib figure).
 
     Args:

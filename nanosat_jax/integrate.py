@@ -179,7 +179,7 @@ def simulate_angle_of_attack(
     atol: float = 1e-12,
     dt: float | None = None,
     max_steps: int = 100_000,
-):
+) -> tuple[Array, Array] | Extremes:
     """Integrate eq. (1) for a batch of trajectories.
 
     Args:
@@ -244,7 +244,7 @@ def simulate_separation(
     *,
     save: SaveFinal | SaveSeries | SaveExtremes = SaveExtremes(),
     **solver_options,
-):
+) -> tuple[Array, Array] | Extremes:
     """Integrate eq. (1) from separation states: rates ω (rad/s, (..., 3)), α0, φ0 (rad) at H (m).
 
     The batch entry point: computes (R, G, a, E) by `motion_constants` and calls
@@ -268,7 +268,7 @@ def simulate_rigid_body(
     atol: float = 1e-12,
     dt: float | None = None,
     max_steps: int = 100_000,
-):
+) -> tuple[Array, Array, Array] | Extremes:
     """Integrate the rigid-body reference model for a batch of initial states (ω, e_V, e_R).
 
     ``model``'s array fields may carry the same batch shape (or broadcast). Returns the state tuple
@@ -326,7 +326,7 @@ def simulate_descent(
     atol: float = 1e-12,
     dt: float | None = None,
     max_steps: int = 1_000_000,
-):
+) -> tuple[Array, Array, Array] | Extremes:
     """Integrate eqs. (1) + (2) together: state (α, α̇, H) with a(H) and β(α) varying.
 
     Eq. (2): Ḣ = −2 β(α) q(H) V(H) / g(H), β(α) from ``satellite.ballistic_coefficient``;

@@ -37,6 +37,43 @@ def test_readme_constructors_are_warning_free():
         space_weather.SolarActivity.lognormal(median_f107=150, sigma_log=0.3, ap=15)
 
 
+def _public_functions():
+    """(dotted name, function) of every public function and public method of a public class in
+    the package's public modules."""
+    import importlib
+    import inspect
+    import pkgutil
+
+    for info in pkgutil.walk_packages(nj.__path__, "nanosat_jax."):
+        if any(part.startswith("_") for part in info.name.split(".")):
+            continue
+        module = importlib.import_module(info.name)
+        for name in getattr(module, "__all__", [n for n in vars(module) if not n.startswith("_")]):
+            obj = getattr(module, name)
+            if getattr(obj, "__module__", None) != info.name:
+                continue
+            where = f"{info.name.removeprefix('nanosat_jax.')}.{name}"
+            if inspect.isfunction(obj):
+                yield where, obj
+            elif inspect.isclass(obj):
+                for k, v in vars(obj).items():
+                    if not k.startswith("_") and inspect.isfunction(v):
+                        yield f"{where}.{k}", v
+
+
+def test_public_functions_annotate_their_arguments_and_returns():
+    import inspect
+
+    missing = []
+    for where, fn in _public_functions():
+        sig = inspect.signature(fn)
+        args = [p.name for p in sig.parameters.values() if p.annotation is p.empty and p.name not in ("self", "cls")
+                and p.kind not in (p.VAR_POSITIONAL, p.VAR_KEYWORD)]
+        if args or sig.return_annotation is sig.empty:
+            missing.append(f"{where}: {args}{'' if sig.return_annotation is not sig.empty else ' and the return'}")
+    assert missing == []
+
+
 # Block functions the chunked driver calls as ``fn(args[0], states, *args[1:])``, and the roots'
 # precomputed terms passed through by `Oscillation`: positional by design.
 _POSITIONAL_BY_DESIGN = {"monte_carlo.descent_outputs", "full_model.run", "closed_form.roots.libration_roots"}
@@ -46,27 +83,13 @@ def test_long_signatures_take_their_options_by_keyword():
     """A public function with more than six positional parameters takes its options (two or more
     defaulted arguments) by keyword only, so a positional call cannot shift a value into the
     wrong option."""
-    import importlib
     import inspect
-    import pkgutil
 
     offenders = []
-    for info in pkgutil.walk_packages(nj.__path__, "nanosat_jax."):
-        if any(part.startswith("_") for part in info.name.split(".")):
-            continue
-        module = importlib.import_module(info.name)
-        for name in getattr(module, "__all__", [n for n in vars(module) if not n.startswith("_")]):
-            obj = getattr(module, name)
-            if getattr(obj, "__module__", None) != info.name:
-                continue
-            functions = [(name, obj)] if inspect.isfunction(obj) else (
-                [(f"{name}.{k}", v) for k, v in vars(obj).items() if inspect.isfunction(v) and not k.startswith("_")]
-                if inspect.isclass(obj) else [])
-            for qualname, fn in functions:
-                where = f"{info.name.removeprefix('nanosat_jax.')}.{qualname}"
-                params = [p for p in inspect.signature(fn).parameters.values()
-                          if p.kind is p.POSITIONAL_OR_KEYWORD and p.name not in ("self", "cls")]
-                options = [p.name for p in params if p.default is not p.empty]
-                if len(params) > 6 and len(options) >= 2 and where not in _POSITIONAL_BY_DESIGN:
-                    offenders.append(f"{where}: {options}")
+    for where, fn in _public_functions():
+        params = [p for p in inspect.signature(fn).parameters.values()
+                  if p.kind is p.POSITIONAL_OR_KEYWORD and p.name not in ("self", "cls")]
+        options = [p.name for p in params if p.default is not p.empty]
+        if len(params) > 6 and len(options) >= 2 and where not in _POSITIONAL_BY_DESIGN:
+            offenders.append(f"{where}: {options}")
     assert offenders == []
