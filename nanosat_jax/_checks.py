@@ -15,7 +15,9 @@ from collections.abc import Collection
 import jax
 import numpy as np
 
-__all__ = ["check_count", "check_real", "check_choice", "check_float64", "require_x64", "is_concrete"]
+from .constants import MIN_ORBIT_ALTITUDE
+
+__all__ = ["check_altitude", "check_count", "check_real", "check_choice", "check_float64", "require_x64", "is_concrete"]
 
 
 def is_concrete(x: object) -> bool:
@@ -63,6 +65,16 @@ def check_real(
         got = f" {unit.split()[0]}" if unit else ""
         raise ValueError(f"{name} must be finite and in {left}{lo:g}, {hi:g}{right}{u}, got {v!r}{got}")
     return v
+
+
+def check_altitude(name: str, value: object, atmosphere: object = None) -> float:
+    """``value`` as an orbital altitude in metres: finite, at least `MIN_ORBIT_ALTITUDE` and
+    within ``atmosphere``'s range [h_min, h_max] where one is given, else ValueError."""
+    lo, hi, unit = MIN_ORBIT_ALTITUDE, math.inf, "m (an orbital altitude, in metres)"
+    if atmosphere is not None:
+        lo, hi = max(lo, float(atmosphere.h_min)), float(atmosphere.h_max)
+        unit = "m (an orbital altitude in metres, within the atmosphere's range)"
+    return check_real(name, value, lo, hi, unit=unit)
 
 
 def check_choice(name: str, value: object, choices: Collection[str]) -> str:

@@ -155,12 +155,16 @@ def _reals(section, key, value, lo, hi, unit, length=None, lo_open=False):
 
 
 def _altitude_range_km(config) -> tuple[float, float]:
+    """The orbital altitudes the config's atmosphere covers, km (from `MIN_ORBIT_ALTITUDE` up)."""
     from .atmosphere import USSA76
+    from .constants import MIN_ORBIT_ALTITUDE
 
     if config["atmosphere"].get("model", "USSA76") == "USSA76":
         atm = USSA76()
-        return atm.h_min / 1e3, atm.h_max / 1e3
-    return 80.0, 1000.0  # NRLMSIS's default table (NRLMSIS.__init__ h_min, h_max)
+        lo, hi = atm.h_min / 1e3, atm.h_max / 1e3
+    else:
+        lo, hi = 80.0, 1000.0  # NRLMSIS's default table (NRLMSIS.__init__ h_min, h_max)
+    return max(lo, MIN_ORBIT_ALTITUDE / 1e3), hi
 
 
 def validate(config: dict, allow_huge: bool = False) -> None:

@@ -8,6 +8,7 @@ circular-orbit energy decay ``da/dt = -beta rho sqrt(mu r)`` (see docs/physics.m
 __all__ = [
     "G0",
     "G0_STANDARD",
+    "MIN_ORBIT_ALTITUDE",
     "MU_EARTH",
     "R_EARTH",
 ]
@@ -23,3 +24,7 @@ G0 = MU_EARTH / R_EARTH**2
 
 G0_STANDARD = 9.80665
 """Standard gravity, m/s² — for reference only; the library uses G0."""
+
+MIN_ORBIT_ALTITUDE = 100e3
+"""Lowest altitude, m, that the studies, estimators and requirements accept (the Kármán line):
+no satellite completes an orbit below it, so a smaller number is most likely an altitude in km."""

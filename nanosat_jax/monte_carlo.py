@@ -514,7 +514,8 @@ class StudyResult:
 
 
 def _check_study_inputs(where, satellite, sampler, key, n, atmosphere, ballistic, max_samples, heights) -> int:
-    """The checks every study makes before computing (x64, types, n, altitudes in the model's range)."""
+    """The checks every study makes before computing (x64, types, n, orbital altitudes in the
+    atmosphere's range)."""
     from .satellite import Satellite
 
     _checks.require_x64(where)
@@ -527,9 +528,8 @@ def _check_study_inputs(where, satellite, sampler, key, n, atmosphere, ballistic
     check_model(ballistic, f"{where}: ballistic")
     _check_key(key)
     n = _check_n(n, max_samples)
-    lo, hi = float(atmosphere.h_min), float(atmosphere.h_max)
     for name, h in heights.items():
-        _checks.check_real(f"{where}: {name}", h, lo, hi, unit="m (the atmosphere's range)")
+        _checks.check_altitude(f"{where}: {name}", h, atmosphere)
     return n
 
 

@@ -331,6 +331,7 @@ def descent_threshold(satellite: Satellite, draws: RateNoise, rates: RateLaw, al
     """Per draw the threshold ω_t* (rad/s) with α_max(H*; ω_t*) = α*, and the draw's data
     (`DescentThreshold`). See `descent_probability_samples`.
     """
+    _check_entry("descent_threshold", alpha_star=alpha_star, H=H, H_star=H_star)
     ballistic = ballistic_model(satellite)
     wx, c, s, cdf = draws.transverse(rates)
     sin_psi = s * draws.cos_phi0 - c * draws.sin_phi0
@@ -419,16 +420,21 @@ def _at_separation(H, H_star) -> bool:
 
 
 def _check_entry(where, alpha_star=None, p=None, H=None, H_star=None):
-    """The estimators' argument checks (x64; α* in (0, π] rad, p in (0, 1), H, H* > 0 m),
-    on concrete values: traced ones (inside grad/jit) were checked where they were made."""
+    """The estimators' argument checks (x64; α* in (0, π] rad, p in (0, 1), H and H* orbital
+    altitudes (`_checks.check_altitude`), H* ≤ H), on concrete values: traced ones (inside
+    grad/jit) were checked where they were made."""
     _checks.require_x64(where)
     if alpha_star is not None and _checks.is_concrete(alpha_star) and np.ndim(alpha_star) == 0:
         _checks.check_real(f"{where}: alpha_star", alpha_star, 0.0, np.pi, lo_open=True, unit="rad")
     if p is not None and _checks.is_concrete(p) and np.ndim(p) == 0:
         _checks.check_real(f"{where}: p", p, 0.0, 1.0, lo_open=True, hi_open=True)
+    concrete = {}
     for name, h in (("H", H), ("H_star", H_star)):
         if h is not None and _checks.is_concrete(h) and np.ndim(h) == 0:
-            _checks.check_real(f"{where}: {name}", h, 0.0, lo_open=True, unit="m")
+            concrete[name] = _checks.check_altitude(f"{where}: {name}", h)
+    if len(concrete) == 2 and not concrete["H_star"] <= concrete["H"]:
+        raise ValueError(f"{where}: H_star must lie at or below the separation altitude H (the descent only goes "
+                         f"down), got H_star = {concrete['H_star']:g} m > H = {concrete['H']:g} m")
 
 
 def _f64(x):
@@ -450,7 +456,7 @@ def stabilization_probability(satellite: Satellite, draws: RateNoise, rates: Rat
     where P is closed-form). Without it, a call outside any JAX transformation warns when a draw
     did not converge; under ``jit``/``grad`` only the flags can tell.
     """
-    _check_entry("probability", alpha_star=alpha_star, H=H, H_star=H_star)
+    _check_entry("stabilization_probability", alpha_star=alpha_star, H=H, H_star=H_star)
     descent._check_coupling(coupling)
     H_star = None if _at_separation(H, H_star) else _f64(H_star)
     out = _probability(satellite, draws, rates, _f64(alpha_star), _f64(H), atmosphere, H_star, coupling, n_heights, n_iter)
@@ -518,6 +524,7 @@ def descent_oscillations(satellite: Satellite, draws: RateNoise, rates: RateLaw,
     ``return_converged``: also return per draw whether every constant-action solve of its path
     converged (`descent.alpha_max_path`'s flags).
     """
+    _check_entry("descent_oscillations", H=H, H_star=H_star)
     a_path = _restoring_path(satellite, H, H_star, atmosphere, n_heights)
     osc0 = _initial_oscillations(satellite, draws, rates, a_path[0])
     end, converged = _descend(osc0, a_path, coupling, ballistic_model(satellite))

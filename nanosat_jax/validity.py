@@ -160,6 +160,8 @@ def validity_map(
     _checks.check_count("validity_map: n", n, 2, monte_carlo.BLOCK)
     if len(heights) == 0 or len(sigmas_deg_s) == 0:
         raise ValueError("validity_map: heights and sigmas_deg_s must be non-empty")
+    for H in heights:
+        _checks.check_altitude("validity_map: height", H, atmosphere)
     for s in sigmas_deg_s:
         _checks.check_real("validity_map: sigma", s, 0.0, 10.0, lo_open=True, unit="deg/s")
     sampler = sampler or (lambda sigma: SeparationSampler(NormalRates.article(sigma)))

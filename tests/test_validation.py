@@ -6,6 +6,7 @@ for the public constructors; NaN physics must come out as NaN (or an error), nev
 
 import copy
 import math
+import re
 
 import jax
 import jax.numpy as jnp
@@ -57,7 +58,7 @@ def _bad_real_list(lo, hi):
 SCHEMA_BAD = [
     ("study", "n", _bad_count(1, config.MAX_N), {}),
     ("study", "seed", _bad_count(0, 2**32 - 1), {}),
-    ("study", "altitude_km", _bad_real(0.0, 1000.0), {}),
+    ("study", "altitude_km", _bad_real(100.0, 1000.0), {}),  # from the Kármán line up
     ("study", "beta", st.one_of(st.text(max_size=6).filter(lambda s: s not in ("series", "exact")), _not_number), {}),
     ("sampler", "law", st.one_of(st.text(max_size=6).filter(lambda s: s not in ("normal", "uniform", "rayleigh")), _not_number), {}),
     ("sampler", "sigma_deg_s", _bad_real(0.0, 360.0, lo_open=True), {}),
@@ -65,7 +66,7 @@ SCHEMA_BAD = [
     ("sampler", "alpha0_deg", _bad_real(0.0, 180.0, hi_open=True), {}),
     ("sampler", "alpha0_range_deg", st.one_of(st.lists(_bad_real(0.0, 180.0, hi_open=True), min_size=2, max_size=2),
                                               st.just([10.0, 5.0]), st.just([1.0]), _not_number), {}),
-    ("descent", "H_end_km", _bad_real(0.0, 380.0, hi_open=True), {}),
+    ("descent", "H_end_km", _bad_real(100.0, 380.0, hi_open=True), {}),
     ("descent", "dH_km", st.one_of(_bad_real(0.0, 230.0, lo_open=True), st.just(7.3), st.just(100.0)), {}),
     ("descent", "report_heights_km", st.one_of(_bad_real_list(150.0, 380.0), st.just([379.0]), st.just([381.0])), {}),
     ("figures", "sigmas_deg_s", st.one_of(_bad_real_list(1e-300, 360.0), st.just([0.0]), st.just([0.1, 0.1])), {}),
@@ -274,6 +275,45 @@ def test_study_refuses_altitudes_outside_the_atmosphere_and_bad_keys():
         monte_carlo.descent_study(SAT, SMP, jax.random.PRNGKey(0), 10, dH=0.0, progress=False)
     with pytest.raises(ValueError, match="key"):
         monte_carlo.separation_study(SAT, SMP, 0, 10, progress=False)
+
+
+def test_altitudes_in_km_and_a_rising_h_star_are_refused_everywhere():
+    """An altitude given in km (380 for 380e3 m) would run: USSA76 is defined down to sea level.
+    Every study, estimator and requirement refuses altitudes below the Kármán line, and an H* above
+    the separation altitude (the descent only goes down), naming the argument, before computing."""
+    from nanosat_jax import design, probability as P, validity
+
+    key, atm = jax.random.PRNGKey(0), USSA76()
+    draws = P.RateNoise.draw(SMP, jax.random.key(1), 8)
+    below = r"must be finite and in \[100000, .*[])] m \(an orbital altitude.*got 380.0 m"
+    calls = {
+        "separation_study: H": lambda: monte_carlo.separation_study(SAT, SMP, key, 10, H=380.0, progress=False),
+        "descent_study: H0": lambda: monte_carlo.descent_study(SAT, SMP, key, 10, H0=380.0, H_end=230.0, dH=5.0,
+                                                               report_heights=(380.0,), progress=False),
+        "stabilization_probability: H": lambda: P.stabilization_probability(SAT, draws, SMP.rates, 0.5, 380.0, atm),
+        "expected_beta: H_star": lambda: P.expected_beta(SAT, draws, SMP.rates, 400e3, atm, H_star=380.0),
+        "quantile: H": lambda: P.quantile(SAT, draws, SMP.rates, 0.9, 380.0, atm),
+        "plain_monte_carlo: H": lambda: P.plain_monte_carlo(SAT, SMP, key, 10, 0.5, 380.0, atm),
+        "descent_oscillations: H_star": lambda: P.descent_oscillations(SAT, draws, SMP.rates, 400e3, 380.0, atm),
+        "Requirement.H": lambda: design.Requirement(0.5, 0.9, 380.0, SMP, atm),
+        "validity_map: height": lambda: validity.validity_map(SAT, key, heights=(380.0,), progress=False),
+    }
+    for name, call in calls.items():
+        with pytest.raises(ValueError, match=re.escape(name) + " " + below):
+            call()
+    rising = {
+        "stabilization_probability": lambda: P.stabilization_probability(SAT, draws, SMP.rates, 0.5, 300e3, atm, H_star=350e3),
+        "expected_beta": lambda: P.expected_beta(SAT, draws, SMP.rates, 300e3, atm, H_star=350e3),
+        "quantile": lambda: P.quantile(SAT, draws, SMP.rates, 0.9, 300e3, atm, H_star=350e3),
+        "descent_threshold": lambda: P.descent_threshold(SAT, draws, SMP.rates, 0.5, 300e3, 350e3, atm),
+        "descent_oscillations": lambda: P.descent_oscillations(SAT, draws, SMP.rates, 300e3, 350e3, atm),
+    }
+    for name, call in rising.items():
+        with pytest.raises(ValueError, match=rf"{name}: H_star must lie at or below the separation altitude H .*"
+                                             r"got H_star = 350000 m > H = 300000 m"):
+            call()
+    with pytest.raises(ValueError, match="H_star must lie at or below"):
+        design.Requirement(0.5, 0.9, 300e3, SMP, atm, H_star=350e3)
 
 
 def test_x64_off_or_float32_inputs_are_refused():
