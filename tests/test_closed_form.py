@@ -222,6 +222,7 @@ INITIAL_STATES = {
     "over the top with G=-R": _on_g_minus_r(0.5, 2.5, 0.3, -1.0),
     # Librations reaching within 1 + cos α_max ≈ (G + R)²/4 of π: J's slope near its G = −R kink.
     "G+R=1e-4": _on_g_minus_r(0.5, 2.5, 0.3, -1.0, 1e-4),
+    "G+R=1e-6": _on_g_minus_r(0.5, 2.5, 0.3, -1.0, 1e-6),
     "G+R=1e-8": _on_g_minus_r(0.5, 2.5, 0.3, -1.0, 1e-8),
     "G+R=1e-12": _on_g_minus_r(0.5, 2.5, 0.3, -1.0, 1e-12),
 }
@@ -236,15 +237,18 @@ def _on_g_equal_r(al, ad, R, a, dG):
 NEAR_G_EQUAL_R = {f"G=R-{d:g}": _on_g_equal_r(0.8, 0.3, 0.4, -1.0, d) for d in (1e-5, 1e-8, 1e-11)}
 
 
+_BETA_SERIES = jnp.array([1.0, 0.3, -0.2, 0.1, 0.05])  # β(α) = Σ c_i cosⁱα, m²/kg
+
+
 def _outputs(s):
     o = Oscillation.from_initial_state(*s)
-    return jnp.stack([o.action(), o.alpha_max, o.period])
+    return jnp.stack([o.action(), o.alpha_max, o.period, o.mean_ballistic_coefficient(_BETA_SERIES)])
 
 
 @pytest.fixture(scope="module")
 def jacobians():
-    """d(J, α_max, T)/d(α0, α̇0, ω⊥0, R, a) of every `INITIAL_STATES` and `NEAR_G_EQUAL_R` entry:
-    name → (eager, jitted), each (3, 5)."""
+    """d(J, α_max, T, β̄)/d(α0, α̇0, ω⊥0, R, a) of every `INITIAL_STATES` and `NEAR_G_EQUAL_R`
+    entry: name → (eager, jitted), each (4, 5)."""
     named = {**INITIAL_STATES, **NEAR_G_EQUAL_R}
     jac = jax.vmap(jax.jacfwd(_outputs))
     states = np.array(list(named.values()))
@@ -286,12 +290,19 @@ def test_action_derivative_from_the_initial_state_against_mpmath(name, jacobians
                 assert abs(got - fd) <= 1e-9 * abs(fd) + 1e-12, (how, k, got, fd)
 
 
-@pytest.mark.parametrize("name", list(NEAR_G_EQUAL_R))
-def test_root_derivatives_near_g_equal_r_against_mpmath(name, jacobians):
-    """dα_max and dT from the state, eager and jitted, against central differences of the cubic's
-    roots at 40 digits (mpmath), where 1 − cos α_min vanishes as (R − G)²: the amplitude's
-    derivative is taken with 1 − x2 in the expansion about u = 1 that resolves it (in the
-    expansion about u0 it would lose ~ε/|R − G|, 6e-9 relative at R − G = 1e-8)."""
+_NEAR_A_POLE = [*NEAR_G_EQUAL_R, "G+R=1e-4", "G+R=1e-6", "G+R=1e-8", "G+R=1e-12"]
+
+
+@pytest.mark.parametrize("name", _NEAR_A_POLE)
+def test_root_derivatives_near_a_pole_against_mpmath(name, jacobians):
+    """dα_max, dT and dβ̄ from the state, eager and jitted, against central differences of the
+    cubic's roots and of the quadrature of ⟨β⟩ at 60 digits (mpmath), where a turning point nears
+    a pole: 1 − cos α_min vanishes as (R − G)² (G ≈ R), 1 + cos α_max as (R + G)² (G ≈ −R). The
+    amplitude's derivative is taken with 1 ∓ x in the expansion about that pole which resolves it
+    (about u0 it would lose ~ε/|R ∓ G|: 6e-9 relative at R − G = 1e-8; and where 1 + x1 < ε the
+    root about u0 is clipped at −1, which dropped d(1 + x1): dβ̄ off by 3e-7 at R + G = 1e-8), and
+    the third root's product form has its (R + G)² cancelled against w1 (its derivative lost
+    ~ε/|R + G|: dT 4e-10 at 1e-6)."""
     import mpmath as mp
 
     def roots(al, ad, wp, R, a):
@@ -299,15 +310,33 @@ def test_root_derivatives_near_g_equal_r_against_mpmath(name, jacobians):
         G = R * u0 + wp * s0
         E = (ad**2 + wp**2 + R**2) / 2 + a * u0
         x0, x1, x2 = sorted(mp.re(r) for r in polyroots([2 * a, -2 * E, 2 * R * G - 2 * a, 2 * E - R**2 - G**2],
-                                                           maxsteps=400, extraprec=400))
+                                                           maxsteps=800, extraprec=800))
+        return a, x0, x1, x2
+
+    def alpha_max_and_period(*s):
+        a, x0, x1, x2 = roots(*s)
         return mp.acos(x1), 2 * mp.ellipk((x2 - x1) / (x2 - x0)) / mp.sqrt(-a * (x2 - x0) / 2)
 
-    with mp.workdps(40):
-        x = [mp.mpf(float(v)) for v in NEAR_G_EQUAL_R[name]]
-        for i, what in ((0, "alpha_max"), (1, "period")):
-            fd = np.array([float(_mp_central(lambda *s: roots(*s)[i], x, k, 1e-18)) for k in range(5)])
+    def beta_bar(*s):
+        # ⟨β⟩ over u = x1 + (x2 − x1) sin²θ: dt ∝ du/√f = 2 dθ/√(−2a (u − x0)), no end singularity
+        a, x0, x1, x2 = roots(*s)
+        u = lambda th: x1 + (x2 - x1) * mp.sin(th) ** 2  # noqa: E731
+        w = lambda th: 1 / mp.sqrt(-2 * a * (u(th) - x0))  # noqa: E731
+        beta = lambda th: sum(float(c) * u(th) ** i for i, c in enumerate(_BETA_SERIES))  # noqa: E731
+        nodes = [0, mp.pi / 4, mp.pi / 2]
+        return mp.quad(lambda th: w(th) * beta(th), nodes) / mp.quad(w, nodes)
+
+    state = {**NEAR_G_EQUAL_R, **INITIAL_STATES}[name]
+    # The functions bend on the scale |R ∓ G| (down to 1e-12): a step of 1e-24 keeps the
+    # difference's truncation error (step/|R ∓ G|)² below 1e-20; the cubic's constant term
+    # −(R + G)² cancels to 1e-24 in coefficients of size 1, so 60 digits (45 gave 1e-10 errors).
+    with mp.workdps(60):
+        x = [mp.mpf(float(v)) for v in state]
+        refs = [lambda *s: alpha_max_and_period(*s)[0], lambda *s: alpha_max_and_period(*s)[1], beta_bar]
+        for row, what, ref in zip((1, 2, 3), ("alpha_max", "period", "beta_bar"), refs):
+            fd = np.array([float(_mp_central(ref, x, k, 1e-24)) for k in range(5)])
             for how, jac in zip(("eager", "jit"), jacobians[name]):
-                err = np.max(np.abs(jac[1 + i] - fd)) / np.max(np.abs(fd))
+                err = np.max(np.abs(jac[row] - fd)) / np.max(np.abs(fd))
                 assert err <= 1e-13, (what, how, err)
 
 

@@ -192,11 +192,14 @@ def libration_roots(
     pol = lambda cc, x, hi: jnp.clip(_newton_polish(cc, jnp.clip(_newton_polish(cc, x), 0.0, hi)), 0.0, hi)  # noqa: E731
     near2 = v2 < d2
     v2 = jnp.where(near2, pol(cv, v2, onemc), v2)
-    w1 = jnp.where(pole1 | (w1 < -d1), pol(cw, w1, onepc), w1)
+    near1 = pole1 | (w1 < -d1)
+    w1 = jnp.where(near1, pol(cw, w1, onepc), w1)
     d1 = jnp.where(pole1, w1 - onepc, d1)
-    # Where 1 − x2 was polished about u = 1, A is taken from it: the value agrees to rounding, and
-    # its derivative is that of the expansion which resolves x2 (about u0 it loses ~ε/|R − G|).
-    amp = jnp.where(near2, (onemc - v2) - d1, d2 - d1)
+    # Where 1 − x2 was polished about u = 1 (1 + x1 about u = −1), A is taken from it: the value
+    # agrees to rounding, and its derivative is that of the expansion which resolves the root
+    # (about u0 it loses ~ε/|R ∓ G|, and where 1 + x1 < ε·(1 + u0) d1 is clipped at −(1 + u0),
+    # which drops the derivative of 1 + x1).
+    amp = jnp.where(near2, onemc - v2, d2) - jnp.where(near1, w1 - onepc, d1)
     # Third root: from the product of the roots in w, w0 w1 w2 = (R + G)²/(2a) (exact relative
     # precision, no iteration) — but where 1 + x1 vanishes (a root at u = −1: G = −R exactly, or
     # planar rotation over the top) w1 is only rounding noise, and the product would put w0 at
@@ -208,7 +211,11 @@ def libration_roots(
     for _ in range(2):
         w0 = jnp.minimum(_newton_polish(cw, w0), 0.0)
     prod = feasible & (w1 > 1e-150) & (w1 >= EPS * jnp.abs(w0))
-    w0p = safe_div(rpg**2, 2.0 * a * jnp.where(prod, w1 * w2, 1.0))
+    # Where w1 was polished in w it is a root of cw, (R + G)² = w1 (cw1 + c2 w1 + c3 w1²), and the
+    # product is taken with that factor cancelled: the same value to rounding, but its derivative
+    # no longer subtracts 2 d(R + G)/(R + G) and dw1/w1, each ~1/|R + G| (ε/|R + G| lost).
+    w0p = safe_div(jnp.where(near1, cw[1] + (cw[2] + cw[3] * w1) * w1, rpg**2),
+                   2.0 * a * jnp.where(prod, jnp.where(near1, 1.0, w1) * w2, 1.0))
     w0 = jnp.where(prod, jnp.minimum(w0p, 0.0), w0)
     # Each searched root in the expansions it was computed in (d1, d2 about c; w1 in w; v2 in v),
     # and w0 where it was polished in w. The product form is no search: w0 from it is as accurate
