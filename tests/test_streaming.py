@@ -130,6 +130,7 @@ def small_blocks(monkeypatch):
 def test_separation_keep_nothing_streams_the_summary_of_the_kept_samples(small_blocks):
     key, n = jax.random.PRNGKey(5), 2_500  # three blocks of 1024
     full = monte_carlo.separation_study(SAT, SMP, key, n, progress=False)
+    assert set(full.samples) == set(monte_carlo.OUTPUT_NAMES) - {"time", "lifetime"}  # as OUTPUT_NAMES says
     streamed = monte_carlo.separation_study(SAT, SMP, key, n, progress=False, keep=())
     assert dict(streamed.samples) == {} and streamed.provenance["inputs"]["kept_samples"] == []
     assert full.samples["converged"].all() and streamed.summary["solver"]["unconverged_samples"] == 0
@@ -156,6 +157,7 @@ def test_descent_keep_nothing_streams_times_and_mean_beta_by_height(small_blocks
     key, n = jax.random.PRNGKey(6), 1_500
     kw = dict(H0=380e3, H_end=370e3, dH=5e3, report_heights=(380e3, 375e3), progress=False)
     full = monte_carlo.descent_study(SAT, SMP, key, n, **kw)
+    assert set(full.samples) - {"heights"} == {"alpha_max", "beta_bar", "time", "stabilized", "lifetime", "converged"}
     streamed = monte_carlo.descent_study(SAT, SMP, key, n, keep=(), **kw)
     assert set(streamed.samples) == {"heights"}
     assert full.samples["converged"].all() and streamed.summary["solver"]["unconverged_samples"] == 0
