@@ -442,8 +442,8 @@ def _f64(x):
 
 
 def stabilization_probability(satellite: Satellite, draws: RateNoise, rates: RateLaw, alpha_star: Scalar, H: Scalar, atmosphere: Atmosphere, *,
-                H_star: Scalar | None = None, coupling: str = "drag", n_heights: int = DESCENT_HEIGHTS,
-                n_iter: int = DESCENT_ROOT_TRIPS, return_converged: bool = False) -> tuple[Array, ...]:
+                              H_star: Scalar | None = None, coupling: str = "drag", n_heights: int = DESCENT_HEIGHTS,
+                              n_iter: int = DESCENT_ROOT_TRIPS, return_converged: bool = False) -> tuple[Array, ...]:
     """Conditional-MC estimate of P(α_max ≤ α*) and its standard error.
 
     At the altitude H (m) where the rates are given (``H_star=None``), or at a lower H_star (m)
