@@ -17,7 +17,7 @@ import numpy as np
 
 from .constants import MIN_ORBIT_ALTITUDE
 
-__all__ = ["check_altitude", "check_count", "check_real", "check_choice", "check_float64", "require_x64", "is_concrete"]
+__all__ = ["check_altitude", "check_descent_altitudes", "check_count", "check_real", "check_choice", "check_float64", "require_x64", "is_concrete"]
 
 
 def is_concrete(x: object) -> bool:
@@ -75,6 +75,16 @@ def check_altitude(name: str, value: object, atmosphere: object = None) -> float
         lo, hi = max(lo, float(atmosphere.h_min)), float(atmosphere.h_max)
         unit = "m (an orbital altitude in metres, within the atmosphere's range)"
     return check_real(name, value, lo, hi, unit=unit)
+
+
+def check_descent_altitudes(where: str, H: object, H_star: object) -> None:
+    """``H`` and ``H_star`` (either None: not checked) as orbital altitudes (`check_altitude`),
+    named ``{where}H`` and ``{where}H_star``, with H_star ≤ H: the descent only goes down."""
+    H = None if H is None else check_altitude(f"{where}H", H)
+    H_star = None if H_star is None else check_altitude(f"{where}H_star", H_star)
+    if H is not None and H_star is not None and not H_star <= H:
+        raise ValueError(f"{where}H_star must lie at or below the separation altitude H (the descent only goes down), "
+                         f"got H_star = {H_star:g} m > H = {H:g} m")
 
 
 def check_choice(name: str, value: object, choices: Collection[str]) -> str:

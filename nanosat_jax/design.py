@@ -204,12 +204,8 @@ class Requirement(eqx.Module):
     def __check_init__(self):
         _checks.check_real("Requirement.alpha_star", self.alpha_star, 0.0, np.pi, lo_open=True, hi_open=True, unit="rad")
         _checks.check_real("Requirement.p_star", self.p_star, 0.0, 1.0, lo_open=True, hi_open=True)
-        _checks.check_altitude("Requirement.H", self.H)
-        if self.H_star is not None:
-            _checks.check_altitude("Requirement.H_star", self.H_star)
+        _checks.check_descent_altitudes("Requirement.", self.H, self.H_star)
         _checks.check_choice("Requirement.coupling", self.coupling, ("drag", "article"))
-        if self.H_star is not None and not self.H_star <= self.H:
-            raise ValueError(f"H_star must lie at or below the separation altitude H, got {self.H_star} > {self.H}")
 
     @property
     def rates(self) -> AbstractRates:

@@ -428,13 +428,8 @@ def _check_entry(where, alpha_star=None, p=None, H=None, H_star=None):
         _checks.check_real(f"{where}: alpha_star", alpha_star, 0.0, np.pi, lo_open=True, unit="rad")
     if p is not None and _checks.is_concrete(p) and np.ndim(p) == 0:
         _checks.check_real(f"{where}: p", p, 0.0, 1.0, lo_open=True, hi_open=True)
-    concrete = {}
-    for name, h in (("H", H), ("H_star", H_star)):
-        if h is not None and _checks.is_concrete(h) and np.ndim(h) == 0:
-            concrete[name] = _checks.check_altitude(f"{where}: {name}", h)
-    if len(concrete) == 2 and not concrete["H_star"] <= concrete["H"]:
-        raise ValueError(f"{where}: H_star must lie at or below the separation altitude H (the descent only goes "
-                         f"down), got H_star = {concrete['H_star']:g} m > H = {concrete['H']:g} m")
+    H, H_star = (h if h is not None and _checks.is_concrete(h) and np.ndim(h) == 0 else None for h in (H, H_star))
+    _checks.check_descent_altitudes(f"{where}: ", H, H_star)
 
 
 def _f64(x):
