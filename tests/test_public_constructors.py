@@ -1,5 +1,9 @@
-"""Public constructors as the README calls them raise no warning (warnings are errors here)."""
+"""The public API: constructors as the README calls them raise no warning (warnings are errors
+here); every public function is annotated and takes the options of a long signature by keyword."""
 
+import importlib
+import inspect
+import pkgutil
 import warnings
 
 import jax
@@ -40,10 +44,6 @@ def test_readme_constructors_are_warning_free():
 def _public_functions():
     """(dotted name, function) of every public function and public method of a public class in
     the package's public modules."""
-    import importlib
-    import inspect
-    import pkgutil
-
     for info in pkgutil.walk_packages(nj.__path__, "nanosat_jax."):
         if any(part.startswith("_") for part in info.name.split(".")):
             continue
@@ -62,8 +62,6 @@ def _public_functions():
 
 
 def test_public_functions_annotate_their_arguments_and_returns():
-    import inspect
-
     missing = []
     for where, fn in _public_functions():
         sig = inspect.signature(fn)
@@ -83,8 +81,6 @@ def test_long_signatures_take_their_options_by_keyword():
     """A public function with more than six positional parameters takes its options (two or more
     defaulted arguments) by keyword only, so a positional call cannot shift a value into the
     wrong option."""
-    import inspect
-
     offenders = []
     for where, fn in _public_functions():
         params = [p for p in inspect.signature(fn).parameters.values()

@@ -14,7 +14,8 @@ import numpy as np
 import pytest
 from hypothesis import HealthCheck, given, settings, strategies as st
 
-from nanosat_jax import _checks, closed_form, config, descent, geometry, monte_carlo, sampling
+from nanosat_jax import _checks, closed_form, config, descent, geometry, monte_carlo, sampling, validity
+from nanosat_jax import probability as P
 from nanosat_jax.atmosphere import NRLMSIS, USSA76
 from nanosat_jax.closed_form import Oscillation
 from nanosat_jax.design import Requirement
@@ -281,8 +282,6 @@ def test_altitudes_in_km_and_a_rising_h_star_are_refused_everywhere():
     """An altitude given in km (380 for 380e3 m) would run: USSA76 is defined down to sea level.
     Every study, estimator and requirement refuses altitudes below the Kármán line, and an H* above
     the separation altitude (the descent only goes down), naming the argument, before computing."""
-    from nanosat_jax import design, probability as P, validity
-
     key, atm = jax.random.PRNGKey(0), USSA76()
     draws = P.RateNoise.draw(SMP, jax.random.key(1), 8)
     below = r"must be finite and in \[100000, .*[])] m \(an orbital altitude.*got 380.0 m"
@@ -295,7 +294,7 @@ def test_altitudes_in_km_and_a_rising_h_star_are_refused_everywhere():
         "quantile: H": lambda: P.quantile(SAT, draws, SMP.rates, 0.9, 380.0, atm),
         "plain_monte_carlo: H": lambda: P.plain_monte_carlo(SAT, SMP, key, 10, 0.5, 380.0, atm),
         "descent_oscillations: H_star": lambda: P.descent_oscillations(SAT, draws, SMP.rates, 400e3, 380.0, atm),
-        "Requirement.H": lambda: design.Requirement(0.5, 0.9, 380.0, SMP, atm),
+        "Requirement.H": lambda: Requirement(0.5, 0.9, 380.0, SMP, atm),
         "validity_map: height": lambda: validity.validity_map(SAT, key, heights=(380.0,), progress=False),
     }
     for name, call in calls.items():
@@ -313,7 +312,7 @@ def test_altitudes_in_km_and_a_rising_h_star_are_refused_everywhere():
                                              r"got H_star = 350000 m > H = 300000 m"):
             call()
     with pytest.raises(ValueError, match="H_star must lie at or below"):
-        design.Requirement(0.5, 0.9, 300e3, SMP, atm, H_star=350e3)
+        Requirement(0.5, 0.9, 300e3, SMP, atm, H_star=350e3)
 
 
 def test_x64_off_or_float32_inputs_are_refused():
